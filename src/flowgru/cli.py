@@ -1,0 +1,71 @@
+"""The ``flowgru`` command line: one sub-command per job.
+
+Each sub-command lives in its own module under ``flowgru.commands`` and provides
+``register(subparsers)`` (adds its parser, sets ``func``) so that this file stays a table.
+Modules are imported only for the command that runs, keeping start-up fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from flowgru.errors import FlowGRUError
+
+# command name -> (module under flowgru.commands, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("demo", "synthesise a drive, run the bundled models, write video, plot and table"),
+    "synth": ("synth", "render synthetic drives in the KITTI raw layout"),
+    "flow": ("flow", "precompute and cache backward optical flow for a data root"),
+    "train": ("train", "train a model from a YAML config (single process or torchrun)"),
+    "predict": ("predict", "stream depth for a video, image folder, KITTI or synthetic root"),
+    "evaluate": ("evaluate", "Eigen accuracy metrics and TDT of any method's predictions"),
+    "bench": ("bench", "speed and memory figures"),
+    "export": ("export", "export one model step with explicit state to ONNX"),
+}
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="flowgru", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module, help_text) in COMMANDS.items():
+        if only is not None and name != only:
+            sub.add_parser(name, help=help_text, add_help=False)
+            continue
+        try:
+            mod = importlib.import_module(f"flowgru.commands.{module}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"flowgru.commands.{module}":
+                raise
+            p = sub.add_parser(name, help=f"{help_text} (not available in this build)")
+            p.set_defaults(func=_unavailable(name))
+            continue
+        mod.register(sub, name, help_text)
+    return parser
+
+
+def _unavailable(name: str):
+    def run(args: argparse.Namespace) -> int:
+        print(f"flowgru {name}: this command is not available in this build", file=sys.stderr)
+        return 2
+
+    return run
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    first = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser(first if first in COMMANDS else None)
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0 if not argv else 2
+    try:
+        return int(args.func(args) or 0)
+    except FlowGRUError as exc:
+        print(f"flowgru {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"flowgru {args.command}: interrupted", file=sys.stderr)
+        return 130

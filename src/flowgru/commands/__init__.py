@@ -1,0 +1,1 @@
+"""One module per ``flowgru`` sub-command, each with ``register(subparsers, name, help)``."""

@@ -1,0 +1,50 @@
+"""Depth maps on disk: uint16 PNG, value = metres × 256, 0 = no depth (KITTI convention)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from flowgru.atomic import write_bytes
+from flowgru.errors import DataError
+
+DEPTH_SCALE = 256.0
+MAX_DEPTH_PNG = 65535 / DEPTH_SCALE  # 255.996 m, the largest depth a PNG can hold
+
+
+def read_depth_png(path: str | os.PathLike) -> np.ndarray:
+    """Read an H×W float32 depth map in metres (0 = invalid) from a uint16 PNG."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: depth map not found")
+    raw = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_UNCHANGED)
+    if raw is None:
+        raise DataError(f"{path}: not a readable PNG (corrupt or truncated)")
+    if raw.ndim != 2 or raw.dtype != np.uint16:
+        raise DataError(
+            f"{path}: expected a single-channel uint16 depth PNG (metres × 256), got "
+            f"{raw.dtype} with shape {raw.shape}"
+        )
+    return raw.astype(np.float32) / DEPTH_SCALE
+
+
+def encode_depth_png(depth: np.ndarray) -> bytes:
+    """Encode an H×W depth map in metres as uint16 PNG bytes (clipped to the PNG range)."""
+    depth = np.asarray(depth, dtype=np.float64)
+    if depth.ndim != 2:
+        raise ValueError(f"depth map must be H×W, got shape {depth.shape}")
+    if not np.all(np.isfinite(depth)):
+        raise ValueError("depth map contains NaN or Inf")
+    raw = np.clip(np.round(depth * DEPTH_SCALE), 0, 65535).astype(np.uint16)
+    ok, buf = cv2.imencode(".png", raw)
+    if not ok:
+        raise DataError("could not encode depth PNG")
+    return buf.tobytes()
+
+
+def write_depth_png(path: str | os.PathLike, depth: np.ndarray) -> None:
+    """Write an H×W depth map in metres atomically as a uint16 PNG (metres × 256)."""
+    write_bytes(path, encode_depth_png(depth))
