@@ -6,9 +6,20 @@ flow-guided ConvGRU memory and a decoder, with the paper's losses, evaluation (E
 and TDT) and constant-memory streaming inference.
 """
 
+from __future__ import annotations
+
 __version__ = "0.1.0"
-
-from flowgru.model.config import ModelConfig  # noqa: E402
-from flowgru.model.network import FlowGRU  # noqa: E402
-
 __all__ = ["FlowGRU", "ModelConfig", "__version__"]
+
+
+def __getattr__(name: str):
+    # Lazy so that `import flowgru.data...` does not pay for building the network module.
+    if name == "FlowGRU":
+        from flowgru.model.network import FlowGRU
+
+        return FlowGRU
+    if name == "ModelConfig":
+        from flowgru.model.config import ModelConfig
+
+        return ModelConfig
+    raise AttributeError(f"module 'flowgru' has no attribute {name!r}")
