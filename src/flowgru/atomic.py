@@ -24,7 +24,8 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(
-        prefix=f".{path.name}.", suffix=".part" if suffix is None else f".part{suffix}",
+        prefix=f".{path.name}.",
+        suffix=".part" if suffix is None else f".part{suffix}",
         dir=path.parent,
     )
     os.close(fd)

@@ -40,9 +40,7 @@ def backward_warp(source: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
     x = (gx + flow[:, 0]).clamp(0, w - 1)
     y = (gy + flow[:, 1]).clamp(0, h - 1)
     # normalise to [-1, 1] with align_corners=True: -1 is pixel 0, +1 is pixel W-1.
-    grid = torch.stack(
-        (2 * x / max(w - 1, 1) - 1, 2 * y / max(h - 1, 1) - 1), dim=-1
-    )
+    grid = torch.stack((2 * x / max(w - 1, 1) - 1, 2 * y / max(h - 1, 1) - 1), dim=-1)
     return F.grid_sample(source, grid, mode="bilinear", padding_mode="border", align_corners=True)
 
 

@@ -1,0 +1,246 @@
+"""FlowGRU (Fig. 2): two-stream encoder → flow-guided memory → decoder, with the flow refine
+network supplying R_1..R_3 for the memory's warp and the photometric losses.
+
+Frames are N×3×H×W float32 RGB in [0, 1]; flows N×2×H×W backward (frame t into t−1) in
+pixels; depth N×1×H×W in metres. Any H×W works: inputs are padded (replicate, bottom/right)
+to a multiple of 4 and the outputs cropped back.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from flowgru.errors import InputError
+from flowgru.model.config import ModelConfig
+from flowgru.model.decoder import Decoder
+from flowgru.model.encoder import TwoStreamEncoder
+from flowgru.model.memory import FlowGuidedMemory
+from flowgru.model.refine import FlowRefineNet
+
+
+def standardise(frame: torch.Tensor, eps: float = 1e-4) -> torch.Tensor:
+    """Per-frame standardisation: (I − mean) / sqrt(var + 1e-4) over pixels and channels."""
+    mean = frame.mean(dim=(1, 2, 3), keepdim=True)
+    var = frame.var(dim=(1, 2, 3), keepdim=True, unbiased=False)
+    return (frame - mean) / torch.sqrt(var + eps)
+
+
+@dataclass
+class Window:
+    """Outputs of one truncated-BPTT window of ``FlowGRU.iter_windows``."""
+
+    start: int
+    depths: list[torch.Tensor]
+    extras: list[dict] = field(default_factory=list)
+    state: torch.Tensor | None = None
+
+
+class FlowGRU(nn.Module):
+    """The FlowGRU network of Eom, Park and Ham (IEEE T-ITS).
+
+    Args:
+        config: a :class:`ModelConfig`; keyword overrides (``width=0.25``, ``memory="none"``)
+            are applied on top of it.
+    """
+
+    def __init__(self, config: ModelConfig | None = None, **overrides) -> None:
+        super().__init__()
+        config = config or ModelConfig()
+        if overrides:
+            config = ModelConfig.from_dict({**config.to_dict(), **overrides})
+        self.config = config
+        self.encoder = TwoStreamEncoder(config)
+        self.refine = FlowRefineNet(config) if config.refine else None
+        self.memory = FlowGuidedMemory(self.encoder.out_channels, config)
+        self.decoder = Decoder(self.memory.hidden_channels, self.encoder.skip_channels, config)
+        self.check_inputs = True
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """The release's initialisation: Glorot normal weights, zero biases, k = 0.5."""
+        for module in self.modules():
+            if isinstance(module, (nn.Conv2d, nn.ConvTranspose2d)):
+                nn.init.xavier_normal_(module.weight)
+                if module.bias is not None:
+                    nn.init.zeros_(module.bias)
+        with torch.no_grad():
+            self.encoder.k.fill_(0.5)
+
+    # -- helpers ---------------------------------------------------------------------------
+    def downsample(self, x: torch.Tensor) -> torch.Tensor:
+        """Halve a map: every 2nd pixel from the top-left (TF 1.4 resize, ``official``) or
+        bilinear with half-pixel centres, which at exactly 1/2 is the 2×2 mean (``paper``)."""
+        if self.config.official:
+            return x[..., ::2, ::2]
+        return F.avg_pool2d(x, 2)
+
+    def state_shape(self, batch: int, height: int, width: int) -> tuple[int, int, int, int]:
+        return (batch, self.memory.hidden_channels, -(-height // 4), -(-width // 4))
+
+    def init_state(
+        self,
+        batch: int,
+        height: int,
+        width: int,
+        device: torch.device | str | None = None,
+        dtype: torch.dtype = torch.float32,
+    ) -> torch.Tensor:
+        """Zero hidden state for frames of ``height``×``width`` (at 1/4 resolution)."""
+        device = device if device is not None else next(self.parameters()).device
+        return torch.zeros(self.state_shape(batch, height, width), device=device, dtype=dtype)
+
+    def _validate(self, frame, prev_frame, flow, state) -> None:
+        if frame.dim() != 4 or frame.shape[1] != 3:
+            raise InputError(f"frame must be N×3×H×W (RGB in [0, 1]), got {tuple(frame.shape)}")
+        n, _, h, w = frame.shape
+        device = next(self.parameters()).device
+        checks = [("frame", frame, 3), ("prev_frame", prev_frame, 3), ("flow", flow, 2)]
+        for name, tensor, channels in checks:
+            if tensor is None:
+                continue
+            if tensor.shape != (n, channels, h, w):
+                raise InputError(
+                    f"{name} must be {n}×{channels}×{h}×{w} to match the frame, got "
+                    f"{tuple(tensor.shape)}"
+                )
+            if tensor.device != device:
+                raise InputError(f"{name} is on {tensor.device}, the model on {device}")
+            if not tensor.is_floating_point():
+                raise InputError(f"{name} must be a floating-point tensor, got {tensor.dtype}")
+            if self.check_inputs and not bool(torch.isfinite(tensor).all()):
+                raise InputError(f"{name} contains NaN or Inf values")
+        if state is not None and tuple(state.shape) != self.state_shape(n, h, w):
+            raise InputError(
+                f"state must be {self.state_shape(n, h, w)} for {h}×{w} frames "
+                f"(width {self.config.width}), got {tuple(state.shape)}"
+            )
+
+    # -- one time step ---------------------------------------------------------------------
+    def step(
+        self,
+        frame: torch.Tensor,
+        prev_frame: torch.Tensor | None = None,
+        flow: torch.Tensor | None = None,
+        state: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor, dict]:
+        """Predict depth for frame t and carry the memory.
+
+        Args:
+            frame: I^t, N×3×H×W RGB in [0, 1].
+            prev_frame: I^{t−1}; ``None`` for the first frame (the frame is its own previous).
+            flow: O^t, backward flow N×2×H×W in pixels; ``None`` means zero flow.
+            state: h^{t−1} from the previous step; ``None`` means zeros.
+
+        Returns:
+            ``(depth, state, extras)``: depth N×1×H×W in metres (raw regression), the new
+            hidden state h^t, and ``extras`` with ``flows`` [R1, R2, R3], ``confidence`` M^t
+            (1/4), and the RGB pyramids ``images``/``prev_images`` at the flows' sizes.
+        """
+        self._validate(frame, prev_frame, flow, state)
+        n, _, h, w = frame.shape
+        if prev_frame is None:
+            prev_frame = frame
+        if flow is None:
+            flow = frame.new_zeros(n, 2, h, w)
+        pad_h, pad_w = (-h) % 4, (-w) % 4
+        if pad_h or pad_w:
+            pad = (0, pad_w, 0, pad_h)
+            frame, prev_frame, flow = (
+                F.pad(t, pad, mode="replicate") for t in (frame, prev_frame, flow)
+            )
+        if state is None:
+            state = self.init_state(n, h, w, frame.device, frame.dtype)
+
+        std, prev_std = standardise(frame), standardise(prev_frame)
+        flows = [flow]
+        images, prev_images = [frame], [prev_frame]
+        for _ in range(2):  # D(O)/2 and D(D(O))/4, with the frames at the same sizes
+            flows.append(self.downsample(flows[-1]) * 0.5)
+            images.append(self.downsample(images[-1]))
+            prev_images.append(self.downsample(prev_images[-1]))
+        if self.refine is not None:
+            flows = self.refine(std, prev_std, flows, self.downsample)
+
+        x, skips = self.encoder(std, flow)
+        std_quarter = self.downsample(self.downsample(std))
+        prev_std_quarter = self.downsample(self.downsample(prev_std))
+        state, confidence = self.memory(x, state, flows[2], std_quarter, prev_std_quarter)
+        depth = self.decoder(state, skips, frame.shape[-2:])[..., :h, :w]
+
+        def crop(maps: list[torch.Tensor]) -> list[torch.Tensor]:  # undo the padding
+            return [m[..., : -(-h // 2**i), : -(-w // 2**i)] for i, m in enumerate(maps)]
+
+        extras = {
+            "flows": crop(flows),
+            "images": crop(images),
+            "prev_images": crop(prev_images),
+            "confidence": confidence[..., : -(-h // 4), : -(-w // 4)],
+        }
+        return depth, state, extras
+
+    forward = step
+
+    # -- sequences -------------------------------------------------------------------------
+    def iter_windows(
+        self,
+        frames: torch.Tensor,
+        flows: torch.Tensor,
+        state: torch.Tensor | None = None,
+        bptt: int = 1,
+    ) -> Iterator[Window]:
+        """Run a clip frame by frame, yielding windows of ``bptt`` frames.
+
+        ``frames`` N×T×3×H×W, ``flows`` N×T×2×H×W (``flows[:, t]`` is O^t, frame t into
+        t−1). When ``state`` is ``None`` frame 0 starts a sequence: zero state, zero flow and
+        the frame as its own previous frame (``flows[:, 0]`` is then ignored). The state enters
+        each window detached, so gradients flow through at most ``bptt`` frames (truncated
+        BPTT; ``bptt=1`` is the release's scheme). The caller may take an optimiser step after
+        each window: the next window is computed lazily, with the updated weights.
+        """
+        if frames.dim() != 5 or flows.dim() != 5 or frames.shape[:2] != flows.shape[:2]:
+            raise InputError(
+                f"frames must be N×T×3×H×W and flows N×T×2×H×W with the same N, T; got "
+                f"{tuple(frames.shape)} and {tuple(flows.shape)}"
+            )
+        if bptt < 1:
+            raise InputError(f"bptt must be >= 1, got {bptt}")
+        first_is_start = state is None
+        length = frames.shape[1]
+        for start in range(0, length, bptt):
+            window = Window(start=start, depths=[])
+            state = None if state is None else state.detach()
+            for t in range(start, min(start + bptt, length)):
+                if t == 0 and first_is_start:
+                    prev, flow = None, None
+                else:
+                    prev, flow = frames[:, t - 1] if t > 0 else None, flows[:, t]
+                    if prev is None:
+                        raise InputError("a carried state needs the frame before frames[:, 0]")
+                depth, state, extras = self.step(frames[:, t], prev, flow, state)
+                window.depths.append(depth)
+                window.extras.append(extras)
+            window.state = state
+            yield window
+
+    def forward_sequence(
+        self,
+        frames: torch.Tensor,
+        flows: torch.Tensor,
+        state: torch.Tensor | None = None,
+        bptt: int | None = None,
+    ) -> tuple[torch.Tensor, list[dict], torch.Tensor]:
+        """Run a whole clip; returns depths N×T×1×H×W, per-frame extras and the last state.
+
+        ``bptt=K`` detaches the state every K frames (``None``: back-propagate through all).
+        """
+        depths, extras = [], []
+        for window in self.iter_windows(frames, flows, state, bptt or frames.shape[1]):
+            depths += window.depths
+            extras += window.extras
+            state = window.state
+        return torch.stack(depths, dim=1), extras, state

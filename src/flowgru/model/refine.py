@@ -1,0 +1,61 @@
+"""Flow refine network (Sec. III-A-2, Fig. 3, Table I "Flow refine network").
+
+A chain of features at 1, 1/2 and 1/4 resolution (F1a → F2a → F3a, stride 2). At each scale
+a linear head predicts a residual from the features (and the upper scale's refined flow), and
+one more linear conv over [residual, input flow at that scale] gives R_i. Heads have no
+activation. Flow vectors of down-sized input flows are divided by 2 and 4.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+
+from flowgru.model.config import ModelConfig
+from flowgru.model.layers import Conv
+
+
+class FlowRefineNet(nn.Module):
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        c = config.channels(32)
+        same = config.official
+        self.with_difference = config.official  # release input: [O, I^t, I^{t-1}, I^t − I^{t-1}]
+        self.rescale_refined = not config.official  # release feeds down(R) unrescaled
+        in_channels = 2 + 3 + 3 + (3 if self.with_difference else 0)
+        self.feat1 = Conv(in_channels, c, 3)  # Fconv1a
+        self.feat2 = Conv(c, c, 3, stride=2, same_padding=same)  # Fconv2a
+        self.feat3 = Conv(c, c, 3, stride=2, same_padding=same)  # Fconv3a
+        self.residual1 = Conv(c, 2, 3, relu=False)  # Fconv1b
+        self.residual2 = Conv(c + 2, 2, 3, relu=False)  # Fconv2b
+        self.residual3 = Conv(c + 2, 2, 3, relu=False)  # Fconv3b
+        self.out1 = Conv(4, 2, 3, relu=False)  # R1
+        self.out2 = Conv(4, 2, 3, relu=False)  # R2
+        self.out3 = Conv(4, 2, 3, relu=False)  # R3
+
+    def forward(
+        self,
+        frame: torch.Tensor,
+        prev_frame: torch.Tensor,
+        flows: list[torch.Tensor],
+        downsample,
+    ) -> list[torch.Tensor]:
+        """Refine the input flow pyramid ``flows = [O, D(O)/2, D(D(O))/4]``.
+
+        ``frame``/``prev_frame`` are the standardised frames at full resolution and
+        ``downsample`` halves a map the way the variant does. Returns [R1, R2, R3].
+        """
+        inputs = [flows[0], frame, prev_frame]
+        if self.with_difference:
+            inputs.append(frame - prev_frame)
+        f1 = self.feat1(torch.cat(inputs, dim=1))
+        f2 = self.feat2(f1)
+        f3 = self.feat3(f2)
+        scale = 0.5 if self.rescale_refined else 1.0
+
+        r1 = self.out1(torch.cat([self.residual1(f1), flows[0]], dim=1))
+        res2 = self.residual2(torch.cat([f2, downsample(r1) * scale], dim=1))
+        r2 = self.out2(torch.cat([res2, flows[1]], dim=1))
+        res3 = self.residual3(torch.cat([f3, downsample(r2) * scale], dim=1))
+        r3 = self.out3(torch.cat([res3, flows[2]], dim=1))
+        return [r1, r2, r3]
