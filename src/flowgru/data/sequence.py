@@ -1,0 +1,168 @@
+"""``Sequence``: one monocular frame sequence (a KITTI drive camera, a Cityscapes snippet).
+
+A sequence knows where its frames are, how to read them (RGB uint8), where its ground truth
+depth comes from, and where a prediction or a cached flow of each frame belongs
+(``relative_path``). It is plain picklable data, so worker processes can receive it.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+from flowgru.errors import DataError
+
+
+class DepthSource(Protocol):
+    """Where the ground-truth depth of a sequence comes from."""
+
+    def has(self, frame: int) -> bool: ...
+
+    def read(self, frame: int, height: int, width: int) -> np.ndarray | None: ...
+
+
+@dataclass(frozen=True)
+class NoDepth:
+    def has(self, frame: int) -> bool:
+        return False
+
+    def read(self, frame: int, height: int, width: int) -> np.ndarray | None:
+        return None
+
+
+def png_size(path: Path) -> tuple[int, int] | None:
+    """(height, width) from a PNG header (24 bytes), or None if the file is not a PNG."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(24)
+    except OSError as exc:
+        raise DataError(f"{path}: image unreadable ({exc})") from None
+    if len(head) < 24 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        return None
+    width, height = struct.unpack(">II", head[16:24])
+    return height, width
+
+
+def image_size(path: Path) -> tuple[int, int]:
+    """(height, width) of an image file: PNG header, else a full decode."""
+    size = png_size(path)
+    if size is not None:
+        return size
+    return read_rgb(path).shape[:2]
+
+
+def read_rgb(path: str | Path) -> np.ndarray:
+    """Read an image as H×W×3 uint8 RGB; unreadable or truncated → DataError naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: image not found")
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise DataError(f"{path}: not a readable image (corrupt or truncated)")
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def check_frames(frames: list[int], paths: dict[int, Path], check_sizes: bool) -> tuple[int, int]:
+    """Raise a DataError on gaps in numbering or frames of different sizes; return (H, W)."""
+    for a, b in zip(frames, frames[1:]):
+        if b != a + 1:
+            raise DataError(
+                f"gap in frame numbering between {paths[a]} and {paths[b]} "
+                f"(frames {a + 1}..{b - 1} are missing)"
+            )
+    first = image_size(paths[frames[0]])
+    if check_sizes:
+        for frame in frames[1:]:
+            size = image_size(paths[frame])
+            if size != first:
+                raise DataError(
+                    f"{paths[frame]}: frame of size {size[1]}x{size[0]} in a sequence whose "
+                    f"first frame {paths[frames[0]]} is {first[1]}x{first[0]}"
+                )
+    return first
+
+
+@dataclass(frozen=True)
+class Sequence:
+    """One monocular sequence of consecutive frames.
+
+    ``key`` identifies it (``DATE/DRIVE/image_02``, ``leftImg8bit_sequence/val/CITY/CITY_SEQ``);
+    ``frames`` are its frame numbers, consecutive and ascending; ``size`` is (H, W) of every
+    frame; ``rel_dir`` / ``name_format`` give the prediction layout (``relative_path``);
+    ``flow_gt_dir`` holds ground-truth backward flow (synthetic drives) when not None.
+    """
+
+    key: str
+    frames: list[int]
+    images: dict[int, Path] = field(repr=False)
+    size: tuple[int, int]
+    rel_dir: Path
+    name_format: str
+    depth: DepthSource = field(default_factory=NoDepth, repr=False)
+    flow_gt_dir: Path | None = None
+    kind: str = "kitti"
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __hash__(self) -> int:
+        return hash((self.kind, self.key, self.rel_dir))
+
+    @property
+    def height(self) -> int:
+        return self.size[0]
+
+    @property
+    def width(self) -> int:
+        return self.size[1]
+
+    def _check(self, frame: int) -> None:
+        if frame not in self.images:
+            raise DataError(
+                f"{self.key}: no frame {frame} (has {self.frames[0]}..{self.frames[-1]})"
+            )
+
+    def image_path(self, frame: int) -> Path:
+        self._check(frame)
+        return self.images[frame]
+
+    def read_image(self, frame: int) -> np.ndarray:
+        """H×W×3 uint8 RGB."""
+        image = read_rgb(self.image_path(frame))
+        if image.shape[:2] != self.size:
+            raise DataError(
+                f"{self.images[frame]}: frame is {image.shape[1]}x{image.shape[0]}, "
+                f"sequence {self.key} is {self.size[1]}x{self.size[0]}"
+            )
+        return image
+
+    def previous(self, frame: int) -> int | None:
+        """The frame before ``frame`` in this sequence, or None for the first one."""
+        self._check(frame)
+        return frame - 1 if frame - 1 in self.images else None
+
+    def has_ground_truth(self, frame: int) -> bool:
+        return frame in self.images and self.depth.has(frame)
+
+    def ground_truth(self, frame: int) -> np.ndarray | None:
+        """H×W float32 depth in metres (0 = invalid), or None where the frame has none."""
+        self._check(frame)
+        if not self.depth.has(frame):
+            return None
+        return self.depth.read(frame, *self.size)
+
+    def relative_path(self, frame: int, ext: str = ".png") -> Path:
+        """Where this frame's prediction (or cached flow) goes under an output root."""
+        ext = ext if ext.startswith(".") else f".{ext}"
+        return self.rel_dir / (self.name_format.format(frame=frame) + ext)
+
+    def flow_gt_path(self, frame: int) -> Path | None:
+        """Ground-truth backward flow file of ``frame`` (synthetic drives), if configured."""
+        if self.flow_gt_dir is None:
+            return None
+        return self.flow_gt_dir / (self.name_format.format(frame=frame) + ".flo")

@@ -1,0 +1,128 @@
+"""Video files (mp4/avi/mkv/mov/webm, decoded by imageio-ffmpeg) and image folders as lazy
+frame streams of H×W×3 uint8 RGB arrays.
+
+``open_frames(path)`` returns a ``FrameSource``: iterate it for frames (each iteration starts
+from the first frame and decodes one frame at a time), ``frame_count`` is the number of frames
+where it is known (exact for folders; for videos the container's duration × fps, an estimate
+that can be off by a frame or two; None when the container does not say) and ``size`` is
+(height, width).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from flowgru.data.sequence import image_size, read_rgb
+from flowgru.errors import DataError
+
+VIDEO_EXTENSIONS = (".mp4", ".avi", ".mkv", ".mov", ".webm", ".m4v")
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm")
+
+
+@dataclass
+class FrameSource:
+    """Base class of frame streams."""
+
+    path: Path
+    size: tuple[int, int]
+    frame_count: int | None
+    fps: float | None = None
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        raise NotImplementedError
+
+    @property
+    def name(self) -> str:
+        return self.path.stem if self.path.is_file() else self.path.name
+
+
+@dataclass
+class ImageFolder(FrameSource):
+    files: list[Path] = field(default_factory=list, repr=False)
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        for path in self.files:
+            image = read_rgb(path)
+            if image.shape[:2] != self.size:
+                raise DataError(
+                    f"{path}: frame is {image.shape[1]}x{image.shape[0]}, the first frame "
+                    f"{self.files[0]} is {self.size[1]}x{self.size[0]}"
+                )
+            yield image
+
+
+@dataclass
+class VideoFile(FrameSource):
+    def __iter__(self) -> Iterator[np.ndarray]:
+        import imageio_ffmpeg
+
+        h, w = self.size
+        reader = imageio_ffmpeg.read_frames(str(self.path), pix_fmt="rgb24")
+        try:
+            next(reader)  # metadata
+            for buf in reader:
+                if len(buf) != h * w * 3:
+                    raise DataError(
+                        f"{self.path}: decoded frame has {len(buf)} bytes, expected {h * w * 3}"
+                    )
+                yield np.frombuffer(buf, dtype=np.uint8).reshape(h, w, 3).copy()
+        except (OSError, RuntimeError) as exc:
+            raise DataError(f"{self.path}: video decoding failed ({_first_line(exc)})") from None
+        finally:
+            reader.close()
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[-1] if text else type(exc).__name__
+
+
+def open_video(path: str | os.PathLike) -> VideoFile:
+    """Open a video file; a DataError naming it if ffmpeg cannot read it."""
+    import imageio_ffmpeg
+
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: video file not found")
+    reader = imageio_ffmpeg.read_frames(str(path), pix_fmt="rgb24")
+    try:
+        meta = next(reader)
+    except (OSError, RuntimeError, StopIteration) as exc:
+        raise DataError(f"{path}: not a readable video ({_first_line(exc)})") from None
+    finally:
+        reader.close()
+    w, h = meta.get("size", (0, 0))
+    if not w or not h:
+        raise DataError(f"{path}: video has no decodable video stream")
+    fps = meta.get("fps") or None
+    duration = meta.get("duration") or None
+    count = int(round(duration * fps)) if fps and duration else None
+    return VideoFile(path=path, size=(int(h), int(w)), frame_count=count, fps=fps)
+
+
+def open_folder(path: str | os.PathLike) -> ImageFolder:
+    """Open a folder of images (sorted by name); a DataError if it holds none."""
+    path = Path(path)
+    files = sorted(
+        p for p in path.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file()
+    )
+    if not files:
+        raise DataError(f"{path}: folder holds no images ({', '.join(IMAGE_EXTENSIONS)})")
+    return ImageFolder(path=path, size=image_size(files[0]), frame_count=len(files), files=files)
+
+
+def open_frames(path: str | os.PathLike) -> FrameSource:
+    """A video file or an image folder as a lazy frame stream."""
+    path = Path(path)
+    if path.is_dir():
+        return open_folder(path)
+    if not path.exists():
+        raise DataError(f"{path}: input not found")
+    if path.suffix.lower() not in VIDEO_EXTENSIONS:
+        raise DataError(f"{path}: not a video ({', '.join(VIDEO_EXTENSIONS)}) or image folder")
+    return open_video(path)
