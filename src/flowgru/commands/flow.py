@@ -1,0 +1,114 @@
+"""``flowgru flow``: precompute and cache backward optical flow for a data root.
+
+Every frame that has a previous frame gets ``CACHE/<backend>-<paramhash>/<relative path>.flo``
+(layout in ``flowgru.flow.cache``; CACHE defaults to ``ROOT/flow_cache``). Files are written
+atomically; a run skips every file already present and complete, so an interrupted run
+resumes where it stopped. Workers are processes, each with OpenCV limited to one thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from flowgru.errors import ConfigError
+
+_WORKER: dict[str, Any] = {}
+
+
+def register(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(name, help=help_text, description=__doc__.splitlines()[0])
+    p.add_argument(
+        "--data", required=True, type=Path, help="KITTI raw, synthetic or Cityscapes root"
+    )
+    p.add_argument("--method", default="dis", choices=("dis", "farneback"), help="flow backend")
+    p.add_argument(
+        "--preset", default="medium", choices=("ultrafast", "fast", "medium"), help="DIS preset"
+    )
+    p.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 1) // 2))
+    p.add_argument(
+        "--cache", type=Path, default=None, help="cache folder (default ROOT/flow_cache)"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+    return p
+
+
+def _init_worker(method: str, params: dict[str, Any]) -> None:
+    import cv2
+
+    from flowgru.flow.backends import get_backend
+
+    cv2.setNumThreads(1)
+    _WORKER["backend"] = get_backend(method, **params)
+
+
+def _compute(task: tuple[Any, int, str]) -> float:
+    from flowgru.flow.cache import compute_flow
+    from flowgru.flow.flo import write_flo
+
+    sequence, frame, out = task
+    t0 = time.perf_counter()
+    write_flo(out, compute_flow(_WORKER["backend"], sequence, frame))
+    return time.perf_counter() - t0
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from flowgru.data.groundtruth import list_sequences
+    from flowgru.flow.backends import get_backend
+    from flowgru.flow.cache import cache_folder, cache_path, is_valid_flo, write_params
+
+    if args.workers < 1:
+        raise ConfigError(f"--workers must be at least 1, got {args.workers}")
+    params = {"preset": args.preset} if args.method == "dis" else {}
+    backend = get_backend(args.method, **params)
+    cache_dir = args.cache if args.cache is not None else args.data / "flow_cache"
+    sequences = list_sequences(args.data, gt="none")
+    tasks, skipped = [], 0
+    for s in sequences:
+        for frame in s.frames[1:]:
+            out = cache_path(cache_dir, backend, s, frame)
+            if is_valid_flo(out, *s.size):
+                skipped += 1
+            else:
+                tasks.append((s, frame, str(out)))
+    write_params(cache_dir, backend)
+    t0 = time.perf_counter()
+    bar = tqdm(
+        total=len(tasks),
+        unit="frame",
+        desc=f"flow {backend.name}",
+        disable=args.no_progress,
+        file=sys.stderr,
+    )
+    busy = 0.0
+    try:
+        if args.workers == 1 or len(tasks) <= 1:
+            _init_worker(args.method, params)
+            for task in tasks:
+                busy += _compute(task)
+                bar.update()
+        else:
+            ctx = mp.get_context("spawn" if sys.platform == "darwin" else "fork")
+            with ctx.Pool(args.workers, _init_worker, (args.method, params)) as pool:
+                for seconds in pool.imap_unordered(_compute, tasks, chunksize=1):
+                    busy += seconds
+                    bar.update()
+    finally:
+        bar.close()
+        done = bar.n
+        wall = time.perf_counter() - t0
+        per = f", {1000 * busy / done:.1f} ms/frame per worker" if done else ""
+        print(
+            f"flowgru flow: {len(sequences)} sequences, computed {done} of {len(tasks)} "
+            f"missing flows, skipped {skipped} already cached, {wall:.1f} s{per} -> "
+            f"{cache_folder(cache_dir, backend)}"
+        )
+    return 0
