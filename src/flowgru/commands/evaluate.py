@@ -1,0 +1,105 @@
+"""``flowgru evaluate``: Eigen accuracy metrics and TDT of any method's depth predictions."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+EPILOG = """\
+PRED mirrors the data layout: PRED/DATE/DRIVE/image_0X/NNNNNNNNNN.png (uint16, metres x 256).
+Accuracy: pixels min_depth < gt < cap inside the crop; the prediction is resized (bilinear) to
+the ground truth's size, median-scaled per frame and clamped to [min_depth, cap]. TDT: the
+prediction at t-1 is warped by the backward flow of frame t; see docs for both protocols.
+Use --cap 50 --min-depth 1 for the paper's 1-50 m rows.
+"""
+
+
+def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        name,
+        help=help_text,
+        description=help_text,
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--pred", required=True, metavar="PRED", help="folder of depth PNGs")
+    p.add_argument(
+        "--data", required=True, metavar="ROOT", help="KITTI raw, synthetic or Cityscapes root"
+    )
+    p.add_argument(
+        "--split",
+        metavar="FILE",
+        default=None,
+        help="split file restricting the frames (any Eigen split format); default: all frames",
+    )
+    p.add_argument("--cap", type=float, default=80.0, help="maximum depth in metres (80)")
+    p.add_argument("--min-depth", type=float, default=1e-3, help="minimum depth in metres (1e-3)")
+    p.add_argument(
+        "--crop", choices=("garg", "eigen", "none"), default="garg", help="evaluation crop"
+    )
+    p.add_argument(
+        "--no-median-scaling",
+        action="store_true",
+        help="do not multiply predictions by median(gt)/median(pred)",
+    )
+    p.add_argument(
+        "--protocol",
+        choices=("paper", "official"),
+        default="paper",
+        help="TDT as in the paper (eqs. 14-15) or as in the authors' script",
+    )
+    p.add_argument(
+        "--tdt-flow",
+        default="farneback",
+        metavar="farneback|dis|gt|DIR",
+        help="flow for TDT: farneback (default), dis, gt (synthetic flow_gt) or a folder of "
+        ".flo files laid out like PRED",
+    )
+    p.add_argument("--no-tdt", action="store_true", help="accuracy only, skip TDT")
+    p.add_argument("--label", default="Ours", help="method name in the tables")
+    p.add_argument(
+        "--allow-missing",
+        action="store_true",
+        help="skip ground-truth frames without a prediction instead of failing",
+    )
+    p.add_argument("--out", metavar="FILE.json", help="write the metrics JSON")
+    p.add_argument("--per-frame", metavar="FILE.csv", help="write per-frame metrics")
+    p.add_argument("--plot", metavar="FILE.png", help="plot TDT over time per sequence")
+    p.add_argument("--table", metavar="FILE.md", help="write the Markdown tables")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from flowgru.atomic import write_text
+    from flowgru.evaluate import report
+    from flowgru.evaluate.runner import evaluate_detailed
+
+    result = evaluate_detailed(
+        args.pred,
+        args.data,
+        split=args.split,
+        cap=args.cap,
+        min_depth=args.min_depth,
+        crop=args.crop,
+        median_scaling=not args.no_median_scaling,
+        protocol=args.protocol,
+        tdt_flow=args.tdt_flow,
+        tdt=not args.no_tdt,
+        allow_missing=args.allow_missing,
+        label=args.label,
+        progress=not args.quiet and sys.stderr.isatty(),
+    )
+    summary = result.summary
+    if args.out:
+        report.write_json(args.out, summary)
+    if args.per_frame:
+        report.write_per_frame_csv(args.per_frame, result.records)
+    if args.plot:
+        report.plot_tdt(args.plot, result.records, label=args.label)
+    table = report.markdown_report(summary, label=args.label)
+    if args.table:
+        write_text(args.table, table)
+    sys.stdout.write(table)
+    return 0

@@ -1,0 +1,192 @@
+"""Evaluation outputs: the metrics JSON, paper-style Markdown tables, per-frame CSV, TDT plot.
+
+All files are written atomically (``flowgru.atomic``).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+from collections.abc import Iterable, Mapping, Sequence
+
+from flowgru.atomic import atomic_path, write_text
+from flowgru.evaluate.accuracy import ACCURACY_KEYS
+from flowgru.evaluate.temporal import TDT_KEYS
+
+# The metrics JSON has exactly these keys, plus "settings".
+RESULT_KEYS = (*ACCURACY_KEYS, *TDT_KEYS, "frames", "tdt_frames")
+PER_FRAME_COLUMNS = ("sequence", "frame", *ACCURACY_KEYS, "scale", *TDT_KEYS)
+
+ACCURACY_HEADERS = (
+    "Method",
+    "cap",
+    "Abs Rel",
+    "Sq Rel",
+    "RMSE",
+    "RMSE (log)",
+    "δ<1.25",
+    "δ<1.25²",
+    "δ<1.25³",
+)
+TDT_HEADERS = ("Method", "TDT", "TDT<1", "TDT<2", "TDT<3")
+
+
+def _clean(value):
+    """JSON-safe value: NaN/Inf become None."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def result_dict(metrics: Mapping[str, object], settings: Mapping[str, object]) -> dict:
+    """The metrics JSON object: every key of ``RESULT_KEYS`` (None where unavailable)."""
+    out = {key: _clean(metrics.get(key)) for key in RESULT_KEYS}
+    out["frames"] = int(metrics.get("frames") or 0)
+    out["tdt_frames"] = int(metrics.get("tdt_frames") or 0)
+    out["settings"] = {k: _clean(v) for k, v in settings.items()}
+    return out
+
+
+def format_json(result: Mapping[str, object]) -> str:
+    return json.dumps(result, indent=2, ensure_ascii=False) + "\n"
+
+
+def write_json(path: str | os.PathLike, result: Mapping[str, object]) -> None:
+    write_text(path, format_json(result))
+
+
+def cap_label(min_depth: float, cap: float) -> str:
+    """The paper's cap column: ``0-80m`` for (1e-3, 80), ``1-50m`` for (1, 50)."""
+    low = 0 if min_depth < 0.01 else min_depth
+    return f"{low:g}-{cap:g}m"
+
+
+def _fmt(value, digits: int = 3) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-"
+    return f"{float(value):.{digits}f}"
+
+
+def _table(headers: Sequence[str], rows: Iterable[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(headers) + " |"]
+    lines.append("| " + " | ".join(["---"] + ["---:"] * (len(headers) - 1)) + " |")
+    for row in rows:
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
+def accuracy_table(rows: Iterable[tuple[str, Mapping[str, object]]]) -> str:
+    """Table II layout. ``rows``: ``(label, result)`` with result as from ``result_dict``."""
+    body = []
+    for label, result in rows:
+        s = result.get("settings", {}) or {}
+        cap = cap_label(float(s.get("min_depth", 1e-3)), float(s.get("cap", 80.0)))
+        body.append([label, cap, *(_fmt(result.get(k)) for k in ACCURACY_KEYS)])
+    return (
+        "Depth accuracy (Table II): Abs Rel, Sq Rel, RMSE, RMSE (log): lower is better; "
+        "δ<1.25, δ<1.25², δ<1.25³: higher is better.\n\n" + _table(ACCURACY_HEADERS, body)
+    )
+
+
+def tdt_table(rows: Iterable[tuple[str, Mapping[str, object]]]) -> str:
+    """Table III layout: TDT (lower is better), TDT<1, TDT<2, TDT<3 (higher is better)."""
+    body = [[label, *(_fmt(result.get(k)) for k in TDT_KEYS)] for label, result in rows]
+    return (
+        "Temporal consistency (Table III): TDT: lower is better; TDT<1, TDT<2, TDT<3: "
+        "higher is better.\n\n" + _table(TDT_HEADERS, body)
+    )
+
+
+def markdown_report(result: Mapping[str, object], label: str = "Ours") -> str:
+    """Both tables for one method, with a line naming the settings that produced them."""
+    s = result.get("settings", {}) or {}
+    flow = s.get("tdt_flow")
+    note = (
+        f"{result.get('frames', 0)} frames for accuracy (crop {s.get('crop')}, "
+        f"{'median scaling' if s.get('median_scaling', True) else 'no median scaling'}), "
+        f"{result.get('tdt_frames', 0)} frames for TDT (protocol {s.get('protocol')}, "
+        f"flow {flow})."
+    )
+    return (
+        accuracy_table([(label, result)])
+        + "\n\n"
+        + tdt_table([(label, result)])
+        + "\n\n"
+        + note
+        + "\n"
+    )
+
+
+def per_frame_csv(rows: Iterable[Mapping[str, object]]) -> str:
+    """CSV text with ``PER_FRAME_COLUMNS``; empty cells where a frame lacks a value."""
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(PER_FRAME_COLUMNS)
+    for row in rows:
+        cells = []
+        for col in PER_FRAME_COLUMNS:
+            value = row.get(col)
+            if value is None or (isinstance(value, float) and not math.isfinite(value)):
+                cells.append("")
+            elif isinstance(value, float):
+                cells.append(f"{value:.6g}")
+            else:
+                cells.append(str(value))
+        writer.writerow(cells)
+    return buf.getvalue()
+
+
+def write_per_frame_csv(path: str | os.PathLike, rows: Iterable[Mapping[str, object]]) -> None:
+    write_text(path, per_frame_csv(rows))
+
+
+def tdt_series(rows: Iterable[Mapping[str, object]]) -> dict[str, tuple[list[int], list[float]]]:
+    """Per sequence, the frames and TDT values of the rows that have a TDT (in frame order)."""
+    series: dict[str, list[tuple[int, float]]] = {}
+    for row in rows:
+        value = row.get("tdt")
+        if value is None or not math.isfinite(float(value)):
+            continue
+        series.setdefault(str(row["sequence"]), []).append((int(row["frame"]), float(value)))
+    return {
+        key: ([f for f, _ in sorted(pts)], [v for _, v in sorted(pts)])
+        for key, pts in series.items()
+    }
+
+
+def plot_tdt(
+    path: str | os.PathLike, rows: Iterable[Mapping[str, object]], label: str = "Ours"
+) -> int:
+    """TDT over time, one panel per sequence (the paper's Fig. 5); returns the panel count."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    series = tdt_series(rows)
+    n = max(len(series), 1)
+    cols = min(n, 3)
+    nrows = math.ceil(n / cols)
+    fig, axes = plt.subplots(nrows, cols, figsize=(5 * cols, 3 * nrows), squeeze=False)
+    try:
+        flat = axes.ravel()
+        if not series:
+            flat[0].text(0.5, 0.5, "no frames with TDT", ha="center", va="center")
+        for ax, (key, (frames, values)) in zip(flat, series.items(), strict=False):
+            ax.plot(frames, values, label=label, linewidth=1.2)
+            ax.set_title(key, fontsize=8)
+            ax.set_xlabel("frame")
+            ax.set_ylabel("TDT")
+            ax.grid(True, alpha=0.3)
+            ax.legend(fontsize=7)
+        for ax in flat[len(series) or 1 :]:
+            ax.set_visible(False)
+        fig.tight_layout()
+        with atomic_path(path, suffix=".png") as tmp:
+            fig.savefig(tmp, dpi=100)
+    finally:
+        plt.close(fig)
+    return len(series)

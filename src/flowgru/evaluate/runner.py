@@ -1,0 +1,394 @@
+"""Evaluate a folder of predictions against a data root: accuracy (Table II) and TDT (Table III).
+
+``evaluate(pred_dir, data_root, **settings)`` returns the metrics JSON object;
+``evaluate_detailed`` also returns one record per frame. Per-frame array functions
+(``score_frame``, ``frame_accuracy``, ``frame_tdt``) serve training validation, which holds
+its maps in memory.
+
+Which frames count:
+
+- accuracy: every frame of every sequence (restricted by ``split``) that has ground truth;
+  its prediction must exist (``PRED/<seq.relative_path(frame)>``) unless ``allow_missing``;
+- TDT: every selected frame t whose predictions at t and t-1 both exist (t-1 need not be in
+  the split: it only supplies D^{t-1}, I^{t-1}). Each prediction is first median-scaled
+  against its own frame's ground truth and clamped to [min_depth, cap], exactly as for
+  accuracy; frames without ground truth are used raw.
+
+The flow for TDT (``tdt_flow``): ``farneback`` or ``dis`` (computed from the frames with
+``flowgru.flow.backends``), ``gt`` (a synthetic root's ``flow_gt``), or a folder of ``.flo``
+files laid out like the predictions (``DIR/DATE/DRIVE/image_0X/NNNNNNNNNN.flo``, the backward
+flow of frame N into N-1), e.g. PWC-Net or RAFT flows computed elsewhere.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from flowgru.depth_io import read_depth_png
+from flowgru.errors import ConfigError, DataError
+from flowgru.evaluate.accuracy import (
+    ACCURACY_KEYS,
+    CROPS,
+    check_prediction,
+    compute_errors,
+    frame_accuracy,
+    mean_metrics,
+    scale_prediction,
+)
+from flowgru.evaluate.report import result_dict
+from flowgru.evaluate.temporal import (
+    PROTOCOLS,
+    TDT_EPS,
+    TDT_KEYS,
+    TDT_THRESHOLD,
+    frame_tdt,
+    tdt_from_error_map,
+)
+
+__all__ = [
+    "EvalSettings",
+    "Evaluation",
+    "evaluate",
+    "evaluate_detailed",
+    "score_frame",
+    "frame_accuracy",
+    "frame_tdt",
+    "aggregate",
+    "tdt_from_error_map",
+]
+
+log = logging.getLogger(__name__)
+
+FLOW_METHODS = ("farneback", "dis", "gt")
+_MISSING_SHOWN = 5
+
+
+@dataclass
+class EvalSettings:
+    """Every option of an evaluation (the ``settings`` object of the metrics JSON)."""
+
+    cap: float = 80.0
+    min_depth: float = 1e-3
+    crop: str = "garg"
+    median_scaling: bool = True
+    protocol: str = "paper"
+    tdt_flow: str = "farneback"
+    tdt: bool = True
+    split: str | None = None
+    allow_missing: bool = False
+    tdt_eps: float = TDT_EPS
+    tdt_threshold: float = TDT_THRESHOLD
+    label: str = "Ours"
+
+    def validate(self) -> EvalSettings:
+        if self.crop not in CROPS:
+            raise ConfigError(f"crop must be one of {', '.join(CROPS)}, got {self.crop!r}")
+        if self.protocol not in PROTOCOLS:
+            raise ConfigError(
+                f"protocol must be one of {', '.join(PROTOCOLS)}, got {self.protocol!r}"
+            )
+        if not (self.cap > self.min_depth >= 0):
+            raise ConfigError(
+                f"need cap > min_depth >= 0, got min_depth={self.min_depth}, cap={self.cap}"
+            )
+        if self.tdt and self.tdt_flow not in FLOW_METHODS and not Path(self.tdt_flow).is_dir():
+            raise ConfigError(
+                f"tdt_flow must be one of {', '.join(FLOW_METHODS)} or a folder of .flo files; "
+                f"{self.tdt_flow!r} is neither"
+            )
+        return self
+
+
+@dataclass
+class Evaluation:
+    summary: dict
+    records: list[dict] = field(default_factory=list)
+
+
+def score_frame(
+    pred: np.ndarray,
+    gt: np.ndarray | None,
+    *,
+    min_depth: float = 1e-3,
+    cap: float = 80.0,
+    crop: str = "garg",
+    median_scaling: bool = True,
+    name: str = "prediction",
+) -> tuple[dict[str, float] | None, np.ndarray]:
+    """Accuracy of one frame and the prediction to use for TDT.
+
+    Returns ``(metrics, depth)``: ``metrics`` as ``frame_accuracy`` (None without ground truth
+    or without valid pixels); ``depth`` is the prediction at its own size, multiplied by the
+    median ratio and clamped to [min_depth, cap] when ground truth exists, else raw.
+    """
+    pred = check_prediction(pred, name)
+    if gt is None:
+        return None, pred
+    gt = np.asarray(gt, dtype=np.float32)
+    scaled, mask, ratio = scale_prediction(
+        pred,
+        gt,
+        min_depth=min_depth,
+        cap=cap,
+        crop=crop,
+        median_scaling=median_scaling,
+        name=name,
+    )
+    metrics = None
+    if mask.any():
+        metrics = compute_errors(gt[mask], scaled[mask])
+        metrics["scale"] = ratio
+        metrics["pixels"] = int(mask.sum())
+    depth = np.clip(pred * np.float32(ratio), min_depth, cap).astype(np.float32)
+    return metrics, depth
+
+
+def aggregate(records: Iterable[Mapping[str, object]]) -> dict[str, float | int | None]:
+    """Mean of each metric over the frames that have it, plus ``frames`` and ``tdt_frames``."""
+    records = list(records)
+    acc = [r for r in records if r.get("abs_rel") is not None]
+    tdt = [r for r in records if r.get("tdt") is not None and np.isfinite(float(r["tdt"]))]
+    out: dict[str, float | int | None] = {}
+    out.update(mean_metrics(acc, ACCURACY_KEYS))
+    out.update(mean_metrics(tdt, TDT_KEYS))
+    out["frames"] = len(acc)
+    out["tdt_frames"] = len(tdt)
+    return out
+
+
+# --------------------------------------------------------------------------- data access
+
+
+def _list_sequences(data_root: Path):
+    from flowgru.data.groundtruth import list_sequences
+
+    return list_sequences(data_root)
+
+
+def _split_selector(split: str | os.PathLike | None) -> Callable[[object, int], bool]:
+    """Predicate ``(sequence, frame) -> bool`` for the frames a split file selects."""
+    if split is None:
+        return lambda seq, frame: True
+    from flowgru.data.splits import read_split
+
+    parsed = read_split(split)
+    # (date, drive) -> [(camera or None, frame or None)]; None matches anything. A
+    # train_video split's chunk index is ignored: its rows select whole sequences.
+    index: dict[tuple[str, str], list[tuple[str | None, int | None]]] = {}
+    for e in parsed.entries:
+        index.setdefault((e.date, e.drive), []).append((e.camera, e.frame))
+
+    def selected(seq, frame: int) -> bool:
+        parts = str(seq.key).strip("/").split("/")
+        if len(parts) < 3:
+            return False
+        date, drive, camera = parts[-3:]
+        return any(
+            c in (None, camera) and f in (None, frame) for c, f in index.get((date, drive), ())
+        )
+
+    return selected
+
+
+def _flow_backend(tdt_flow: str):
+    """The ``flowgru.flow.backends`` backend for ``tdt_flow`` (used via ``frame_flow``)."""
+    from flowgru.flow.backends import get_backend
+
+    if tdt_flow in ("farneback", "dis"):
+        return get_backend(tdt_flow)
+    if tdt_flow == "gt":
+        return get_backend("file")
+    return get_backend("file", folder=Path(tdt_flow))
+
+
+def _version() -> str:
+    try:
+        from flowgru import __version__
+
+        return __version__
+    except ImportError:  # pragma: no cover
+        return "unknown"
+
+
+def _settings_dict(s: EvalSettings, pred_dir: Path, data_root: Path) -> dict:
+    d = asdict(s)
+    d["split"] = str(s.split) if s.split is not None else None
+    d["tdt_flow"] = s.tdt_flow if s.tdt_flow in FLOW_METHODS else str(Path(s.tdt_flow))
+    d["tdt_confidence"] = (
+        "channel sum (paper)" if s.protocol == "paper" else "channel mean (official)"
+    )
+    d["tdt_normalisation"] = "all pixels" if s.protocol == "paper" else "confident pixels"
+    d["tdt_size"] = "frame size" if s.protocol == "paper" else "1242x376"
+    d["resize"] = "bilinear prediction -> ground-truth size"
+    d["pred"] = str(pred_dir)
+    d["data"] = str(data_root)
+    d["version"] = _version()
+    return d
+
+
+# --------------------------------------------------------------------------- the walk
+
+
+def _plan(sequences, pred_dir: Path, selector):
+    """Per sequence, the selected frames; plus missing-prediction paths of GT frames."""
+    plan = []
+    missing: list[Path] = []
+    found = 0
+    for seq in sequences:
+        frames = [f for f in seq.frames if selector(seq, f)]
+        if not frames:
+            continue
+        exists = {}
+        for f in frames:
+            path = pred_dir / seq.relative_path(f, ".png")
+            exists[f] = path.is_file()
+            found += exists[f]
+            if not exists[f] and seq.has_ground_truth(f):
+                missing.append(path)
+        plan.append((seq, frames, exists))
+    return plan, missing, found
+
+
+def evaluate_detailed(
+    pred_dir: str | os.PathLike,
+    data_root: str | os.PathLike,
+    *,
+    progress: bool = False,
+    **settings,
+) -> Evaluation:
+    """Evaluate ``pred_dir`` against ``data_root``; keyword options as ``EvalSettings``."""
+    s = EvalSettings(**settings).validate()
+    pred_dir = Path(pred_dir)
+    data_root = Path(data_root)
+    if not pred_dir.is_dir():
+        raise DataError(f"{pred_dir}: prediction folder not found")
+    sequences = _list_sequences(data_root)
+    if not sequences:
+        raise DataError(
+            f"{data_root}: no sequences found (expected a KITTI, synthetic or Cityscapes root)"
+        )
+    selector = _split_selector(s.split)
+    plan, missing, found = _plan(sequences, pred_dir, selector)
+    if not plan:
+        raise DataError(f"{s.split}: the split selects no frame of {data_root}")
+    if found == 0:
+        seq, frames, _ = plan[0]
+        raise DataError(
+            f"{pred_dir}: no prediction matches a frame of {data_root} (expected files like "
+            f"{pred_dir / seq.relative_path(frames[0], '.png')})"
+        )
+    if missing and not s.allow_missing:
+        shown = "\n  ".join(str(p) for p in missing[:_MISSING_SHOWN])
+        more = f"\n  ... and {len(missing) - _MISSING_SHOWN} more" if len(missing) > 5 else ""
+        raise DataError(
+            f"{len(missing)} frame(s) with ground truth have no prediction under {pred_dir} "
+            f"(pass --allow-missing to skip them):\n  {shown}{more}"
+        )
+    backend = _flow_backend(s.tdt_flow) if s.tdt else None
+
+    total = sum(sum(ex.values()) for _, _, ex in plan)
+    bar = _progress(total, progress)
+    records: list[dict] = []
+    no_valid: list[str] = []
+    try:
+        for seq, frames, exists in plan:
+            cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+            def load(frame: int, *, seq=seq, cache=cache):
+                """(metrics, TDT depth) of ``frame``; depth cached for the next frame."""
+                path = pred_dir / seq.relative_path(frame, ".png")
+                gt = seq.ground_truth(frame) if seq.has_ground_truth(frame) else None
+                metrics, depth = score_frame(
+                    read_depth_png(path),
+                    gt,
+                    min_depth=s.min_depth,
+                    cap=s.cap,
+                    crop=s.crop,
+                    median_scaling=s.median_scaling,
+                    name=str(path),
+                )
+                return metrics, gt is not None, depth
+
+            for frame in frames:
+                if not exists[frame]:
+                    cache.clear()
+                    continue
+                metrics, has_gt, depth = load(frame)
+                record: dict = {"sequence": seq.key, "frame": frame}
+                if metrics is not None:
+                    record.update(metrics)
+                elif has_gt:
+                    no_valid.append(f"{seq.key}:{frame}")
+                image = seq.read_image(frame) if s.tdt else None
+                if s.tdt:
+                    prev = seq.previous(frame) if hasattr(seq, "previous") else frame - 1
+                    if prev is not None and prev not in seq.frames:
+                        prev = None
+                    if prev is not None and prev not in cache:
+                        prev_path = pred_dir / seq.relative_path(prev, ".png")
+                        if prev_path.is_file():
+                            cache[prev] = (load(prev)[2], seq.read_image(prev))
+                    if prev is not None and prev in cache:
+                        prev_depth, prev_image = cache[prev]
+                        flow = backend.frame_flow(seq, frame, prev_image, image)
+                        record.update(
+                            frame_tdt(
+                                depth,
+                                prev_depth,
+                                image,
+                                prev_image,
+                                flow,
+                                protocol=s.protocol,
+                                eps=s.tdt_eps,
+                                th=s.tdt_threshold,
+                            )
+                        )
+                    cache.clear()
+                    cache[frame] = (depth, image)
+                records.append(record)
+                bar.update(1)
+    finally:
+        bar.close()
+    if no_valid:
+        log.warning(
+            "%d frame(s) with ground truth have no valid pixel in the crop and were skipped "
+            "(first: %s)",
+            len(no_valid),
+            no_valid[0],
+        )
+    settings_out = _settings_dict(s, pred_dir, data_root)
+    if backend is not None:
+        settings_out["tdt_flow_params"] = dict(backend.params)
+    summary = result_dict(aggregate(records), settings_out)
+    summary["settings"]["missing_predictions"] = len(missing)
+    return Evaluation(summary=summary, records=records)
+
+
+def evaluate(pred_dir: str | os.PathLike, data_root: str | os.PathLike, **settings) -> dict:
+    """The metrics JSON object (keys ``report.RESULT_KEYS`` plus ``settings``)."""
+    return evaluate_detailed(pred_dir, data_root, **settings).summary
+
+
+class _NoBar:
+    def update(self, n: int = 1) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _progress(total: int, enabled: bool):
+    if not enabled:
+        return _NoBar()
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover
+        return _NoBar()
+    return tqdm(total=total, unit="frame", desc="evaluate", file=sys.stderr, leave=False)
