@@ -302,7 +302,7 @@ def evaluate_detailed(
             cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
             def load(frame: int, *, seq=seq, cache=cache):
-                """(metrics, TDT depth) of ``frame``; depth cached for the next frame."""
+                """(metrics or None, has ground truth, depth for TDT) of ``frame``."""
                 path = pred_dir / seq.relative_path(frame, ".png")
                 gt = seq.ground_truth(frame) if seq.has_ground_truth(frame) else None
                 metrics, depth = score_frame(
@@ -328,9 +328,7 @@ def evaluate_detailed(
                     no_valid.append(f"{seq.key}:{frame}")
                 image = seq.read_image(frame) if s.tdt else None
                 if s.tdt:
-                    prev = seq.previous(frame) if hasattr(seq, "previous") else frame - 1
-                    if prev is not None and prev not in seq.frames:
-                        prev = None
+                    prev = seq.previous(frame)  # frame - 1, or None for the first frame
                     if prev is not None and prev not in cache:
                         prev_path = pred_dir / seq.relative_path(prev, ".png")
                         if prev_path.is_file():

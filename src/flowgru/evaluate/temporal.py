@@ -106,7 +106,9 @@ def tdt_error_map(
     eps: float = TDT_EPS,
     th: float = TDT_THRESHOLD,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Return ``(E, C)``: the H×W maps C·|D^t - D̄^t| (float64) and the confidence C (bool).
+    """Return ``(E, C)``: the H×W maps C·|D^t - D̄^t| and the confidence C (bool).
+
+    Everything runs in float64, so that an exactly consistent pair scores 0 to ~1e-12.
 
     ``depth``/``prev_depth``: H×W depth at t and t-1 (any size; resized bilinearly to the image
     size, or to 1242×376 for the official protocol); ``image``/``prev_image``: H×W×3 RGB in
@@ -115,11 +117,12 @@ def tdt_error_map(
     """
     _check_protocol(protocol)
     d_t, d_prev, i_t, i_prev, f = _prepare(depth, prev_depth, image, prev_image, flow, protocol)
-    warped_depth = backward_warp(d_prev, f)
-    warped_image = backward_warp(i_prev, f)
-    conf = confidence_mask(i_t, warped_image, protocol=protocol, eps=eps, th=th)[0]
-    err = conf.to(torch.float64) * (d_t[0, 0] - warped_depth[0, 0]).abs()
-    return err.numpy(), conf.numpy()
+    # one warp for depth and image together
+    warped = backward_warp(torch.cat((d_prev, i_prev), dim=1), f)
+    conf = confidence_mask(i_t, warped[:, 1:], protocol=protocol, eps=eps, th=th)[0]
+    diff = (d_t[0, 0] - warped[0, 0]).abs().numpy()
+    conf_np = conf.numpy()
+    return np.where(conf_np, diff, 0.0), conf_np
 
 
 def tdt_from_error_map(
