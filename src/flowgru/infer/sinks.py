@@ -1,0 +1,204 @@
+"""Where streamed depth goes: PNG16 maps, ``.npy`` arrays, a side-by-side video, a summary.
+
+Every file appears atomically (``flowgru.atomic``): an interrupted run leaves whole files or
+none, so a re-run can trust every file that exists. Sinks follow the ``Sink`` protocol of
+``flowgru.infer.stream``: ``begin(job)``, ``write(result)`` per frame, ``end(job, completed)``.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from flowgru.atomic import atomic_path, write_bytes, write_text
+from flowgru.depth_io import DEPTH_SCALE, write_depth_png
+from flowgru.errors import DataError
+from flowgru.infer.stream import FrameResult, StreamJob
+
+# the smallest positive depth a PNG holds: a prediction is never written as 0 (= "no depth")
+MIN_PNG_DEPTH = 1.0 / DEPTH_SCALE
+
+
+class DepthPngSink:
+    """``ROOT/<rel_path>``: uint16 PNG, metres × 256, at the frame's size (KITTI convention).
+
+    Depths below 1/256 m are written as 1/256 m so that every pixel stays a valid prediction.
+    """
+
+    def __init__(self, root: str | os.PathLike) -> None:
+        self.root = Path(root)
+
+    def begin(self, job: StreamJob) -> None:
+        pass
+
+    def write(self, result: FrameResult) -> None:
+        write_depth_png(self.root / result.rel_path, np.maximum(result.depth, MIN_PNG_DEPTH))
+
+    def end(self, job: StreamJob, completed: bool) -> None:
+        pass
+
+
+class NpySink:
+    """``ROOT/<rel_path>.npy``: the float32 depth in metres, unquantised."""
+
+    def __init__(self, root: str | os.PathLike) -> None:
+        self.root = Path(root)
+
+    def begin(self, job: StreamJob) -> None:
+        pass
+
+    def write(self, result: FrameResult) -> None:
+        buf = io.BytesIO()
+        np.save(buf, np.asarray(result.depth, dtype=np.float32), allow_pickle=False)
+        write_bytes((self.root / result.rel_path).with_suffix(".npy"), buf.getvalue())
+
+    def end(self, job: StreamJob, completed: bool) -> None:
+        pass
+
+
+class DepthColouriser:
+    """Depth → H×W×3 uint8 RGB through a perceptual colour map (magma: near is bright).
+
+    The map shows inverse depth normalised between robust percentiles (``low``, ``high``) of
+    the frame; the range follows the frames slowly (exponential moving average with weight
+    ``momentum`` on the old range) so that colours do not flicker from frame to frame.
+    """
+
+    def __init__(
+        self,
+        low: float = 2.0,
+        high: float = 98.0,
+        momentum: float = 0.9,
+        colormap: int = cv2.COLORMAP_MAGMA,
+        sample_stride: int = 4,
+    ) -> None:
+        self.low, self.high, self.momentum = low, high, momentum
+        self.colormap = colormap
+        self.stride = max(1, sample_stride)
+        self.reset()
+
+    def reset(self) -> None:
+        self.range: tuple[float, float] | None = None
+
+    def update(self, inverse: np.ndarray) -> tuple[float, float]:
+        sample = inverse[:: self.stride, :: self.stride]
+        lo, hi = (float(v) for v in np.percentile(sample, (self.low, self.high)))
+        if self.range is not None:
+            m = self.momentum
+            lo = m * self.range[0] + (1 - m) * lo
+            hi = m * self.range[1] + (1 - m) * hi
+        self.range = (lo, hi)
+        return self.range
+
+    def __call__(self, depth: np.ndarray) -> np.ndarray:
+        inverse = 1.0 / np.maximum(np.asarray(depth, dtype=np.float32), 1e-3)
+        lo, hi = self.update(inverse)
+        scaled = (inverse - lo) * (255.0 / max(hi - lo, 1e-6))
+        index = np.clip(scaled, 0, 255).astype(np.uint8)
+        return cv2.cvtColor(cv2.applyColorMap(index, self.colormap), cv2.COLOR_BGR2RGB)
+
+
+def side_by_side(rgb: np.ndarray, coloured: np.ndarray) -> np.ndarray:
+    """Input | colourised depth, padded (edge) to even width and height for H.264."""
+    frame = np.concatenate([rgb, coloured], axis=1)
+    h, w = frame.shape[:2]
+    if h % 2 or w % 2:
+        frame = np.pad(frame, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
+    return np.ascontiguousarray(frame)
+
+
+class VideoSink:
+    """A colourised side-by-side H.264 video (input | depth), streamed through ffmpeg.
+
+    ``path`` is a file or a callable ``job -> path`` (one video per sequence). The video is
+    written to a temporary file and renamed into place when the sequence completes; an
+    aborted sequence leaves no video.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike | Callable[[StreamJob], Path],
+        fps: float = 10.0,
+        quality: float = 7.0,
+        colouriser: DepthColouriser | None = None,
+    ) -> None:
+        self.path = path
+        self.fps = fps
+        self.quality = quality
+        self.colouriser = colouriser or DepthColouriser()
+        self._writer: Any = None
+        self._target: Any = None
+        self._size: tuple[int, int] | None = None
+        self.frames = 0
+
+    def target(self, job: StreamJob) -> Path:
+        return Path(self.path(job) if callable(self.path) else self.path)
+
+    def begin(self, job: StreamJob) -> None:
+        self.colouriser.reset()
+        self._job_fps = job.fps or self.fps
+        self._target = atomic_path(self.target(job), suffix=".mp4")
+        self._tmp = self._target.__enter__()
+        self._writer = None
+        self._size = None
+        self.frames = 0
+
+    def _open(self, width: int, height: int) -> None:
+        import imageio_ffmpeg
+
+        self._writer = imageio_ffmpeg.write_frames(
+            str(self._tmp),
+            (width, height),
+            fps=self._job_fps,
+            codec="libx264",
+            quality=self.quality,
+            pix_fmt_in="rgb24",
+            macro_block_size=1,
+            ffmpeg_log_level="error",
+        )
+        self._writer.send(None)
+        self._size = (width, height)
+
+    def write(self, result: FrameResult) -> None:
+        frame = side_by_side(result.rgb, self.colouriser(result.depth))
+        h, w = frame.shape[:2]
+        if self._writer is None:
+            self._open(w, h)
+        elif self._size != (w, h):
+            raise DataError(
+                f"{result.job.key}: frame size changed within the video "
+                f"({self._size[0]}x{self._size[1]} then {w}x{h})"
+            )
+        self._writer.send(frame.tobytes())
+        self.frames += 1
+
+    def end(self, job: StreamJob, completed: bool) -> None:
+        writer, target = self._writer, self._target
+        self._writer = self._target = None
+        if target is None:
+            return
+        error: BaseException | None = None
+        try:
+            if writer is not None:
+                writer.close()
+        except Exception as exc:  # ffmpeg failed to finalise the file
+            error = exc
+        if completed and error is None and self.frames:
+            target.__exit__(None, None, None)
+            return
+        aborted = error or RuntimeError("stream aborted")
+        target.__exit__(type(aborted), aborted, None)  # removes the temporary file
+        if completed and error is not None:
+            raise DataError(f"{self.target(job)}: writing the video failed ({error})") from None
+
+
+def write_summary(path: str | os.PathLike, summary: dict[str, Any]) -> None:
+    """``summary.json``, atomically, with sorted keys and a trailing newline."""
+    write_text(path, json.dumps(summary, indent=2, sort_keys=True, default=str) + "\n")
