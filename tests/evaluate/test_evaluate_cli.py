@@ -150,11 +150,14 @@ def test_default_farneback_flow_and_1_50_cap(kitti_root, tmp_path, capsys):
             str(tmp_path / "m.json"),
             "--crop",
             "eigen",
+            "--tdt-raw-without-gt",
         ]
     )
     assert rc == 0
     result = json.loads((tmp_path / "m.json").read_text())
     assert result["settings"]["tdt_flow"] == "farneback" and result["tdt_frames"] == 3
+    assert result["settings"]["tdt_borrow_scale"] is False
+    assert result["settings"]["crop"] == "eigen" and result["settings"]["min_depth"] == 1.0
     assert result["tdt"] < 0.05  # static scene: Farneback finds (almost) no motion
     assert result["a1"] == 1.0
     assert "| Ours | 1-50m |" in capsys.readouterr().out
@@ -275,3 +278,53 @@ def test_kitti_snippet_with_velodyne_ground_truth(tmp_path):
     assert 0 <= result["tdt"] < 80 and 0 <= result["tdt_lt3"] <= 1
     # the prediction written at the frame size is read back at the frame size
     assert read_depth_png(pred / seq.relative_path(frames[0])).shape == seq.size
+
+
+def test_cityscapes_root(tmp_path):
+    # frames 18..20 of one snippet; only frame 19 has a disparity map (depth = baseline·fx/d)
+    root = tmp_path / "cs"
+    rel = Path("val", "city")
+    rng = np.random.default_rng(1)
+    image = cv2.GaussianBlur(rng.integers(0, 256, (H, W, 3), dtype=np.uint8), (5, 5), 0)
+    for frame in (18, 19, 20):
+        path = root / "leftImg8bit_sequence" / rel / f"city_000007_{frame:06d}_leftImg8bit.png"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(path), image)
+    disp = np.where(np.arange(W)[None, :] < W // 2, 1.0, 2.0) * np.ones((H, 1))  # 20 m, 10 m
+    raw = np.round(disp * 256 + 1).astype(np.uint16)
+    (root / "disparity" / rel).mkdir(parents=True)
+    cv2.imwrite(str(root / "disparity" / rel / "city_000007_000019_disparity.png"), raw)
+    (root / "camera" / rel).mkdir(parents=True)
+    (root / "camera" / rel / "city_000007_000019_camera.json").write_text(
+        json.dumps({"extrinsic": {"baseline": 0.2}, "intrinsic": {"fx": 100.0}})
+    )
+    depth = (0.2 * 100.0 / disp).astype(np.float32)
+    pred = tmp_path / "pred"
+    for frame in (18, 19, 20):
+        write_depth_png(pred / rel / f"city_000007_{frame:06d}.png", depth * 2)
+    flows = tmp_path / "flows"
+    for frame in (19, 20):
+        write_flo(flows / rel / f"city_000007_{frame:06d}.flo", np.zeros((H, W, 2)))
+    result = evaluate(pred, root, crop="none", tdt_flow=str(flows))
+    assert result["frames"] == 1 and result["tdt_frames"] == 2
+    assert result["abs_rel"] < 1e-6 and result["a1"] == 1.0
+    # frames 18 and 20 borrow frame 19's ratio (1/2): every pair is on one scale
+    assert result["tdt"] == pytest.approx(0.0, abs=1e-9)
+    # raw frames 18, 20 (2·depth) against scaled 19 (depth): |2d - d| = d, mean (20 + 10) / 2
+    raw = evaluate(pred, root, crop="none", tdt_flow=str(flows), tdt_borrow_scale=False)
+    assert raw["tdt"] == pytest.approx(15.0, rel=1e-6)
+    assert raw["tdt_lt3"] == 0.0
+    assert evaluate(pred, root, crop="none", tdt_flow="farneback")["tdt"] < 0.5
+
+
+def test_pair_ratios():
+    from flowgru.evaluate.runner import pair_ratios, tdt_depth
+
+    assert pair_ratios(2.0, 3.0) == (2.0, 3.0)
+    assert pair_ratios(None, 3.0) == (3.0, 3.0)
+    assert pair_ratios(2.0, None) == (2.0, 2.0)
+    assert pair_ratios(None, None) == (None, None)
+    assert pair_ratios(None, 3.0, borrow=False) == (None, 3.0)
+    pred = np.array([[10.0, 50.0]], np.float32)
+    assert tdt_depth(pred, 2.0).tolist() == [[20.0, 80.0]]  # clamped to the cap
+    assert tdt_depth(pred, None).tolist() == [[10.0, 50.0]]

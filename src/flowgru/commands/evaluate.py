@@ -56,6 +56,12 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
         ".flo files laid out like PRED",
     )
     p.add_argument("--no-tdt", action="store_true", help="accuracy only, skip TDT")
+    p.add_argument(
+        "--tdt-raw-without-gt",
+        action="store_true",
+        help="for TDT, use frames without ground truth raw instead of giving them the median "
+        "ratio of the other frame of their pair",
+    )
     p.add_argument("--label", default="Ours", help="method name in the tables")
     p.add_argument(
         "--allow-missing",
@@ -87,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
         protocol=args.protocol,
         tdt_flow=args.tdt_flow,
         tdt=not args.no_tdt,
+        tdt_borrow_scale=not args.tdt_raw_without_gt,
         allow_missing=args.allow_missing,
         label=args.label,
         progress=not args.quiet and sys.stderr.isatty(),

@@ -12,7 +12,13 @@ Which frames count:
 - TDT: every selected frame t whose predictions at t and t-1 both exist (t-1 need not be in
   the split: it only supplies D^{t-1}, I^{t-1}). Each prediction is first median-scaled
   against its own frame's ground truth and clamped to [min_depth, cap], exactly as for
-  accuracy; frames without ground truth are used raw.
+  accuracy. A frame without ground truth (or without a valid pixel) takes the ratio of the
+  other frame of its pair (``tdt_borrow_scale``, default), so that a pair is never compared
+  across two scales (one raw, one scaled: Cityscapes has depth for one frame in 30, the
+  KITTI annotation maps skip the first and last 5 frames); with ``tdt_borrow_scale=False``, or
+  when neither frame has ground truth, predictions are used raw.
+- The authors' TDT script used frames 2..N-2 of each test drive; restrict frames with a split
+  or with the set of predictions given to reproduce that.
 
 The flow for TDT (``tdt_flow``): ``farneback`` or ``dis`` (computed from the frames with
 ``flowgru.flow.backends``), ``gt`` (a synthetic root's ``flow_gt``), or a folder of ``.flo``
@@ -58,6 +64,8 @@ __all__ = [
     "evaluate",
     "evaluate_detailed",
     "score_frame",
+    "tdt_depth",
+    "pair_ratios",
     "frame_accuracy",
     "frame_tdt",
     "aggregate",
@@ -85,6 +93,7 @@ class EvalSettings:
     allow_missing: bool = False
     tdt_eps: float = TDT_EPS
     tdt_threshold: float = TDT_THRESHOLD
+    tdt_borrow_scale: bool = True
     label: str = "Ours"
 
     def validate(self) -> EvalSettings:
@@ -121,16 +130,16 @@ def score_frame(
     crop: str = "garg",
     median_scaling: bool = True,
     name: str = "prediction",
-) -> tuple[dict[str, float] | None, np.ndarray]:
-    """Accuracy of one frame and the prediction to use for TDT.
+) -> tuple[dict[str, float] | None, float | None]:
+    """Accuracy of one frame and the scale to apply to it for TDT.
 
-    Returns ``(metrics, depth)``: ``metrics`` as ``frame_accuracy`` (None without ground truth
-    or without valid pixels); ``depth`` is the prediction at its own size, multiplied by the
-    median ratio and clamped to [min_depth, cap] when ground truth exists, else raw.
+    Returns ``(metrics, ratio)``: ``metrics`` as ``frame_accuracy`` and ``ratio`` the median
+    ratio (1.0 with median scaling off), both None without ground truth or without a valid
+    pixel. Raises DataError for a NaN or all-zero prediction.
     """
     pred = check_prediction(pred, name)
     if gt is None:
-        return None, pred
+        return None, None
     gt = np.asarray(gt, dtype=np.float32)
     scaled, mask, ratio = scale_prediction(
         pred,
@@ -141,13 +150,38 @@ def score_frame(
         median_scaling=median_scaling,
         name=name,
     )
-    metrics = None
-    if mask.any():
-        metrics = compute_errors(gt[mask], scaled[mask])
-        metrics["scale"] = ratio
-        metrics["pixels"] = int(mask.sum())
-    depth = np.clip(pred * np.float32(ratio), min_depth, cap).astype(np.float32)
-    return metrics, depth
+    if not mask.any():
+        return None, None
+    metrics = compute_errors(gt[mask], scaled[mask])
+    metrics["scale"] = ratio
+    metrics["pixels"] = int(mask.sum())
+    return metrics, ratio
+
+
+def tdt_depth(
+    pred: np.ndarray, ratio: float | None, *, min_depth: float = 1e-3, cap: float = 80.0
+) -> np.ndarray:
+    """The prediction as TDT sees it: ``clip(pred · ratio, min_depth, cap)``, raw if no ratio."""
+    if ratio is None:
+        return np.asarray(pred, dtype=np.float32)
+    return np.clip(pred * np.float32(ratio), min_depth, cap).astype(np.float32)
+
+
+def pair_ratios(
+    ratio: float | None, prev_ratio: float | None, borrow: bool = True
+) -> tuple[float | None, float | None]:
+    """Scales for the frames t and t-1 of a TDT pair.
+
+    With ``borrow``, a frame without ground truth takes the ratio of the other frame, so that
+    both maps of a pair are on one scale (e.g. Cityscapes, where one frame in 30 has depth);
+    without it (or when neither frame has ground truth) such a frame stays raw.
+    """
+    if not borrow:
+        return ratio, prev_ratio
+    return (
+        ratio if ratio is not None else prev_ratio,
+        prev_ratio if prev_ratio is not None else ratio,
+    )
 
 
 def aggregate(records: Iterable[Mapping[str, object]]) -> dict[str, float | int | None]:
@@ -299,14 +333,16 @@ def evaluate_detailed(
     no_valid: list[str] = []
     try:
         for seq, frames, exists in plan:
-            cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+            # frame -> (checked prediction, its ratio or None, RGB image)
+            cache: dict[int, tuple[np.ndarray, float | None, np.ndarray | None]] = {}
 
-            def load(frame: int, *, seq=seq, cache=cache):
-                """(metrics or None, has ground truth, depth for TDT) of ``frame``."""
+            def load(frame: int, *, seq=seq):
+                """(prediction, metrics or None, ratio or None, has ground truth)."""
                 path = pred_dir / seq.relative_path(frame, ".png")
+                pred = read_depth_png(path)
                 gt = seq.ground_truth(frame) if seq.has_ground_truth(frame) else None
-                metrics, depth = score_frame(
-                    read_depth_png(path),
+                metrics, ratio = score_frame(
+                    pred,
                     gt,
                     min_depth=s.min_depth,
                     cap=s.cap,
@@ -314,32 +350,33 @@ def evaluate_detailed(
                     median_scaling=s.median_scaling,
                     name=str(path),
                 )
-                return metrics, gt is not None, depth
+                return pred, metrics, ratio, gt is not None
 
             for frame in frames:
                 if not exists[frame]:
                     cache.clear()
                     continue
-                metrics, has_gt, depth = load(frame)
+                pred, metrics, ratio, has_gt = load(frame)
                 record: dict = {"sequence": seq.key, "frame": frame}
                 if metrics is not None:
                     record.update(metrics)
                 elif has_gt:
                     no_valid.append(f"{seq.key}:{frame}")
-                image = seq.read_image(frame) if s.tdt else None
                 if s.tdt:
+                    image = seq.read_image(frame)
                     prev = seq.previous(frame)  # frame - 1, or None for the first frame
                     if prev is not None and prev not in cache:
-                        prev_path = pred_dir / seq.relative_path(prev, ".png")
-                        if prev_path.is_file():
-                            cache[prev] = (load(prev)[2], seq.read_image(prev))
+                        if (pred_dir / seq.relative_path(prev, ".png")).is_file():
+                            p_pred, _, p_ratio, _ = load(prev)
+                            cache[prev] = (p_pred, p_ratio, seq.read_image(prev))
                     if prev is not None and prev in cache:
-                        prev_depth, prev_image = cache[prev]
+                        prev_pred, prev_ratio, prev_image = cache[prev]
+                        r_t, r_prev = pair_ratios(ratio, prev_ratio, s.tdt_borrow_scale)
                         flow = backend.frame_flow(seq, frame, prev_image, image)
                         record.update(
                             frame_tdt(
-                                depth,
-                                prev_depth,
+                                tdt_depth(pred, r_t, min_depth=s.min_depth, cap=s.cap),
+                                tdt_depth(prev_pred, r_prev, min_depth=s.min_depth, cap=s.cap),
                                 image,
                                 prev_image,
                                 flow,
@@ -349,7 +386,7 @@ def evaluate_detailed(
                             )
                         )
                     cache.clear()
-                    cache[frame] = (depth, image)
+                    cache[frame] = (pred, ratio, image)
                 records.append(record)
                 bar.update(1)
     finally:
