@@ -9,7 +9,9 @@ EPILOG = """\
 PRED mirrors the data layout: PRED/DATE/DRIVE/image_0X/NNNNNNNNNN.png (uint16, metres x 256).
 Accuracy: pixels min_depth < gt < cap inside the crop; the prediction is resized (bilinear) to
 the ground truth's size, median-scaled per frame and clamped to [min_depth, cap]. TDT: the
-prediction at t-1 is warped by the backward flow of frame t; see docs for both protocols.
+prediction at t-1 is warped by the backward flow of frame t; --protocol paper: channel-sum
+confidence, TDT over all pixels; official: channel mean, TDT over confident pixels, maps
+resized to 1242x376 (see flowgru.evaluate.temporal).
 Use --cap 50 --min-depth 1 for the paper's 1-50 m rows.
 """
 
