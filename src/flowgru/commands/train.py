@@ -1,0 +1,49 @@
+"""``flowgru train --config FILE [--out DIR] [--resume] [--set key=value ...]``.
+
+Runs single-process, or one process per GPU/CPU slot under
+``torchrun --nproc_per_node N -m flowgru train ...``. ``--config`` takes a YAML file or the
+name of a shipped config (``kitti_paper``, ``cityscapes_pretrain``, ``kitti_finetune``,
+``synthetic_cpu_small``); ``--set section.key=value`` overrides a key (YAML-typed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def register(subparsers, name: str = "train", help_text: str | None = None) -> None:
+    p = subparsers.add_parser(name, help=help_text, description=__doc__.splitlines()[0])
+    p.add_argument("--config", required=True, help="YAML file or shipped config name")
+    p.add_argument("--out", default=None, help="output folder (default: runs/CONFIG_NAME)")
+    p.add_argument(
+        "--resume", action="store_true", help="continue from the latest checkpoint in --out"
+    )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config key, e.g. train.bptt=3",
+    )
+    p.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from flowgru.train.config import dump_config, load_config
+
+    cfg = load_config(args.config, args.overrides)
+    if args.print_config:
+        print(dump_config(cfg), end="")
+        return 0
+    from flowgru.train.loop import train
+
+    stem = Path(str(args.config)).name.removesuffix(".yaml").removesuffix(".yml")
+    out = Path(args.out) if args.out else Path("runs") / stem
+    summary = train(cfg, out, resume=args.resume)
+    if summary.get("rank", 0) == 0:
+        print(json.dumps({k: summary[k] for k in ("step", "updates", "loss", "val", "out_dir")}))
+    return 0

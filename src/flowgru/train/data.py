@@ -1,0 +1,67 @@
+"""Build the training clip dataset of a ``data`` config section.
+
+``kitti`` / ``synthetic``: the sequences of ``data.root`` (``flowgru.data.groundtruth``),
+rows from a ``train_video`` split file (``DATE/DRIVE/image_0X CHUNK``) or every chunk of every
+sequence when ``split`` is null; ``cityscapes``: one row per snippet of the Cityscapes splits
+named in ``split`` (comma-separated, default ``train``); ``toy``: :class:`ToyClips`.
+Flow comes from ``flowgru.flow`` (DIS / Farnebäck computed once and cached on disk, or the
+ground-truth ``flow_gt`` of synthetic drives for ``gt``).
+"""
+
+from __future__ import annotations
+
+from torch.utils.data import Dataset
+
+from flowgru.errors import ConfigError
+from flowgru.train.config import DataConfig
+from flowgru.train.toy import ToyClips
+
+
+def flow_provider(root: str, method: str, cache_dir: str | None):
+    from flowgru.flow.backends import get_backend
+    from flowgru.flow.cache import FlowProvider
+
+    backend = get_backend("file") if method == "gt" else get_backend(method)
+    return FlowProvider(root, backend, cache_dir)
+
+
+def build_dataset(cfg: DataConfig, seed: int = 0) -> Dataset:
+    height, width = cfg.crop
+    if cfg.kind == "toy":
+        return ToyClips(cfg.samples, cfg.clip_length, (height, width), seed=seed)
+    from flowgru.data.clips import ClipDataset, cityscapes_clips
+
+    flow = flow_provider(cfg.root, cfg.flow, cfg.flow_cache)
+    if cfg.kind == "cityscapes":
+        from flowgru.data.cityscapes import list_cityscapes_sequences
+
+        names = tuple((cfg.split or "train").split(","))
+        sequences = list_cityscapes_sequences(cfg.root, splits=names)
+        return cityscapes_clips(
+            sequences,
+            flow,
+            length=cfg.clip_length,
+            snippet=cfg.chunk_size,
+            crop=(width, height),
+            seed=seed,
+        )
+    from flowgru.data.groundtruth import detect_layout, list_sequences
+
+    if detect_layout(cfg.root) != "kitti":
+        raise ConfigError(f"data.kind is {cfg.kind!r} but {cfg.root} is not a KITTI raw layout")
+    sequences = list_sequences(cfg.root, gt_root=cfg.gt_root, gt=cfg.gt)
+    rows = None
+    if cfg.split is not None:
+        from flowgru.data.splits import read_split
+
+        rows = read_split(cfg.split).train_rows()
+    return ClipDataset(
+        sequences,
+        flow,
+        rows,
+        length=cfg.clip_length,
+        chunk=cfg.chunk_size,
+        offset=cfg.frame_offset,
+        crop=(width, height),
+        seed=seed,
+    )
