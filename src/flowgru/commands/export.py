@@ -1,0 +1,64 @@
+"""``flowgru export``: one model step with explicit state as an ONNX graph, checked with
+onnxruntime against PyTorch."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+EPILOG = """\
+graph: (frame 1x3xHxW RGB [0,1], prev_frame, flow 1x2xHxW backward pixels, state)
+       -> (depth 1x1xHxW metres, new_state). First frame: prev_frame = frame, zero flow and
+       state. Feed new_state back as state on the next frame. Fixed size (--size).
+"""
+
+
+def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        name,
+        help=help_text,
+        description=help_text,
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--checkpoint", default=None, metavar="C", help="weights file or bundled model name"
+    )
+    p.add_argument("--onnx", required=True, metavar="FILE", help="ONNX file to write")
+    p.add_argument("--size", default="960x320", metavar="WxH", help="input size (960x320)")
+    p.add_argument("--opset", type=int, default=17, help="ONNX opset (>= 16; default 17)")
+    p.add_argument("--no-check", action="store_true", help="skip the onnxruntime comparison")
+    p.add_argument("--json", metavar="FILE", help="also write the export report as JSON")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from flowgru.atomic import write_text
+    from flowgru.errors import ConfigError
+    from flowgru.infer.export import export_onnx
+    from flowgru.infer.stream import parse_size
+    from flowgru.model.checkpoint import load_model
+
+    size = parse_size(args.size)
+    if size is None:
+        raise ConfigError("export needs a fixed --size WxH")
+    model = load_model(args.checkpoint)
+    report = export_onnx(
+        model, args.onnx, width=size[0], height=size[1], opset=args.opset, check=not args.no_check
+    )
+    report["checkpoint"] = args.checkpoint or "flowgru"
+    print(f"wrote {args.onnx} ({report['bytes'] / 1e6:.1f} MB, opset {args.opset})")
+    print("inputs:  " + ", ".join(f"{k} {v}" for k, v in report["inputs"].items()))
+    print("outputs: " + ", ".join(f"{k} {v}" for k, v in report["outputs"].items()))
+    if "max_abs_diff" in report:
+        diffs = report["max_abs_diff"]
+        print(
+            "onnxruntime vs PyTorch, max abs diff: "
+            + ", ".join(f"{k} {v:.3g}" for k, v in diffs.items())
+        )
+    if args.json:
+        write_text(args.json, json.dumps(report, indent=2) + "\n")
+    sys.stdout.flush()
+    return 0

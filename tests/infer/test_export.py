@@ -1,0 +1,96 @@
+"""``flowgru export``: the ONNX step graph equals ``model.step`` (onnxruntime vs PyTorch)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from flowgru.cli import main
+from flowgru.errors import ConfigError
+from flowgru.infer.export import INPUT_NAMES, OUTPUT_NAMES, export_onnx
+from flowgru.model import FlowGRU, ModelConfig
+from flowgru.model.checkpoint import load_model, save_weights
+
+ort = pytest.importorskip("onnxruntime")
+W, H = 66, 42  # not multiples of 4: the padding and cropping are in the graph
+
+
+def _model() -> FlowGRU:
+    torch.manual_seed(3)
+    model = FlowGRU(ModelConfig(width=0.125, output_bias=5.0))
+    with torch.no_grad():  # He init: activations (and the state's influence) are not tiny
+        for module in model.modules():
+            if isinstance(module, (torch.nn.Conv2d, torch.nn.ConvTranspose2d)):
+                torch.nn.init.kaiming_normal_(module.weight, nonlinearity="relu")
+    return model.eval()
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("onnx")
+    model = _model()
+    path = folder / "step.onnx"
+    report = export_onnx(model, path, width=W, height=H)
+    return model, path, report
+
+
+def test_export_report_and_graph_signature(exported):
+    model, path, report = exported
+    assert path.is_file() and report["bytes"] == path.stat().st_size
+    assert report["max_abs_diff"]["depth"] < 1e-4
+    assert report["max_abs_diff"]["new_state"] < 1e-4
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    assert [i.name for i in session.get_inputs()] == INPUT_NAMES
+    assert [o.name for o in session.get_outputs()] == OUTPUT_NAMES
+    state_shape = list(model.state_shape(1, H, W))
+    assert [i.shape for i in session.get_inputs()] == [
+        [1, 3, H, W],
+        [1, 3, H, W],
+        [1, 2, H, W],
+        state_shape,
+    ]
+    assert not [p for p in path.parent.iterdir() if ".part" in p.name]
+
+
+def test_onnx_sequence_with_fed_back_state_matches_pytorch(exported):
+    model, path, _ = exported
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    g = torch.Generator().manual_seed(7)
+    frames = [torch.rand(1, 3, H, W, generator=g) for _ in range(4)]
+    flows = [torch.randn(1, 2, H, W, generator=g) * 1.5 for _ in range(4)]
+    state_pt, state_onnx = None, np.zeros(model.state_shape(1, H, W), np.float32)
+    prev = None
+    with torch.inference_mode():
+        for t, frame in enumerate(frames):
+            flow = None if t == 0 else flows[t]
+            depth_pt, state_pt, _ = model.step(frame, prev, flow, state_pt)
+            feed = {
+                "frame": frame.numpy(),
+                "prev_frame": (frame if prev is None else prev).numpy(),
+                "flow": np.zeros((1, 2, H, W), np.float32) if flow is None else flow.numpy(),
+                "state": state_onnx,
+            }
+            depth_onnx, state_onnx = session.run(OUTPUT_NAMES, feed)
+            np.testing.assert_allclose(depth_onnx, depth_pt.numpy(), atol=1e-4, rtol=1e-4)
+            np.testing.assert_allclose(state_onnx, state_pt.numpy(), atol=1e-4, rtol=1e-4)
+            prev = frame
+    assert float(np.abs(state_onnx).max()) > 1e-3  # the state really is carried
+
+
+def test_export_command(tmp_path, capsys):
+    checkpoint = tmp_path / "tiny.safetensors"
+    save_weights(checkpoint, _model())
+    onnx_path, report = tmp_path / "m.onnx", tmp_path / "r.json"
+    argv = ["export", "--checkpoint", str(checkpoint), "--onnx", str(onnx_path)]
+    assert main([*argv, "--size", "32x24", "--json", str(report)]) == 0
+    out = capsys.readouterr().out
+    assert "max abs diff" in out and onnx_path.is_file()
+    data = json.loads(report.read_text())
+    assert data["size"] == [32, 24] and data["max_abs_diff"]["depth"] < 1e-4
+    assert main([*argv, "--opset", "13"]) == 1
+    assert "opset must be >= 16" in capsys.readouterr().err
+    with pytest.raises(ConfigError):
+        export_onnx(load_model(checkpoint), tmp_path / "x.onnx", width=2, height=2)
