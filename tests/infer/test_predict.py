@@ -215,6 +215,12 @@ def test_predict_one_frame_folder_and_resume(checkpoint, tmp_path):
         == 0
     )
     assert png.stat().st_mtime_ns != stamp  # other settings: recomputed
+    png.unlink()
+    assert (
+        _predict(folder, "--out", out, "--checkpoint", checkpoint, "--no-video", "--size", "32x24")
+        == 0
+    )
+    assert png.is_file()  # a missing output: the sequence is recomputed
 
 
 @pytest.fixture(scope="module")

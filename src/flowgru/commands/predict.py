@@ -236,20 +236,23 @@ def _outputs(out: Path, job, count: int, npy: bool) -> list[Path]:
     return paths
 
 
-def _is_complete(out: Path, job, settings: dict, npy: bool, video: Path | None) -> bool:
+def _completed_frames(out: Path, job, settings: dict, npy: bool, video: Path | None) -> int | None:
+    """Frames of ``job`` already completed with these ``settings`` (None: recompute it)."""
     marker = _marker(out, job.key)
     try:
         data = json.loads(marker.read_text())
     except (OSError, ValueError):
-        return False
+        return None
     if data.get("settings") != settings or not isinstance(data.get("frames"), int):
-        return False
+        return None
     exact_count = job.count is not None and job.info.get("kind") != "video"
     if exact_count and data["frames"] != job.count:
-        return False
+        return None
     if video is not None and not video.is_file():
-        return False
-    return all(p.is_file() for p in _outputs(out, job, data["frames"], npy))
+        return None
+    if not all(p.is_file() for p in _outputs(out, job, data["frames"], npy)):
+        return None
+    return data["frames"]
 
 
 # -- run -------------------------------------------------------------------------------------
@@ -322,10 +325,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         for job in jobs:
             video = None if args.no_video else _video_path(out, jobs, job)
-            if not args.force and _is_complete(out, job, settings, args.npy, video):
-                if job.count:
-                    bar.update(job.count)
-                records.append({"key": job.key, "frames": job.count, "skipped": True})
+            done = None if args.force else _completed_frames(out, job, settings, args.npy, video)
+            if done is not None:
+                bar.update(done)
+                records.append({"key": job.key, "frames": done, "skipped": True})
                 continue
             _marker(out, job.key).unlink(missing_ok=True)
             bar.set_postfix_str(job.key, refresh=False)
@@ -349,7 +352,7 @@ def run(args: argparse.Namespace) -> int:
         "input_kind": kind,
         "sequences": records,
         "frames": times.frames,
-        "frames_skipped": sum(r["frames"] or 0 for r in records if r["skipped"]),
+        "frames_skipped": sum(r["frames"] for r in records if r["skipped"]),
         "seconds": round(seconds, 3),
         "frames_per_second": round(times.frames / seconds, 3) if times.frames else None,
         "ms_per_frame_read": ms("read"),
