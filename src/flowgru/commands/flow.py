@@ -88,22 +88,25 @@ def run(args: argparse.Namespace) -> int:
         disable=args.no_progress,
         file=sys.stderr,
     )
-    busy = 0.0
+    busy, done = 0.0, 0
     try:
         if args.workers == 1 or len(tasks) <= 1:
             _init_worker(args.method, params)
             for task in tasks:
                 busy += _compute(task)
+                done += 1
                 bar.update()
         else:
-            ctx = mp.get_context("spawn" if sys.platform == "darwin" else "fork")
+            # spawn, not fork: a forked child inherits OpenCV's and torch's thread pools in an
+            # undefined state and can deadlock.
+            ctx = mp.get_context("spawn")
             with ctx.Pool(args.workers, _init_worker, (args.method, params)) as pool:
                 for seconds in pool.imap_unordered(_compute, tasks, chunksize=1):
                     busy += seconds
+                    done += 1
                     bar.update()
     finally:
         bar.close()
-        done = bar.n
         wall = time.perf_counter() - t0
         per = f", {1000 * busy / done:.1f} ms/frame per worker" if done else ""
         print(
