@@ -66,7 +66,9 @@ class ClipDataset(Dataset):
     Items: ``frames`` L×3×H×W float32 in [0, 1], ``flows`` L×2×H×W float32 (backward, pixels),
     ``depth`` L×1×H×W float32 metres (0 = invalid), ``valid`` L×1×H×W bool (depth > 0),
     ``prev_frame`` 3×H×W, ``has_prev`` bool, ``frame_ids`` L int64, ``key`` str.
-    ``crop=None`` keeps the full frames.
+    ``crop`` is (width, height), ``None`` keeps the full frames. ``flow`` is anything with
+    ``flow(sequence, frame)``: a ``flowgru.flow.cache.FlowProvider`` with a computing backend,
+    or ``FlowProvider(root, get_backend("file"))`` for the ground-truth flow of synthetic drives.
     """
 
     def __init__(
