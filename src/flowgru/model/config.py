@@ -43,6 +43,14 @@ class ModelConfig:
         confidence: weight the warped state by the matching confidence M (eq. 1, 6).
         refine: use the flow refine network; ``False`` warps with the raw input flow.
         epsilon: bandwidth of the matching confidence (eq. 6), 1 in the paper.
+        output_bias: ``None`` (the release: the linear output has no bias) or a depth in
+            metres: the output conv gets a bias initialised to it. With the release's Glorot
+            init the 16-layer encoder starts with tiny activations, so the output starts near
+            0 m and needs many thousand steps to grow to street-scene depths; a bias near the
+            data's median depth lets short (CPU) runs converge. One extra parameter.
+        init: ``"glorot"`` (the release: Glorot-normal weights) or ``"kaiming"`` (He-normal
+            for the ReLU layers, which keeps activations from shrinking through the 16-layer
+            streams; Glorot for the linear heads and gates). Biases start at zero either way.
     """
 
     variant: Variant = "official"
@@ -51,6 +59,8 @@ class ModelConfig:
     confidence: bool = True
     refine: bool = True
     epsilon: float = 1.0
+    output_bias: float | None = None
+    init: Literal["glorot", "kaiming"] = "glorot"
 
     def __post_init__(self) -> None:
         if self.variant not in ("paper", "official"):
@@ -64,6 +74,10 @@ class ModelConfig:
         for name in ("confidence", "refine"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"model.{name} must be true or false")
+        if self.output_bias is not None and not isinstance(self.output_bias, (int, float)):
+            raise ConfigError(f"model.output_bias must be null or metres, got {self.output_bias!r}")
+        if self.init not in ("glorot", "kaiming"):
+            raise ConfigError(f"model.init must be 'glorot' or 'kaiming', got {self.init!r}")
         if not self.epsilon > 0:
             raise ConfigError(f"model.epsilon must be positive, got {self.epsilon!r}")
 

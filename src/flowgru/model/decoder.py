@@ -25,7 +25,9 @@ class Decoder(nn.Module):
         self.up2 = UpConv(c(32), c(16), k, same_padding=same)  # Dconv2a
         self.conv2 = Conv(c(16), c(16), k)  # Dconv2b
         out_k = 1 if config.official else 5  # release: 1×1; Table I: 5×5
-        self.output = nn.Conv2d(c(16), 1, out_k, padding=out_k // 2, bias=False)  # linear
+        self.output = nn.Conv2d(  # linear; a bias only with config.output_bias
+            c(16), 1, out_k, padding=out_k // 2, bias=config.output_bias is not None
+        )
 
     def forward(
         self, hidden: torch.Tensor, skips: torch.Tensor, size: tuple[int, int]

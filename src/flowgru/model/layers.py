@@ -66,6 +66,7 @@ class UpConv(nn.Module):
         self.same_padding = same_padding
         self.padding = 0 if same_padding else (kernel - 1) // 2
         self.conv = nn.ConvTranspose2d(in_channels, out_channels, kernel, 2, self.padding)
+        self.relu = True
 
     def forward(self, x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
         h, w = x.shape[-2:]

@@ -19,6 +19,7 @@ from flowgru.errors import InputError
 from flowgru.model.config import ModelConfig
 from flowgru.model.decoder import Decoder
 from flowgru.model.encoder import TwoStreamEncoder
+from flowgru.model.layers import Conv, UpConv
 from flowgru.model.memory import FlowGuidedMemory
 from flowgru.model.refine import FlowRefineNet
 
@@ -62,14 +63,26 @@ class FlowGRU(nn.Module):
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
-        """The release's initialisation: Glorot normal weights, zero biases, k = 0.5."""
+        """The release's initialisation: Glorot normal weights, zero biases, k = 0.5.
+
+        With ``config.init == "kaiming"`` the convs followed by a ReLU get He-normal weights.
+        """
+        relu_convs = {
+            id(m.conv) for m in self.modules() if isinstance(m, (Conv, UpConv)) and m.relu
+        }
         for module in self.modules():
             if isinstance(module, (nn.Conv2d, nn.ConvTranspose2d)):
-                nn.init.xavier_normal_(module.weight)
+                if self.config.init == "kaiming" and id(module) in relu_convs:
+                    fan_mode = "fan_out" if isinstance(module, nn.ConvTranspose2d) else "fan_in"
+                    nn.init.kaiming_normal_(module.weight, mode=fan_mode, nonlinearity="relu")
+                else:
+                    nn.init.xavier_normal_(module.weight)
                 if module.bias is not None:
                     nn.init.zeros_(module.bias)
         with torch.no_grad():
             self.encoder.k.fill_(0.5)
+            if self.config.output_bias is not None:
+                self.decoder.output.bias.fill_(self.config.output_bias)
 
     # -- helpers ---------------------------------------------------------------------------
     def downsample(self, x: torch.Tensor) -> torch.Tensor:

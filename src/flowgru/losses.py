@@ -1,0 +1,104 @@
+"""Training losses of the paper (Sec. III-B, eqs. 7-13), with the release's details.
+
+    L = L^D + λ Σ_i L_i^O                        (7)
+    L^SI = 1/N Σ s² − α/N² (Σ s)²,  s = log D − log G   (8), over valid GT pixels only
+    L^DS = 1/N Σ |∇²D| e^{−γ|∇²I|}                (9), second-order differences in x and y
+    L^D = L^SI + λ_D L^DS                         (10)
+    L_i^PH = β (1 − SSIM)/2 + (1 − β) |I_i − W(I_i^{t−1}; R_i)|   (11)
+    L_i^OS = 1/N_i Σ |∇²R_i| e^{−γ|∇²I_i|}        (12)
+    L_i^O = L_i^PH + λ_O L_i^OS                   (13)
+
+λ_D = 0.1, λ_O = 0.1, λ = 0.05, α = 0.5, β = 0.85, γ = 10. Images are RGB in [0, 1].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from flowgru.ops.image import second_order_x, second_order_y, ssim
+from flowgru.ops.warp import backward_warp
+
+MIN_DEPTH = 1e-3  # exact zeros (after ReLU) become this before the log
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    depth_smoothness: float = 0.1  # λ_D
+    flow_smoothness: float = 0.1  # λ_O
+    flow: float = 0.05  # λ
+    alpha: float = 0.5  # α, eq. 8
+    beta: float = 0.85  # β, eq. 11
+    gamma: float = 10.0  # γ, eqs. 9 and 12
+
+
+def scale_invariant_loss(
+    depth: torch.Tensor, target: torch.Tensor, alpha: float = 0.5
+) -> torch.Tensor:
+    """Eq. 8 per sample over pixels with target > 0, averaged over samples with any.
+
+    ``depth`` is the raw network output: it goes through ReLU and exact zeros become 1e-3.
+    Samples without valid pixels contribute nothing (0 if the whole batch has none).
+    """
+    pred = torch.relu(depth)
+    pred = torch.where(pred == 0, torch.full_like(pred, MIN_DEPTH), pred)
+    valid = (target > 0).to(pred.dtype)
+    s = (torch.log(pred) - torch.log(target.clamp_min(MIN_DEPTH))) * valid
+    dims = tuple(range(1, depth.dim()))
+    count = valid.sum(dim=dims)
+    has = count > 0
+    n = count.clamp_min(1)
+    per_sample = (s**2).sum(dim=dims) / n - alpha * s.sum(dim=dims) ** 2 / n**2
+    if not bool(has.any()):
+        return per_sample.sum() * 0
+    return per_sample[has].mean()
+
+
+def edge_aware_smoothness(
+    field: torch.Tensor, image: torch.Tensor, gamma: float = 10.0
+) -> torch.Tensor:
+    """Eqs. 9 / 12: |∇²field| weighted by exp(−γ · mean_c |∇²image|), x and y terms summed."""
+    weight_x = torch.exp(-gamma * second_order_x(image).abs().mean(dim=1, keepdim=True))
+    weight_y = torch.exp(-gamma * second_order_y(image).abs().mean(dim=1, keepdim=True))
+    return (second_order_x(field).abs() * weight_x).mean() + (
+        second_order_y(field).abs() * weight_y
+    ).mean()
+
+
+def photometric_loss(image: torch.Tensor, warped: torch.Tensor, beta: float = 0.85) -> torch.Tensor:
+    """Eq. 11: β · clip((1 − SSIM)/2, 0, 1) + (1 − β) · |I − Ī|, each averaged over pixels."""
+    dssim = ((1 - ssim(image, warped)) / 2).clamp(0, 1)
+    return beta * dssim.mean() + (1 - beta) * (image - warped).abs().mean()
+
+
+def flowgru_loss(
+    depth: torch.Tensor,
+    target: torch.Tensor,
+    extras: dict,
+    weights: LossWeights = LossWeights(),
+) -> dict[str, torch.Tensor]:
+    """The total loss of one frame (eq. 7) and its terms.
+
+    ``depth`` is the model's output, ``target`` the GT depth N×1×H×W (0 = invalid) and
+    ``extras`` the dict returned by ``FlowGRU.step`` (refined flows and RGB pyramids).
+    Returns ``si``, ``depth_smooth``, ``photo_1..3``, ``flow_smooth_1..3`` and ``total``.
+    """
+    frame = extras["images"][0]
+    terms = {
+        "si": scale_invariant_loss(depth, target, weights.alpha),
+        "depth_smooth": edge_aware_smoothness(depth, frame, weights.gamma),
+    }
+    flow_total = depth.new_zeros(())
+    for i, (flow, image, prev) in enumerate(
+        zip(extras["flows"], extras["images"], extras["prev_images"]), start=1
+    ):
+        photo = photometric_loss(image, backward_warp(prev, flow), weights.beta)
+        smooth = edge_aware_smoothness(flow, image, weights.gamma)
+        terms[f"photo_{i}"] = photo
+        terms[f"flow_smooth_{i}"] = smooth
+        flow_total = flow_total + photo + weights.flow_smoothness * smooth  # eq. 13
+    terms["total"] = (
+        terms["si"] + weights.depth_smoothness * terms["depth_smooth"] + weights.flow * flow_total
+    )
+    return terms

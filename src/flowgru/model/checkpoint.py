@@ -1,0 +1,130 @@
+"""Model weights as data: safetensors files whose metadata carry the model config.
+
+``save_weights`` / ``load_weights`` handle ``.safetensors`` (bundled models, exports of
+trained ones); ``load_model`` also reads the trainer's ``.pt`` checkpoints (a dict with
+``model`` and ``config``) and the names of bundled models (``flowgru``, ``per_frame``).
+A checkpoint of another variant, width or ablation setting is refused with a clear message.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_file, safe_open, save_file
+
+from flowgru.atomic import atomic_path
+from flowgru.errors import CheckpointError
+from flowgru.model.config import ModelConfig
+from flowgru.model.network import FlowGRU
+
+CONFIG_KEY = "flowgru_config"
+ASSETS = Path(__file__).resolve().parent.parent / "assets"
+
+
+def bundled_models() -> dict[str, Path]:
+    """Names of the models shipped inside the package and their files."""
+    return {p.name.removesuffix(".safetensors"): p for p in sorted(ASSETS.glob("*.safetensors"))}
+
+
+def resolve_checkpoint(name_or_path: str | os.PathLike | None) -> Path:
+    """A bundled model's name (``None`` = the default, ``flowgru``) or a file path."""
+    name = "flowgru" if name_or_path is None else str(name_or_path)
+    bundled = bundled_models()
+    if name in bundled:
+        return bundled[name]
+    path = Path(name)
+    if path.is_file():
+        return path
+    if name_or_path is None:
+        raise CheckpointError(
+            "no bundled default model is installed in this build "
+            f"(looked in {ASSETS}); pass --checkpoint FILE"
+        )
+    known = ", ".join(bundled) or "none"
+    raise CheckpointError(f"{name}: no such checkpoint file or bundled model (bundled: {known})")
+
+
+def save_weights(
+    path: str | os.PathLike, model: FlowGRU, extra: dict[str, Any] | None = None
+) -> None:
+    """Write the model's weights and config (plus optional ``extra`` metadata) atomically."""
+    metadata = {CONFIG_KEY: json.dumps(model.config.to_dict())}
+    for key, value in (extra or {}).items():
+        metadata[key] = value if isinstance(value, str) else json.dumps(value)
+    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    with atomic_path(path, suffix=".safetensors") as tmp:
+        save_file(tensors, str(tmp), metadata=metadata)
+
+
+def read_metadata(path: str | os.PathLike) -> dict[str, str]:
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            return dict(f.metadata() or {})
+    except Exception as exc:  # safetensors raises its own error type, OSError, ...
+        raise CheckpointError(f"{path}: not a readable safetensors file ({exc})") from None
+
+
+def _read(path: Path) -> tuple[ModelConfig, dict[str, torch.Tensor]]:
+    if path.suffix == ".safetensors":
+        metadata = read_metadata(path)
+        if CONFIG_KEY not in metadata:
+            raise CheckpointError(f"{path}: no '{CONFIG_KEY}' in its metadata")
+        config = ModelConfig.from_dict(json.loads(metadata[CONFIG_KEY]))
+        return config, load_file(str(path))
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # torch raises many types for corrupt files
+        raise CheckpointError(f"{path}: not a readable checkpoint ({exc})") from None
+    if not isinstance(data, dict) or "model" not in data or "config" not in data:
+        raise CheckpointError(f"{path}: expected a dict with 'model' and 'config' keys")
+    model_cfg = data["config"].get("model", data["config"])
+    return ModelConfig.from_dict(dict(model_cfg)), data["model"]
+
+
+def load_state(model: FlowGRU, state: dict[str, torch.Tensor], source: str, config) -> None:
+    """Load ``state`` into ``model``, refusing a checkpoint built with another config."""
+    if config is not None and config != model.config:
+        diff = {
+            k: (v, model.config.to_dict()[k])
+            for k, v in config.to_dict().items()
+            if model.config.to_dict()[k] != v
+        }
+        raise CheckpointError(
+            f"{source}: checkpoint was trained with a different model config; "
+            + ", ".join(f"{k}={a!r} (model expects {b!r})" for k, (a, b) in diff.items())
+        )
+    missing, unexpected = model.load_state_dict(state, strict=False)
+    if missing or unexpected:
+        raise CheckpointError(
+            f"{source}: weights do not match the network (missing {missing[:3]}, "
+            f"unexpected {unexpected[:3]})"
+        )
+    shapes = [
+        (k, tuple(v.shape), tuple(model.state_dict()[k].shape))
+        for k, v in state.items()
+        if tuple(v.shape) != tuple(model.state_dict()[k].shape)
+    ]
+    if shapes:
+        raise CheckpointError(f"{source}: tensor shapes differ from the network: {shapes[:3]}")
+
+
+def load_model(
+    name_or_path: str | os.PathLike | None = None,
+    expect: ModelConfig | None = None,
+    map_location: str | torch.device = "cpu",
+) -> FlowGRU:
+    """Build a FlowGRU from a checkpoint (file or bundled name); ``expect`` checks its config."""
+    path = resolve_checkpoint(name_or_path)
+    config, state = _read(path)
+    if expect is not None and expect != config:
+        raise CheckpointError(
+            f"{path}: checkpoint config {config.to_dict()} differs from the expected "
+            f"{expect.to_dict()}"
+        )
+    model = FlowGRU(config)
+    load_state(model, state, str(path), None)
+    return model.to(map_location).eval()
