@@ -1,0 +1,67 @@
+"""``flowgru synth``: render procedural drives in the KITTI raw layout with full ground truth."""
+
+from __future__ import annotations
+
+import argparse
+import re
+from pathlib import Path
+
+from flowgru.errors import FlowGRUError
+
+
+class SynthArgumentError(FlowGRUError, ValueError):
+    """A ``flowgru synth`` option has an unusable value."""
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"WxH"`` → (W, H); both at least 16 pixels."""
+    m = re.fullmatch(r"\s*(\d+)\s*[xX×]\s*(\d+)\s*", text)
+    if not m:
+        raise SynthArgumentError(
+            f"--size must look like WIDTHxHEIGHT (e.g. 1242x375), got {text!r}"
+        )
+    w, h = int(m.group(1)), int(m.group(2))
+    if w < 16 or h < 16 or w > 8192 or h > 8192:
+        raise SynthArgumentError(f"--size {w}x{h}: width and height must be 16..8192 pixels")
+    return w, h
+
+
+def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(name, help=help_text, description=help_text)
+    p.add_argument("--out", required=True, type=Path, help="output root (KITTI raw layout)")
+    p.add_argument("--drives", type=int, default=1, help="number of drives (default 1)")
+    p.add_argument("--frames", type=int, default=100, help="frames per drive (default 100)")
+    p.add_argument(
+        "--seed", type=int, default=0, help="seed of the first drive; drive i uses seed+i"
+    )
+    p.add_argument("--size", default="1242x375", help="image size WxH (default 1242x375)")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    width, height = parse_size(args.size)
+    if args.drives < 1:
+        raise SynthArgumentError(f"--drives must be at least 1, got {args.drives}")
+    if args.frames < 1:
+        raise SynthArgumentError(f"--frames must be at least 1, got {args.frames}")
+    if args.seed < 0:
+        raise SynthArgumentError(f"--seed must be non-negative, got {args.seed}")
+    from tqdm import tqdm
+
+    from flowgru.data.synthetic import writer
+    from flowgru.data.synthetic.render import Intrinsics
+
+    intr = Intrinsics.kitti(width, height)
+    out = Path(args.out)
+    writer.write_calib(out, intr)
+    written = skipped = 0
+    for i in range(args.drives):
+        seed = args.seed + i
+        with tqdm(total=args.frames, desc=writer.drive_name(seed), unit="frame") as bar:
+            if writer.write_drive(out, seed, args.frames, intr, progress=bar.update):
+                written += 1
+            else:
+                skipped += 1
+    print(f"{written} drive(s) written, {skipped} already complete, in {out / writer.DATE}")
+    return 0
