@@ -28,7 +28,9 @@ def flow_provider(root: str, method: str, cache_dir: str | None):
 def build_dataset(cfg: DataConfig, seed: int = 0) -> Dataset:
     height, width = cfg.crop
     if cfg.kind == "toy":
-        return ToyClips(cfg.samples, cfg.clip_length, (height, width), seed=seed)
+        return ToyClips(
+            cfg.samples, cfg.clip_length, (height, width), seed=seed, with_depth=cfg.gt != "none"
+        )
     from flowgru.data.clips import ClipDataset, cityscapes_clips
 
     flow = flow_provider(cfg.root, cfg.flow, cfg.flow_cache)

@@ -5,6 +5,7 @@ shift is exact) and its own integer velocity (vx, vy) in pixels per frame. Frame
 canvas rolled by t·v; the backward flow of every frame (into the one before) is therefore
 exactly -v, and the depth moves with the texture. Clips are a pure function of
 (seed, epoch, index), so any process, worker or resumed run draws the same ones.
+``with_depth=False`` (``data.gt: none``) gives clips without ground truth (all zeros).
 
 Items follow the training clip contract of ``flowgru.data.clips``: ``frames`` L×3×H×W in
 [0, 1], ``flows`` L×2×H×W (``flows[0]`` zero), ``depth`` L×1×H×W metres (0 = invalid).
@@ -26,6 +27,7 @@ class ToyClips(Dataset):
         seed: int = 0,
         max_speed: int = 2,
         invalid_fraction: float = 0.3,
+        with_depth: bool = True,
     ) -> None:
         self.samples = int(samples)
         self.clip_length = int(clip_length)
@@ -33,6 +35,7 @@ class ToyClips(Dataset):
         self.seed = int(seed)
         self.max_speed = int(max_speed)
         self.invalid_fraction = float(invalid_fraction)
+        self.with_depth = bool(with_depth)
         self.epoch = 0
 
     def set_epoch(self, epoch: int) -> None:
@@ -62,6 +65,8 @@ class ToyClips(Dataset):
         texture = texture.clamp(0, 1)
         depth = 4.0 + 26.0 * self._smooth(g, 1, 2).clamp(0, 1)
         valid = torch.rand(1, h, w, generator=g) > self.invalid_fraction
+        if not self.with_depth:
+            valid = torch.zeros_like(valid)
         speeds = torch.randint(-self.max_speed, self.max_speed + 1, (2,), generator=g)
         vx, vy = int(speeds[0]), int(speeds[1])
         if vx == 0 and vy == 0:
