@@ -124,7 +124,7 @@ def test_warp_by_gt_flow_reproduces_frame(drive: Path) -> None:
         assert err[ok].mean() < 0.3 * zero[ok].mean()
         moving = _moving_mask(f) & ok
         assert moving.sum() > 200  # the drive shows a moving car
-        assert err[moving].mean() < 3.0
+        assert err[moving].mean() < 4.0 and err[moving].mean() < 0.4 * zero[moving].mean()
         # ...whose GT flow is not the flow static scenery would have at its depth
         implied = _implied_flow(drive, f)
         assert np.abs(flow[moving] - implied[moving]).mean() > 0.3

@@ -134,6 +134,17 @@ def intersect(kind: int, size: np.ndarray, o: np.ndarray, d: tuple[np.ndarray, .
     raise ValueError(f"unknown primitive kind {kind}")
 
 
+def _bands(rects: list[Rect], pixels: int = 32768) -> list[Rect]:
+    """Split rectangles into bands of rows of about ``pixels`` rays (cache-sized arrays)."""
+    out = []
+    for r0, r1, c0, c1 in rects:
+        if r1 <= r0 or c1 <= c0:
+            continue
+        step = max(1, pixels // (c1 - c0))
+        out += [(r, min(r + step, r1), c0, c1) for r in range(r0, r1, step)]
+    return out
+
+
 def cast(
     origin: np.ndarray,
     dirs: np.ndarray,
@@ -163,9 +174,7 @@ def cast(
         kind = int(prims.kind[k])
         o_local = R[k].T @ (origin - c[k])
         todo = [(0, rows, 0, cols)] if kind == PLANE else rects(corners[k])
-        for r0, r1, c0, c1 in todo:
-            if r1 <= r0 or c1 <= c0:
-                continue
+        for r0, r1, c0, c1 in _bands(todo):
             sub = dirs[:, r0:r1, c0:c1]
             d = sub if kind == SPHERE else _rotate(R[k], sub)  # spheres: rotation-free
             o = origin - c[k] if kind == SPHERE else o_local

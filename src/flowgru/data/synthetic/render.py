@@ -18,13 +18,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from flowgru.data.synthetic import textures as tx
+from flowgru.data.synthetic.layout import BARK, CAR, FACADE, FOLIAGE, GLASS, GROUND
 from flowgru.data.synthetic.raycast import EDGES, Rect, cast, surface, to_local, to_world
-from flowgru.data.synthetic.scene import BARK, CAR, FACADE, FOLIAGE, GLASS, GROUND, Scene
+from flowgru.data.synthetic.scene import Scene
 
 F32 = np.float32
 CAM2_OFFSET = 0.06
 MAX_RANGE = 250.0  # camera hits beyond this distance count as sky (depth PNGs stop at 256 m)
 NEAR = 0.05
+CHUNK = 16384
 SUN = np.array([0.45, -0.35, 0.82]) / np.linalg.norm([0.45, -0.35, 0.82])
 HAZE = np.array([0.78, 0.83, 0.88], F32)
 
@@ -112,11 +114,16 @@ def cast_camera(scene: Scene, grid: PinholeGrid, f: int) -> dict[str, np.ndarray
     k = ids.reshape(-1)[idx]
     d = dirs.reshape(3, -1)[:, idx]  # 3×n, structure of arrays from here on
     tv = t.reshape(-1)[idx]
-    world = C.astype(F32)[:, None] + tv * d
-    q = to_local(R, c, k, world)
-    n_loc, u, v = surface(scene.prims, k, q)
-    n_world = to_world(R, None, k, n_loc)
     dist = tv * norm.reshape(-1)[idx]
+    n = len(idx)
+    world, q, n_loc, n_world = (np.empty((3, n), F32) for _ in range(4))
+    u, v = np.empty(n, F32), np.empty(n, F32)
+    for a in range(0, n, CHUNK):  # cache-sized chunks
+        b = min(a + CHUNK, n)
+        world[:, a:b] = C.astype(F32)[:, None] + tv[a:b] * d[:, a:b]
+        q[:, a:b] = to_local(R, c, k[a:b], world[:, a:b])
+        n_loc[:, a:b], u[a:b], v[a:b] = surface(scene.prims, k[a:b], q[:, a:b])
+        n_world[:, a:b] = to_world(R, None, k[a:b], n_loc[:, a:b])
     return {
         "t": t,
         "ids": ids,
@@ -139,37 +146,51 @@ def cast_camera(scene: Scene, grid: PinholeGrid, f: int) -> dict[str, np.ndarray
     }
 
 
+def _albedo(scene: Scene, m: int, sel: np.ndarray, hit: dict, fp: np.ndarray) -> np.ndarray:
+    """Texture colour (n×3) of the hit pixels ``sel`` (indices into the hit arrays), which all
+    show material ``m``."""
+    q, u, v, f = hit["q"], hit["u"][sel], hit["v"][sel], fp[sel]
+    if m == GROUND:
+        s, dd = scene.street.to_sd(q[0, sel], q[1, sel])
+        return tx.ground(s, dd, f, scene.ground_params())
+    p = scene.prims.params[hit["k"][sel]].astype(F32)  # per-pixel parameters of its primitive
+    if m == FOLIAGE:
+        return tx.foliage(q[:, sel], f, p)
+    fn = {FACADE: tx.facade, CAR: tx.car_paint, GLASS: tx.car_glass, BARK: tx.bark}[m]
+    return fn(u, v, f, p)
+
+
 def shade(scene: Scene, grid: PinholeGrid, hit: dict[str, np.ndarray]) -> np.ndarray:
-    """Colour every pixel: textured, Lambert-lit surfaces in light haze; sky elsewhere."""
+    """Colour every pixel: textured, Lambert-lit surfaces in light haze; sky elsewhere.
+
+    Pixels are grouped by material and textured in chunks of ``CHUNK`` (numpy is several
+    times faster on arrays that stay in the CPU cache).
+    """
     h, w = hit["t"].shape
     img = np.empty((h * w, 3), F32)
     sky = np.ones(h * w, bool)
-    idx, k, q, u, v = hit["idx"], hit["k"], hit["q"], hit["u"], hit["v"]
+    idx, k = hit["idx"], hit["k"]
     sky[idx] = False
-    img[sky] = tx.sky(hit["dirs"].reshape(3, -1)[:, sky])
+    sky_idx = np.flatnonzero(sky)
+    flat_dirs = hit["dirs"].reshape(3, -1)
+    for a in range(0, len(sky_idx), CHUNK):
+        sel = sky_idx[a : a + CHUNK]
+        img[sel] = tx.sky(flat_dirs[:, sel])
     n_world, d, dist = hit["n_world"], hit["d"], hit["dist"]
     # |cos| of the incidence angle (d has unit camera z, so |d| = dist / t)
     cos = np.abs((n_world * d).sum(0)) * hit["tv"] / dist
     fp = dist / F32(grid.intr.fx) / np.maximum(cos, F32(0.2))
-    mat = scene.prims.material[k]
-    albedo = np.empty((len(k), 3), F32)
-    for m in (GROUND, FACADE, CAR, GLASS, BARK, FOLIAGE):
-        sel = np.flatnonzero(mat == m)
-        if not len(sel):
-            continue
-        if m == GROUND:
-            s, dd = scene.street.to_sd(q[0, sel], q[1, sel])
-            albedo[sel] = tx.ground(s, dd, fp[sel], scene.ground_params())
-            continue
-        p = scene.prims.params[k[sel]].astype(F32)  # per-pixel parameters of its primitive
-        if m == FOLIAGE:
-            albedo[sel] = tx.foliage(q[:, sel], fp[sel], p)
-        else:
-            fn = {FACADE: tx.facade, CAR: tx.car_paint, GLASS: tx.car_glass, BARK: tx.bark}[m]
-            albedo[sel] = fn(u[sel], v[sel], fp[sel], p)
-    light = F32(0.45) + F32(0.6) * np.clip(SUN.astype(F32) @ n_world, 0, 1)
-    fog = np.exp(-dist / F32(700.0))[:, None]
-    img[idx] = albedo * light[:, None] * fog + HAZE * (F32(1) - fog)
+    mat = scene.prims.material[k].astype(np.int8)
+    order = np.argsort(mat, kind="stable")  # radix sort: pixels grouped by material
+    edges = np.searchsorted(mat[order], np.arange(FOLIAGE + 2))
+    sun = SUN.astype(F32)
+    for m in range(FOLIAGE + 1):
+        for a in range(edges[m], edges[m + 1], CHUNK):
+            sel = order[a : min(a + CHUNK, edges[m + 1])]
+            albedo = _albedo(scene, m, sel, hit, fp)
+            light = F32(0.45) + F32(0.6) * np.clip(sun @ n_world[:, sel], 0, 1)
+            fog = np.exp(-dist[sel] / F32(700.0))
+            img[idx[sel]] = albedo * (light * fog)[:, None] + HAZE * (F32(1) - fog)[:, None]
     return np.clip(img * F32(255) + F32(0.5), 0, 255).astype(np.uint8).reshape(h, w, 3)
 
 
@@ -190,25 +211,37 @@ def backward_flow(
     T1 = cam2_pose(scene, f - 1)
     R1c, C1 = T1[:3, :3].T.astype(F32), T1[:3, 3].astype(F32)  # world -> camera at f − 1
     idx, k = hit["idx"], hit["k"]
-    # static scenery keeps its world point; points on cars move with their car's pose
-    x_prev, n_prev = hit["world"].copy(), hit["n_world"].copy()
-    moving = np.flatnonzero(scene.prims.parent[k] >= 0)
-    if len(moving):
-        R1, c1 = scene.prim_poses(f - 1)
-        km = k[moving]
-        x_prev[:, moving] = to_world(R1, c1, km, hit["q"][:, moving])
-        n_prev[:, moving] = to_world(R1, None, km, hit["n_loc"][:, moving])
-    cam = R1c @ hit["dirs"].reshape(3, -1)  # sky: a direction at infinity, rotation only
-    cam[:, idx] = R1c @ (x_prev - C1[:, None])
-    z = cam[2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = F32(intr.fx) * cam[0] / z + F32(intr.cx - 1)
-        v = F32(intr.fy) * cam[1] / z + F32(intr.cy - 1)
+    R1, c1 = scene.prim_poses(f - 1)
+    moving = scene.prims.parent >= 0
+    u, v, z = (np.empty(h * w, F32) for _ in range(3))
+    occ = np.ones(h * w, bool)  # sky stays occluded
+
+    def project(sel: np.ndarray, cam: np.ndarray) -> None:
+        z[sel] = cam[2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u[sel] = F32(intr.fx) * cam[0] / cam[2] + F32(intr.cx - 1)
+            v[sel] = F32(intr.fy) * cam[1] / cam[2] + F32(intr.cy - 1)
+
+    sky = np.flatnonzero(hit["ids"].reshape(-1) < 0)
+    dirs = hit["dirs"].reshape(3, -1)
+    for a in range(0, len(sky), CHUNK):  # sky: a direction at infinity, rotation only
+        sel = sky[a : a + CHUNK]
+        project(sel, R1c @ dirs[:, sel])
+    for a in range(0, len(idx), CHUNK):
+        b = min(a + CHUNK, len(idx))
+        # static scenery keeps its world point; points on cars move with their car's pose
+        x, n = hit["world"][:, a:b], hit["n_world"][:, a:b]
+        mv = np.flatnonzero(moving[k[a:b]])
+        if len(mv):
+            x, n, km = x.copy(), n.copy(), k[a:b][mv]
+            x[:, mv] = to_world(R1, c1, km, hit["q"][:, a:b][:, mv])
+            n[:, mv] = to_world(R1, None, km, hit["n_loc"][:, a:b][:, mv])
+        rel = x - C1[:, None]
+        project(idx[a:b], R1c @ rel)
+        occ[idx[a:b]] = (n * rel).sum(0) >= 0  # faces away from the camera at f − 1
     gx = np.tile(np.arange(w, dtype=F32), h)
     gy = np.repeat(np.arange(h, dtype=F32), w)
     flow = np.stack([u - gx, v - gy], 1)
-    occ = np.ones(h * w, bool)
-    occ[idx] = (n_prev * (x_prev - C1[:, None])).sum(0) >= 0  # faces away at f − 1
     occ |= (z <= NEAR) | ~(u >= 0) | ~(u <= w - 1) | ~(v >= 0) | ~(v <= h - 1)
     ok = np.flatnonzero(~occ)
     u0 = u[ok].astype(np.int64)  # in range, so truncation is floor

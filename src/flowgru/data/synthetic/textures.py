@@ -20,20 +20,23 @@ def _mix_seed(seed: int | np.ndarray) -> np.ndarray:
     return (np.asarray(seed, np.int64) * 0x9E3779B1 & 0xFFFFFFFF).astype(np.uint32)
 
 
+_HX, _HY = np.uint32(0x8DA6B343), np.uint32(0xD8163841)
+
+
+def _finish(h: np.ndarray) -> np.ndarray:
+    """Scramble a uint32 lattice key (xor-shift-multiply) → float32 in [0, 1)."""
+    h ^= h >> np.uint32(15)
+    h *= np.uint32(0x2C1B3C6D)
+    h ^= h >> np.uint32(13)
+    return (h >> np.uint32(8)).astype(F32) * F32(1.0 / 16777216.0)
+
+
 def _hash(ix: np.ndarray, iy: np.ndarray, smix: np.ndarray) -> np.ndarray:
-    """Integer lattice hash → float32 in [0, 1) (a few multiply/xor-shift rounds, wrapping).
+    """Integer lattice hash → float32 in [0, 1) (multiply, xor-shift rounds, wrapping).
 
     ``smix`` is a seed from ``_mix_seed`` (a scalar or one per point).
     """
-    h = ix.view(np.uint32) * np.uint32(0x8DA6B343)
-    h ^= iy.view(np.uint32) * np.uint32(0xD8163841)
-    h ^= smix
-    h ^= h >> np.uint32(15)
-    h *= np.uint32(0x2C1B3C6D)
-    h ^= h >> np.uint32(12)
-    h *= np.uint32(0x297A2D39)
-    h ^= h >> np.uint32(15)
-    return (h >> np.uint32(8)).astype(F32) * F32(1.0 / 16777216.0)
+    return _finish((ix.view(np.uint32) * _HX) ^ (iy.view(np.uint32) * _HY) ^ smix)
 
 
 def cell_hash(x: np.ndarray, y: np.ndarray, seed: int) -> np.ndarray:
@@ -45,19 +48,21 @@ def value_noise(x: np.ndarray, y: np.ndarray, seed: int) -> np.ndarray:
     """Smooth 2-D value noise in [0, 1): hashed lattice values, smoothstep-interpolated."""
     fx = np.floor(x)
     fy = np.floor(y)
-    ix = fx.astype(np.int32)
-    iy = fy.astype(np.int32)
-    tx = (x - fx).astype(F32)
-    ty = (y - fy).astype(F32)
+    tx = x - fx
+    ty = y - fy
     sx = tx * tx * (F32(3) - F32(2) * tx)
     sy = ty * ty * (F32(3) - F32(2) * ty)
-    ix1 = ix + 1
-    iy1 = iy + 1
-    sm = _mix_seed(seed)
-    a = _hash(ix, iy, sm)
-    b = _hash(ix1, iy, sm)
-    c = _hash(ix, iy1, sm)
-    d = _hash(ix1, iy1, sm)
+    # keys of the four lattice corners share their row and column products
+    kx0 = fx.astype(np.int32).view(np.uint32) * _HX
+    kx1 = kx0 + _HX
+    ky0 = fy.astype(np.int32).view(np.uint32) * _HY
+    ky0 ^= _mix_seed(seed)
+    ky1 = (fy.astype(np.int32).view(np.uint32) + np.uint32(1)) * _HY
+    ky1 ^= _mix_seed(seed)
+    a = _finish(kx0 ^ ky0)
+    b = _finish(kx1 ^ ky0)
+    c = _finish(kx0 ^ ky1)
+    d = _finish(kx1 ^ ky1)
     top = a + (b - a) * sx
     bottom = c + (d - c) * sx
     return top + (bottom - top) * sy
@@ -123,11 +128,11 @@ def ground(s: np.ndarray, d: np.ndarray, fp: np.ndarray, p: np.ndarray) -> np.nd
     """
     half, walk, lanes, seed = float(p[0]), float(p[1]), int(p[2]), int(p[3])
     ad = np.abs(d)
-    grain = fbm(s, d, fp, seed, 0.35, 8)
+    grain = fbm(s, d, fp, seed, 0.35, 7)
     col = np.empty(s.shape + (3,), F32)
     # asphalt: grey with large darker repair patches and fine grain
-    patch = np.clip(fbm(s * F32(0.3), d * F32(0.6), fp, seed + 7, 0.2, 3) * 3, -1, 1)
-    g = F32(0.33) + F32(0.08) * grain + F32(0.04) * patch
+    patch = np.clip(fbm(s * F32(0.3), d * F32(0.6), fp, seed + 7, 0.2, 2) * 3, -1, 1)
+    g = F32(0.33) + F32(0.11) * grain + F32(0.04) * patch
     col[:] = g[:, None] * np.array([1.0, 1.0, 1.03], F32)
     # lane boundaries (dashed 3 m of every 9 m) and solid edge lines (before the parking strip)
     lane_w = 3.5
@@ -163,7 +168,7 @@ def facade(u: np.ndarray, v: np.ndarray, fp: np.ndarray, p: np.ndarray) -> np.nd
     """
     wall, glass = p[:, 0:3], p[:, 3:6]
     floor_h, spacing, seed = p[:, 6], p[:, 7], p[:, 8].astype(np.int64)
-    n = fbm(u, v, fp, seed, 0.5, 8)
+    n = fbm(u, v, fp, seed, 0.5, 7)
     brick = band(np.mod(v, F32(0.25)), 0.02, 0.23, fp) * band(
         np.mod(u + F32(0.125) * np.floor(v / F32(0.25)), F32(0.5)), 0.02, 0.48, fp
     )
@@ -174,7 +179,7 @@ def facade(u: np.ndarray, v: np.ndarray, fp: np.ndarray, p: np.ndarray) -> np.nd
     win = band(fv, 0.9, floor_h - 0.6, fp) * band(fu, 0.45, spacing - 0.45, fp)
     win *= (v > floor_h * F32(0.8)).astype(F32)
     pane = cell_hash(u / spacing, v / floor_h, seed + 5)
-    refl = F32(0.6) + F32(0.5) * pane + F32(0.25) * fbm(u * F32(0.5), v, fp, seed + 9, 0.6, 4)
+    refl = F32(0.6) + F32(0.5) * pane + F32(0.25) * fbm(u * F32(0.5), v, fp, seed + 9, 0.6, 3)
     frame = F32(1.0) - band(np.mod(fu - spacing / 2, spacing), -0.04, 0.04, fp) * F32(0.5)
     gcol = glass * (refl * frame)[:, None]
     return mix(col, gcol, win)
