@@ -16,12 +16,13 @@ import torch
 from flowgru.cli import main
 from flowgru.data.synthetic import lidar, render, writer
 from flowgru.data.synthetic.raycast import cast
-from flowgru.data.synthetic.scene import build_scene
+from flowgru.data.synthetic.scene import DT, build_scene
+from flowgru.data.synthetic.street import Street
 from flowgru.depth_io import read_depth_png
 from flowgru.flow.flo import read_flo
 from flowgru.ops.warp import backward_warp
 
-W, H, FRAMES, SEED = 320, 96, 6, 2
+W, H, FRAMES, SEED = 320, 96, 6, 1
 
 
 @pytest.fixture(scope="module")
@@ -282,3 +283,29 @@ def test_cli_resume_and_errors(tmp_path: Path, capsys) -> None:
     assert "--size" in capsys.readouterr().err
     assert main(["synth", "--out", str(out), "--frames", "2", "--size", "80x32"]) == 1
     assert "calibration" in capsys.readouterr().err
+
+
+def test_drives_brake_and_turn() -> None:
+    turned = 0
+    for seed in range(6):
+        scene = build_scene(seed, 100)
+        speed = np.diff(scene.ego_s) / DT
+        assert speed.min() >= 0 and speed.min() < 0.7 * speed.max()  # brakes, never reverses
+        first, last = build_scene(seed, 100).rig_pose(0), scene.rig_pose(99)
+        turned += np.degrees(np.arccos(np.clip(first[:3, 2] @ last[:3, 2], -1, 1))) > 10
+    assert turned >= 3
+
+
+@pytest.mark.parametrize("kappa", [0.0, 1 / 50, -1 / 80])
+def test_street_coordinates_invert_placement(kappa: float) -> None:
+    street = Street(20.0, 20.0 + (1.0 / abs(kappa) if kappa else 0.0), kappa)
+    s = np.linspace(-30, 150, 200)
+    d = np.linspace(-12, 12, 200)
+    xy, heading = street.place(s, d)
+    s2, d2 = street.to_sd(xy[:, 0].astype(np.float32), xy[:, 1].astype(np.float32))
+    np.testing.assert_allclose(s2, s, atol=2e-3)
+    np.testing.assert_allclose(d2, d, atol=2e-3)
+    # the heading is the direction of travel along the centre line
+    p, _ = street.frame(s + 1e-3)
+    q, _ = street.frame(s)
+    np.testing.assert_allclose(np.arctan2(*(p - q).T[::-1]), heading, atol=1e-3)

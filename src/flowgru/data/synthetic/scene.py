@@ -90,9 +90,9 @@ def build_scene(seed: int, frames: int) -> Scene:
     rng = np.random.default_rng([seed, 1])
     lanes = int(rng.choice([2, 4]))
     half, walk = lanes * LANE / 2 + 2.3, rng.uniform(2.0, 4.0)
-    kappa = 0.0 if rng.random() < 0.25 else rng.choice([-1, 1]) / rng.uniform(35.0, 120.0)
-    s_a = rng.uniform(10.0, 80.0)
-    s_b = s_a + (np.radians(rng.uniform(20, 80)) / abs(kappa) if kappa else 0.0)
+    kappa = 0.0 if rng.random() < 0.2 else rng.choice([-1, 1]) / rng.uniform(35.0, 120.0)
+    s_a = rng.uniform(5.0, 40.0)
+    s_b = s_a + (np.radians(rng.uniform(25, 90)) / abs(kappa) if kappa else 0.0)
     street = Street(float(s_a), float(s_b), float(kappa))
     ego_lane = -LANE / 2 - LANE * int(rng.integers(lanes // 2))
     # two extra frames so that the last frame's acceleration (pitch) is a central difference
