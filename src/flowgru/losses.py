@@ -38,11 +38,13 @@ def scale_invariant_loss(
 ) -> torch.Tensor:
     """Eq. 8 per sample over pixels with target > 0, averaged over samples with any.
 
-    ``depth`` is the raw network output: it goes through ReLU and exact zeros become 1e-3.
-    Samples without valid pixels contribute nothing (0 if the whole batch has none).
+    ``depth`` is the raw network output. The release passes it through ReLU and turns exact
+    zeros into 1e-3; here it is clamped to at least 1e-3, which is the same wherever the
+    output is ≤ 0 or ≥ 1e-3 but continuous in between (a tiny positive output would
+    otherwise get a log-gradient of up to 1e7). Samples without valid pixels contribute
+    nothing (0 if the whole batch has none).
     """
-    pred = torch.relu(depth)
-    pred = torch.where(pred == 0, torch.full_like(pred, MIN_DEPTH), pred)
+    pred = depth.clamp_min(MIN_DEPTH)
     valid = (target > 0).to(pred.dtype)
     s = (torch.log(pred) - torch.log(target.clamp_min(MIN_DEPTH))) * valid
     dims = tuple(range(1, depth.dim()))

@@ -183,3 +183,16 @@ def test_checkpoint_round_trip_and_refusal(tmp_path):
         load_model(tmp_path / "bad.safetensors")
     with pytest.raises(CheckpointError, match="no such checkpoint"):
         load_model(tmp_path / "missing.safetensors")
+
+
+def test_residual_init_starts_the_refine_network_as_the_identity():
+    torch.manual_seed(0)
+    model = FlowGRU(ModelConfig(width=0.125, init="residual", output_bias=10.0))
+    g = torch.Generator().manual_seed(1)
+    frame, prev = torch.rand(2, 1, 3, 16, 24, generator=g)
+    flow = torch.randn(1, 2, 16, 24, generator=g)
+    _, _, extras = model.step(frame, prev, flow)
+    assert torch.allclose(extras["flows"][0], flow, atol=1e-6)
+    assert torch.allclose(extras["flows"][2], flow[..., ::4, ::4] / 4, atol=1e-6)
+    assert model.decoder.output.bias.item() == 10.0
+    assert _count(model) == _count(FlowGRU(ModelConfig(width=0.125))) + 1

@@ -48,9 +48,10 @@ class ModelConfig:
             init the 16-layer encoder starts with tiny activations, so the output starts near
             0 m and needs many thousand steps to grow to street-scene depths; a bias near the
             data's median depth lets short (CPU) runs converge. One extra parameter.
-        init: ``"glorot"`` (the release: Glorot-normal weights) or ``"kaiming"`` (He-normal
-            for the ReLU layers, which keeps activations from shrinking through the 16-layer
-            streams; Glorot for the linear heads and gates). Biases start at zero either way.
+        init: ``"release"`` (Glorot-normal weights everywhere, zero biases) or ``"residual"``
+            for short runs: He-normal weights for the convs followed by a ReLU (activations no
+            longer shrink through the 16-layer streams), and a flow refine network that starts
+            as the identity (zero residual heads, R_i = O_i), as its residual design intends.
     """
 
     variant: Variant = "official"
@@ -60,7 +61,7 @@ class ModelConfig:
     refine: bool = True
     epsilon: float = 1.0
     output_bias: float | None = None
-    init: Literal["glorot", "kaiming"] = "glorot"
+    init: Literal["release", "residual"] = "release"
 
     def __post_init__(self) -> None:
         if self.variant not in ("paper", "official"):
@@ -76,8 +77,8 @@ class ModelConfig:
                 raise ConfigError(f"model.{name} must be true or false")
         if self.output_bias is not None and not isinstance(self.output_bias, (int, float)):
             raise ConfigError(f"model.output_bias must be null or metres, got {self.output_bias!r}")
-        if self.init not in ("glorot", "kaiming"):
-            raise ConfigError(f"model.init must be 'glorot' or 'kaiming', got {self.init!r}")
+        if self.init not in ("release", "residual"):
+            raise ConfigError(f"model.init must be 'release' or 'residual', got {self.init!r}")
         if not self.epsilon > 0:
             raise ConfigError(f"model.epsilon must be positive, got {self.epsilon!r}")
 

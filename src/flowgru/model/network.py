@@ -65,14 +65,15 @@ class FlowGRU(nn.Module):
     def reset_parameters(self) -> None:
         """The release's initialisation: Glorot normal weights, zero biases, k = 0.5.
 
-        With ``config.init == "kaiming"`` the convs followed by a ReLU get He-normal weights.
+        With ``config.init == "residual"`` the convs followed by a ReLU get He-normal weights
+        and the flow refine network starts as the identity on its input flow.
         """
         relu_convs = {
             id(m.conv) for m in self.modules() if isinstance(m, (Conv, UpConv)) and m.relu
         }
         for module in self.modules():
             if isinstance(module, (nn.Conv2d, nn.ConvTranspose2d)):
-                if self.config.init == "kaiming" and id(module) in relu_convs:
+                if self.config.init == "residual" and id(module) in relu_convs:
                     fan_mode = "fan_out" if isinstance(module, nn.ConvTranspose2d) else "fan_in"
                     nn.init.kaiming_normal_(module.weight, mode=fan_mode, nonlinearity="relu")
                 else:
@@ -81,6 +82,8 @@ class FlowGRU(nn.Module):
                     nn.init.zeros_(module.bias)
         with torch.no_grad():
             self.encoder.k.fill_(0.5)
+            if self.config.init == "residual" and self.refine is not None:
+                self.refine.start_as_identity()
             if self.config.output_bias is not None:
                 self.decoder.output.bias.fill_(self.config.output_bias)
 

@@ -33,6 +33,19 @@ class FlowRefineNet(nn.Module):
         self.out2 = Conv(4, 2, 3, relu=False)  # R2
         self.out3 = Conv(4, 2, 3, relu=False)  # R3
 
+    @torch.no_grad()
+    def start_as_identity(self) -> None:
+        """Zero residual heads and R_i = O_i: the network starts by passing its input through."""
+        for head in (self.residual1, self.residual2, self.residual3):
+            head.conv.weight.zero_()
+            head.conv.bias.zero_()
+        for out in (self.out1, self.out2, self.out3):
+            out.conv.weight.zero_()
+            out.conv.bias.zero_()
+            for c in range(2):  # input channels [residual (2), flow (2)]: pick the flow
+                out.conv.weight[c, 2 + c, 1, 1] = 1.0
+                out.conv.weight[c, c, 1, 1] = 1.0  # and add the residual
+
     def forward(
         self,
         frame: torch.Tensor,
