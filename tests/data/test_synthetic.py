@@ -93,6 +93,7 @@ def test_layout_calibration_and_poses(drive: Path) -> None:
     np.testing.assert_allclose(cam["R_rect_00"], np.eye(3).ravel())
     np.testing.assert_allclose(cam["S_rect_02"], [W, H])
     np.testing.assert_allclose(P2[0, 3], P0[0, 0] * 0.06, rtol=1e-6)
+    np.testing.assert_allclose(P2[0, 3], P2[0, 0] * cam["T_02"][0], rtol=1e-6)  # same offset
     np.testing.assert_allclose(P0[0, 0], 721.5377 * W / 1242, rtol=1e-6)
     velo = _calib(drive / writer.DATE / "calib_velo_to_cam.txt")
     assert velo["R"].shape == (9,) and velo["T"].shape == (3,)

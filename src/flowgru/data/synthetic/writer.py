@@ -53,7 +53,8 @@ def calib_cam_to_cam_text(intr: render.Intrinsics) -> str:
     size = _fmt([intr.width, intr.height])
     lines = ["calib_time: 01-Jan-2000 00:00:00", "corner_dist: 9.950000e-02"]
     for cam in (0, 2):
-        t = [-render.CAM2_OFFSET if cam == 2 else 0.0, 0.0, 0.0]
+        # KITTI: x_cam = R_0X x_cam0 + T_0X, so camera 2 (6 cm left of camera 0) has T_02 = +0.06
+        t = [render.CAM2_OFFSET if cam == 2 else 0.0, 0.0, 0.0]
         lines += [
             f"S_{cam:02d}: {size}",
             f"K_{cam:02d}: {_fmt(intr.K)}",
@@ -130,6 +131,14 @@ def _meta(seed: int, frames: int, intr: render.Intrinsics) -> dict:
     }
 
 
+def _describe(meta_path: Path) -> str:
+    try:
+        m = json.loads(meta_path.read_text())
+        return f"a drive of {m['frames']} frames at {m['width']}x{m['height']} (v{m['version']})"
+    except (ValueError, KeyError, TypeError):
+        return "an unreadable drive description"
+
+
 def write_drive(
     out: Path,
     seed: int,
@@ -144,13 +153,19 @@ def write_drive(
     done = drive / "synth.json"
     if done.exists():
         if done.read_text() != meta_text:
-            raise DataError(f"{done}: a different drive (frames, size or version) is already there")
+            raise DataError(
+                f"{done}: {_describe(done)} is already there, not the requested "
+                f"{frames} frames at {intr.width}x{intr.height}; use another --out"
+            )
         if progress:
             progress(frames)
         return False
     pending = drive / ".synth_params.json"
     if pending.exists() and pending.read_text() != meta_text:
-        raise DataError(f"{pending}: an unfinished drive with other settings is in the way")
+        raise DataError(
+            f"{pending}: an unfinished drive with other settings ({_describe(pending)})"
+            " is in the way; delete it or use another --out"
+        )
     write_text(pending, meta_text)
     scene = build_scene(seed, frames)
     cam, beams = render.PinholeGrid(intr), lidar.SphericalGrid()
