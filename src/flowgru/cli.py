@@ -27,7 +27,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="flowgru", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="flowgru",
+        description="Temporally consistent depth from monocular video with flow-guided memory "
+        "units (FlowGRU, Eom, Park, Ham, IEEE T-ITS).",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():
         if only is not None and name != only:
