@@ -43,10 +43,8 @@ from flowgru.evaluate.accuracy import (
     ACCURACY_KEYS,
     CROPS,
     check_prediction,
-    compute_errors,
     frame_accuracy,
     mean_metrics,
-    scale_prediction,
 )
 from flowgru.evaluate.report import result_dict
 from flowgru.evaluate.temporal import (
@@ -140,8 +138,7 @@ def score_frame(
     pred = check_prediction(pred, name)
     if gt is None:
         return None, None
-    gt = np.asarray(gt, dtype=np.float32)
-    scaled, mask, ratio = scale_prediction(
+    metrics = frame_accuracy(
         pred,
         gt,
         min_depth=min_depth,
@@ -150,12 +147,7 @@ def score_frame(
         median_scaling=median_scaling,
         name=name,
     )
-    if not mask.any():
-        return None, None
-    metrics = compute_errors(gt[mask], scaled[mask])
-    metrics["scale"] = ratio
-    metrics["pixels"] = int(mask.sum())
-    return metrics, ratio
+    return (None, None) if metrics is None else (metrics, metrics["scale"])
 
 
 def tdt_depth(
