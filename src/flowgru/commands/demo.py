@@ -4,9 +4,10 @@ It renders a synthetic drive with a seed no bundled model was trained on, stream
 the bundled per-frame and FlowGRU models, and writes into ``--out``:
 
 - ``demo.mp4``: input | per-frame | FlowGRU | ground truth, one colour scale for all panels;
-- ``tdt.png``: TDT over time for both models (the paper's Fig. 5), GT flow;
-- ``metrics.md`` / ``metrics.json``: the paper's Tables II and III for both models;
-- ``data/`` (the drive, KITTI layout) and ``pred/MODEL/`` (depth PNGs, metres × 256).
+- ``tdt.png``: TDT over time for both models and for the true depth (the paper's Fig. 5; the
+  true depth's TDT is the scene's own motion along the trajectories), with the GT flow;
+- ``metrics.md`` / ``metrics.json``: the paper's Tables II and III, the same three rows;
+- ``data/`` (the drive, KITTI layout) and ``pred/NAME/`` (depth PNGs, metres × 256).
 """
 
 from __future__ import annotations
@@ -107,6 +108,7 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     out: Path = args.out
     models = {label: _bundled(name) for label, name in MODELS}
+    folders = {**dict(MODELS), "ground truth": "ground_truth"}
     size = next(iter(models.values()))[1]
     print(
         f"rendering synthetic drive (seed {args.seed}, {args.frames} frames, {size[0]}x{size[1]})"
@@ -130,9 +132,12 @@ def run(args: argparse.Namespace) -> int:
             panels = [_label(rgb.copy(), "input")]
             for label, streamer in streamers.items():
                 depth = streamer(rgb)
-                write_depth_png(out / "pred" / label / seq.relative_path(frame, ".png"), depth)
+                path = out / "pred" / folders[label] / seq.relative_path(frame, ".png")
+                write_depth_png(path, depth)
                 panels.append(_label(_colour(depth, lo, hi), label))
             panels.append(_label(_colour(gt, lo, hi), "ground truth"))
+            # the true depth as a reference row: its TDT is the motion of the scene itself
+            write_depth_png(out / "pred" / "ground_truth" / seq.relative_path(frame, ".png"), gt)
             grid = np.concatenate([np.concatenate(panels[:2], 1), np.concatenate(panels[2:], 1)], 0)
             grid = np.pad(grid, ((0, grid.shape[0] % 2), (0, grid.shape[1] % 2), (0, 0)))
             if writer is None:
@@ -151,9 +156,9 @@ def run(args: argparse.Namespace) -> int:
 
     print("scoring (Eigen metrics, TDT with the ground-truth flow)")
     summaries, series = {}, {}
-    for label in models:
+    for label in (*models, "ground truth"):
         result = evaluate_detailed(
-            out / "pred" / label, out / "data", crop="none", tdt_flow="gt", label=label
+            out / "pred" / folders[label], out / "data", crop="none", tdt_flow="gt", label=label
         )
         summaries[label] = result.summary
         series[label] = next(iter(tdt_series(result.records).values()), ([], []))
