@@ -50,5 +50,20 @@ for name in $MODELS; do
       --per-frame "results/kitti_${name}_farneback.csv" --quiet
   fi
 done
-python scripts/results_tables.py results > results/tables.md
+# the true depth as a reference row: its TDT is the scene's own motion along the trajectories
+python - <<'PY'
+import shutil
+from pathlib import Path
+for gt in Path("data/synth_eval").glob("*/*_sync/proj_depth/groundtruth/image_02/*.png"):
+    drive = gt.parents[3]
+    target = Path("preds/synth/ground_truth") / drive.parent.name / drive.name / "image_02"
+    target.mkdir(parents=True, exist_ok=True)
+    shutil.copy(gt, target / gt.name)
+PY
+for flow in gt farneback; do
+  flowgru evaluate --pred preds/synth/ground_truth --data data/synth_eval --crop none \
+    --tdt-flow "$flow" --label ground_truth --out "results/synth_ground_truth_${flow}.json" \
+    --per-frame "results/synth_ground_truth_${flow}.csv" --quiet
+done
+python scripts/results_tables.py results --plot docs/tdt_over_time.png > results/tables.md
 cat results/tables.md

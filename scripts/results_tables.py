@@ -10,12 +10,13 @@ from pathlib import Path
 
 from flowgru.evaluate.report import accuracy_table, tdt_table
 
-ORDER = ["per_frame", "convgru", "flowgru_noconf", "flowgru"]
+ORDER = ["per_frame", "convgru", "flowgru_noconf", "flowgru", "ground_truth"]
 LABELS = {
     "per_frame": "per-frame (memory none)",
     "convgru": "ConvGRU (no warp)",
     "flowgru_noconf": "FlowGRU w/o confidence",
     "flowgru": "FlowGRU",
+    "ground_truth": "true depth (reference)",
 }
 SETS = [
     ("synth", "gt", "Unseen synthetic drives (5 × 60 frames), TDT with the ground-truth flow"),
@@ -61,7 +62,7 @@ def plot(results: Path, out: Path) -> None:
             first = rows[0]["sequence"]
             pts = sorted((int(r["frame"]), float(r["tdt"])) for r in rows if r["sequence"] == first)
             ax.plot([p[0] for p in pts], [p[1] for p in pts], label=LABELS[name], linewidth=1.2)
-            ax.set_title(f"TDT over time: {title}, {first}", fontsize=9)
+            ax.set_title(f"{title}: {first.split('/')[1]}", fontsize=9)
         ax.set_xlabel("frame")
         ax.set_ylabel("TDT (m)")
         ax.grid(True, alpha=0.3)
@@ -83,10 +84,16 @@ def main() -> None:
         print(f"### {title}\n")
         print(accuracy_table(named) + "\n")
         print(tdt_table(named) + "\n")
-        print(
+        line = (
             f"FlowGRU vs per-frame: TDT {relative(rows, 'tdt')}, "
-            f"Abs Rel {relative(rows, 'abs_rel')}\n"
+            f"Abs Rel {relative(rows, 'abs_rel')}"
         )
+        values = {name: r.get("tdt") for name, r in rows}
+        if all(values.get(k) is not None for k in ("per_frame", "flowgru", "ground_truth")):
+            floor = values["ground_truth"]
+            excess = (values["flowgru"] - floor) / (values["per_frame"] - floor) - 1
+            line += f"; TDT in excess of the true depth's: {100 * excess:+.1f} %"
+        print(line + "\n")
     if args.plot:
         plot(args.results, args.plot)
 
