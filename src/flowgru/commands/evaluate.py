@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from flowgru.commands import add_command
+
 EPILOG = """\
 PRED mirrors the data layout: PRED/DATE/DRIVE/image_0X/NNNNNNNNNN.png (uint16, metres x 256).
 Accuracy: pixels min_depth < gt < cap inside the crop; the prediction is resized (bilinear) to
@@ -17,13 +19,7 @@ Use --cap 50 --min-depth 1 for the paper's 1-50 m rows.
 
 
 def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
-    p = subparsers.add_parser(
-        name,
-        help=help_text,
-        description=help_text,
-        epilog=EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    p = add_command(subparsers, name, help_text, EPILOG)
     p.add_argument("--pred", required=True, metavar="PRED", help="folder of depth PNGs")
     p.add_argument(
         "--data", required=True, metavar="ROOT", help="KITTI raw, synthetic or Cityscapes root"

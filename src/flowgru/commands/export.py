@@ -7,6 +7,8 @@ import argparse
 import json
 import sys
 
+from flowgru.commands import add_command
+
 EPILOG = """\
 graph: (frame 1x3xHxW RGB [0,1], prev_frame, flow 1x2xHxW backward pixels, state)
        -> (depth 1x1xHxW metres, new_state). First frame: prev_frame = frame, zero flow and
@@ -15,13 +17,7 @@ graph: (frame 1x3xHxW RGB [0,1], prev_frame, flow 1x2xHxW backward pixels, state
 
 
 def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
-    p = subparsers.add_parser(
-        name,
-        help=help_text,
-        description=help_text,
-        epilog=EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    p = add_command(subparsers, name, help_text, EPILOG)
     p.add_argument(
         "--checkpoint", default=None, metavar="C", help="weights file or bundled model name"
     )

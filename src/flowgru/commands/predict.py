@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from flowgru.commands import add_command
 from flowgru.errors import ConfigError, DataError
 
 EPILOG = """\
@@ -34,13 +35,7 @@ PROGRESS_DIR = ".flowgru_progress"
 
 
 def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
-    p = subparsers.add_parser(
-        name,
-        help=help_text,
-        description=help_text,
-        epilog=EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+    p = add_command(subparsers, name, help_text, EPILOG)
     p.add_argument(
         "input", metavar="INPUT", help="video file, image folder, KITTI/synthetic root or drive"
     )
