@@ -74,6 +74,23 @@ def _label(panel: np.ndarray, text: str) -> np.ndarray:
     return panel
 
 
+def _frame(out: Path, seq, frame: int, streamers: dict, folders: dict, depth_range) -> np.ndarray:
+    """Predict one frame with every model, write the PNGs, return the 2×2 video panel."""
+    from flowgru.depth_io import write_depth_png
+    from flowgru.infer.sinks import pad_even
+
+    rgb, gt = seq.read_image(frame), seq.ground_truth(frame)
+    depths = {label: streamer(rgb) for label, streamer in streamers.items()}
+    # the true depth as a reference row: its TDT is the motion of the scene itself
+    depths["ground truth"] = gt
+    panels = [_label(rgb.copy(), "input")]
+    for label, depth in depths.items():
+        write_depth_png(out / "pred" / folders[label] / seq.relative_path(frame, ".png"), depth)
+        panels.append(_label(_colour(depth, *depth_range), label))
+    grid = np.concatenate([np.concatenate(panels[:2], 1), np.concatenate(panels[2:], 1)], 0)
+    return pad_even(grid)
+
+
 def _plot(path: Path, series: dict[str, tuple[list[int], list[float]]]) -> None:
     import matplotlib
 
@@ -97,12 +114,10 @@ def _plot(path: Path, series: dict[str, tuple[list[int], list[float]]]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import imageio_ffmpeg
-
     from flowgru.atomic import atomic_path, write_text
-    from flowgru.depth_io import write_depth_png
     from flowgru.evaluate.report import accuracy_table, tdt_series, tdt_table
     from flowgru.evaluate.runner import evaluate_detailed
+    from flowgru.infer.sinks import h264_writer
     from flowgru.infer.stream import DepthStreamer
 
     start = time.perf_counter()
@@ -126,33 +141,15 @@ def run(args: argparse.Namespace) -> int:
     video = out / "demo.mp4"
     with atomic_path(video, suffix=".mp4") as tmp:
         writer = None
-        for frame in seq.frames:
-            rgb = seq.read_image(frame)
-            gt = seq.ground_truth(frame)
-            panels = [_label(rgb.copy(), "input")]
-            for label, streamer in streamers.items():
-                depth = streamer(rgb)
-                path = out / "pred" / folders[label] / seq.relative_path(frame, ".png")
-                write_depth_png(path, depth)
-                panels.append(_label(_colour(depth, lo, hi), label))
-            panels.append(_label(_colour(gt, lo, hi), "ground truth"))
-            # the true depth as a reference row: its TDT is the motion of the scene itself
-            write_depth_png(out / "pred" / "ground_truth" / seq.relative_path(frame, ".png"), gt)
-            grid = np.concatenate([np.concatenate(panels[:2], 1), np.concatenate(panels[2:], 1)], 0)
-            grid = np.pad(grid, ((0, grid.shape[0] % 2), (0, grid.shape[1] % 2), (0, 0)))
-            if writer is None:
-                writer = imageio_ffmpeg.write_frames(
-                    str(tmp),
-                    (grid.shape[1], grid.shape[0]),
-                    fps=10,
-                    codec="libx264",
-                    quality=7,
-                    macro_block_size=1,
-                    ffmpeg_log_level="error",
-                )
-                writer.send(None)
-            writer.send(np.ascontiguousarray(grid).tobytes())
-        writer.close()
+        try:
+            for frame in seq.frames:
+                grid = _frame(out, seq, frame, streamers, folders, (lo, hi))
+                if writer is None:
+                    writer = h264_writer(tmp, grid.shape[1], grid.shape[0], fps=10, quality=7)
+                writer.send(grid.tobytes())
+        finally:  # stop ffmpeg also when a frame fails
+            if writer is not None:
+                writer.close()
 
     print("scoring (Eigen metrics, TDT with the ground-truth flow)")
     summaries, series = {}, {}

@@ -105,13 +105,35 @@ class DepthColouriser:
         return cv2.cvtColor(cv2.applyColorMap(index, self.colormap), cv2.COLOR_BGR2RGB)
 
 
-def side_by_side(rgb: np.ndarray, coloured: np.ndarray) -> np.ndarray:
-    """Input | colourised depth, padded (edge) to even width and height for H.264."""
-    frame = np.concatenate([rgb, coloured], axis=1)
+def pad_even(frame: np.ndarray) -> np.ndarray:
+    """Pad (edge) an H×W×3 frame to even width and height, as H.264 needs."""
     h, w = frame.shape[:2]
     if h % 2 or w % 2:
         frame = np.pad(frame, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
     return np.ascontiguousarray(frame)
+
+
+def side_by_side(rgb: np.ndarray, coloured: np.ndarray) -> np.ndarray:
+    """Input | colourised depth, padded to even width and height for H.264."""
+    return pad_even(np.concatenate([rgb, coloured], axis=1))
+
+
+def h264_writer(path: str | os.PathLike, width: int, height: int, fps: float, quality: float):
+    """A started imageio-ffmpeg generator: ``send(rgb24 bytes)`` per frame, then ``close()``."""
+    import imageio_ffmpeg
+
+    writer = imageio_ffmpeg.write_frames(
+        str(path),
+        (width, height),
+        fps=fps,
+        codec="libx264",
+        quality=quality,
+        pix_fmt_in="rgb24",
+        macro_block_size=1,
+        ffmpeg_log_level="error",
+    )
+    writer.send(None)
+    return writer
 
 
 class VideoSink:
@@ -151,19 +173,7 @@ class VideoSink:
         self.frames = 0
 
     def _open(self, width: int, height: int) -> None:
-        import imageio_ffmpeg
-
-        self._writer = imageio_ffmpeg.write_frames(
-            str(self._tmp),
-            (width, height),
-            fps=self._job_fps,
-            codec="libx264",
-            quality=self.quality,
-            pix_fmt_in="rgb24",
-            macro_block_size=1,
-            ffmpeg_log_level="error",
-        )
-        self._writer.send(None)
+        self._writer = h264_writer(self._tmp, width, height, self._job_fps, self.quality)
         self._size = (width, height)
 
     def write(self, result: FrameResult) -> None:
