@@ -14,9 +14,9 @@ def test_bench_json(tmp_path, capsys):
     data = json.loads(out.read_text())
     rows = [(r["width"], r["precision"], r["channels_last"]) for r in data["network"]]
     assert rows == [
-        (0.125, "fp32", False),
+        (0.125, "fp32", True),
         (0.125, "bf16", True),
-        (0.25, "fp32", False),
+        (0.25, "fp32", True),
         (0.25, "bf16", True),
     ]
     assert all(r["ms_per_frame"] > 0 and r["size"] == [48, 32] for r in data["network"])

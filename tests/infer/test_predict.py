@@ -17,7 +17,13 @@ from flowgru.depth_io import read_depth_png
 from flowgru.errors import CheckpointError, DataError
 from flowgru.flow.backends import get_backend
 from flowgru.infer.sinks import DepthColouriser
-from flowgru.infer.stream import DepthStreamer, StreamJob, stream, synthetic_frames
+from flowgru.infer.stream import (
+    DepthStreamer,
+    StreamJob,
+    resolve_precision,
+    stream,
+    synthetic_frames,
+)
 from flowgru.model import FlowGRU, ModelConfig
 from flowgru.model.checkpoint import load_model, save_weights
 
@@ -126,11 +132,11 @@ def test_stream_resizes_to_model_size_and_back(checkpoint):
     assert all(d.min() >= 1e-3 for d in depths)
 
 
-def test_bf16_channels_last_close_to_fp32(checkpoint):
+def test_bf16_close_to_fp32(checkpoint):
     frames = _frames(3)
     fp32 = DepthStreamer(load_model(checkpoint), precision="fp32")
     bf16 = DepthStreamer(load_model(checkpoint), precision="bf16")
-    assert bf16.channels_last and not fp32.channels_last
+    assert bf16.channels_last and fp32.channels_last  # channels-last for every precision
     for rgb in frames:
         a, b = fp32(rgb), bf16(rgb)
         assert b.dtype == np.float32
@@ -185,7 +191,8 @@ def test_predict_video(checkpoint, tmp_path):
         npy = np.maximum(np.load(png.with_suffix(".npy")), 1 / 256)  # the PNG's floor
         np.testing.assert_allclose(depth, npy, atol=0.5 / 256 + 1e-6)
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["frames"] == 6 and summary["precision"] == "fp32"
+    auto = resolve_precision("auto", torch.device("cpu"))  # the default: bf16 with AMX
+    assert summary["frames"] == 6 and summary["precision"] == auto and summary["overlap"]
     assert summary["ms_per_frame_network"] > 0 and summary["ms_per_frame_flow"] > 0
     assert summary["model"]["config"]["width"] == 0.125
     import imageio_ffmpeg

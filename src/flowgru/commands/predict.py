@@ -52,12 +52,30 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
         metavar="WxH",
         help="size the model runs at (default: the input frame size; the paper: 960x320)",
     )
-    p.add_argument("--precision", choices=("fp32", "bf16"), default="fp32")
+    p.add_argument(
+        "--precision",
+        choices=("auto", "fp32", "bf16"),
+        default="auto",
+        help="auto (default): bf16 where the CPU has AMX or AVX512-BF16 (or on a CUDA GPU "
+        "with bf16), else fp32",
+    )
     p.add_argument(
         "--channels-last",
         choices=("auto", "on", "off"),
         default="auto",
-        help="channels-last memory format (auto: on with bf16)",
+        help="channels-last memory format (auto: on)",
+    )
+    p.add_argument(
+        "--backend",
+        choices=("eager", "jit", "compile"),
+        default="eager",
+        help="network backend: eager, jit (traced + frozen, oneDNN conv+ReLU fusion) or "
+        "compile (torch.compile with freezing; slow first frame); see docs/performance.md",
+    )
+    p.add_argument(
+        "--no-overlap",
+        action="store_true",
+        help="run read+flow, network and writes one after another (default: overlapped)",
     )
     p.add_argument("--flow", choices=("dis", "farneback"), default="dis", help="flow method")
     p.add_argument(
@@ -287,12 +305,13 @@ def run(args: argparse.Namespace) -> int:
         device=device,
         channels_last=channels_last,
         min_depth=args.min_depth,
+        backend=args.backend,
     )
     settings = {
         "checkpoint": _file_digest(checkpoint),
         "config": model.config.to_dict(),
         "size": list(size) if size else None,
-        "precision": args.precision,
+        "precision": streamer.precision,
         "channels_last": streamer.channels_last,
         "flow": args.flow,
         "flow_params": flow_params,
@@ -327,7 +346,7 @@ def run(args: argparse.Namespace) -> int:
                 continue
             _marker(out, job.key).unlink(missing_ok=True)
             bar.set_postfix_str(job.key, refresh=False)
-            seq_times = stream(streamer, job, sinks, progress=bar)
+            seq_times = stream(streamer, job, sinks, progress=bar, overlap=not args.no_overlap)
             times.add(seq_times)
             write_text(
                 _marker(out, job.key),
@@ -354,8 +373,10 @@ def run(args: argparse.Namespace) -> int:
         "ms_per_frame_flow": ms("flow"),
         "ms_per_frame_network": ms("network"),
         "ms_per_frame_write": ms("write"),
-        "precision": args.precision,
+        "precision": streamer.precision,
         "channels_last": streamer.channels_last,
+        "backend": args.backend,
+        "overlap": not args.no_overlap,
         "device": str(device),
         "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
         "torch_threads": torch.get_num_threads(),

@@ -10,19 +10,35 @@ of the stream. Per frame:
 2. frame and flow resized (area) to the model size, flow vectors rescaled (the authors'
    test-time protocol, NOTES.md); without a model size the frame's own size is used (the
    network pads to a multiple of 4 internally);
-3. ``model.step`` under ``torch.inference_mode()``, optionally in bfloat16 autocast with
-   channels-last weights; the state is carried in float32;
+3. ``model.step`` under ``torch.inference_mode()``, optionally in bfloat16 autocast, with
+   channels-last weights and inputs; the state is carried in float32. The inputs are checked
+   (shapes, NaN/Inf) on the first frame of each sequence only: later frames come from the same
+   source at the same size, and the per-step host checks cost ~9 % of a small model's step;
 4. depth resized (bilinear) back to the frame's size and clamped to at least ``min_depth``
    (the network regresses metres with a linear head, so a raw value can be ≤ 0).
 
-``DepthStreamer`` does one frame at a time; ``stream(streamer, job, sinks)`` runs a whole
-sequence through it into sinks (``flowgru.infer.sinks``) and returns its timings.
+Steps 1-2 are ``DepthStreamer.prepare``, 3-4 ``DepthStreamer.infer``; ``step`` does both.
+``stream(streamer, job, sinks)`` runs a whole sequence into sinks (``flowgru.infer.sinks``)
+and returns its timings. With ``overlap`` (the default) it runs three stages at once, joined
+by bounded queues: reading + flow of frame t+1 in one thread while the network runs frame t
+in the caller's thread, and the sinks (PNG encoding, video) in a third. OpenCV and torch
+release the GIL, so the stages really overlap; the outputs are the same, byte for byte, as
+the sequential path (the same functions run on the same data in the same order).
+
+Backends of the network stage: ``eager`` (the module as is), ``jit`` (``torch.jit.trace`` of
+one step per input size, frozen and optimised for inference: oneDNN fuses conv + ReLU and
+prepacks the weights), ``compile`` (``torch.compile`` with inductor weight freezing; a long
+first-frame warm-up). ``flowgru bench`` measures which wins; see docs/performance.md.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
+import queue
+import threading
 import time
+import warnings
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +53,8 @@ from flowgru.errors import ConfigError, DataError
 from flowgru.flow.backends import FlowBackend, get_backend
 
 PRECISIONS = ("fp32", "bf16")
+PRECISION_CHOICES = ("auto", *PRECISIONS)
+BACKENDS = ("eager", "jit", "compile")
 
 
 def parse_size(text: str | None) -> tuple[int, int] | None:
@@ -66,6 +84,50 @@ def resolve_device(name: str | None) -> torch.device:
         raise ConfigError(f"unknown device {name!r}; use cpu, cuda or auto") from None
 
 
+# -- precision -------------------------------------------------------------------------------
+@functools.lru_cache(maxsize=1)
+def cpu_flags() -> frozenset[str]:
+    """The CPU feature flags of ``/proc/cpuinfo`` (empty where there is none, e.g. macOS)."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return frozenset(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return frozenset()
+
+
+def cpu_has_fast_bf16() -> bool:
+    """True where the CPU multiplies bfloat16 in hardware: AMX (``amx_bf16``) or AVX512-BF16.
+
+    Without them oneDNN emulates bf16 convolutions and they run slower than fp32.
+    """
+    flags = cpu_flags()
+    if flags:
+        return "amx_bf16" in flags or "avx512_bf16" in flags
+    probe = getattr(torch.cpu, "_is_avx512_bf16_supported", None)
+    return bool(probe()) if probe is not None else False
+
+
+def resolve_precision(precision: str, device: torch.device) -> str:
+    """``auto`` → ``bf16`` where the device has fast bf16 (CPU: AMX / AVX512-BF16; CUDA:
+    ``torch.cuda.is_bf16_supported``), else ``fp32``; ``fp32``/``bf16`` unchanged.
+
+    On the synthetic eval drives bf16 changes Abs Rel by well under 1 % against fp32
+    (``tests/infer/test_fast_path.py``; docs/performance.md).
+    """
+    if precision not in PRECISION_CHOICES:
+        raise ConfigError(f"precision must be one of {PRECISION_CHOICES}, got {precision!r}")
+    if precision != "auto":
+        return precision
+    if device.type == "cuda":
+        return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
+    if device.type == "cpu":
+        return "bf16" if cpu_has_fast_bf16() else "fp32"
+    return "fp32"
+
+
 # -- test-time resizing: the authors' protocol, ``flowgru.data.clips`` --------------------
 def to_model_size(
     rgb: np.ndarray, flow: np.ndarray | None, width: int, height: int
@@ -86,13 +148,18 @@ def to_frame_size(depth: np.ndarray, width: int, height: int) -> np.ndarray:
 
 @dataclass
 class StageTimes:
-    """Accumulated wall-clock seconds per stage (scalars only: nothing grows per frame)."""
+    """Accumulated wall-clock seconds per stage (scalars only: nothing grows per frame).
+
+    ``wall_s`` is the elapsed time of whole sequences; with overlapped stages it is less than
+    the sum of the stages.
+    """
 
     frames: int = 0
     read_s: float = 0.0
     flow_s: float = 0.0
     network_s: float = 0.0
     write_s: float = 0.0
+    wall_s: float = 0.0
 
     def add(self, other: StageTimes) -> None:
         self.frames += other.frames
@@ -100,11 +167,38 @@ class StageTimes:
         self.flow_s += other.flow_s
         self.network_s += other.network_s
         self.write_s += other.write_s
+        self.wall_s += other.wall_s
 
     def ms_per_frame(self, stage: str) -> float | None:
         if not self.frames:
             return None
         return 1000.0 * getattr(self, f"{stage}_s") / self.frames
+
+    @property
+    def fps(self) -> float | None:
+        """Frames per second of wall time (end to end)."""
+        return self.frames / self.wall_s if self.frames and self.wall_s > 0 else None
+
+
+@dataclass
+class Prepared:
+    """A frame ready for the network: as read, at the model size, with its flow (or None)."""
+
+    rgb: np.ndarray
+    small: np.ndarray
+    flow: np.ndarray | None
+
+
+class _StepGraph(torch.nn.Module):
+    """``model.step`` with every input explicit and (depth, state) as the only outputs."""
+
+    def __init__(self, model: torch.nn.Module) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, frame, prev_frame, flow, state):
+        depth, new_state, _ = self.model.step(frame, prev_frame, flow, state)
+        return depth, new_state
 
 
 class DepthStreamer:
@@ -116,10 +210,13 @@ class DepthStreamer:
         flow: a flow backend name (``dis``, ``farneback``) or a ``FlowBackend`` instance.
         flow_params: parameters of a named backend (``{"preset": "fast"}``).
         size: (width, height) the model runs at; ``None`` = each frame's own size.
-        precision: ``fp32`` or ``bf16`` (autocast; the state stays float32).
+        precision: ``fp32``, ``bf16`` (autocast; the state stays float32) or ``auto``
+            (:func:`resolve_precision`); ``self.precision`` holds the resolved one.
         device: a torch device or name (``auto``, ``cpu``, ``cuda``).
-        channels_last: channels-last memory format; default: on for ``bf16``.
+        channels_last: channels-last memory format (default on: faster for every width and
+            precision on CPU, where oneDNN's convolutions are NHWC-native).
         min_depth: lower clamp of the output depth, metres.
+        backend: ``eager``, ``jit`` or ``compile`` (module docstring).
     """
 
     def __init__(
@@ -132,12 +229,16 @@ class DepthStreamer:
         device: str | torch.device | None = "cpu",
         channels_last: bool | None = None,
         min_depth: float = 1e-3,
+        backend: str = "eager",
     ) -> None:
-        if precision not in PRECISIONS:
-            raise ConfigError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+        if precision not in PRECISION_CHOICES:
+            raise ConfigError(f"precision must be one of {PRECISION_CHOICES}, got {precision!r}")
+        if backend not in BACKENDS:
+            raise ConfigError(f"backend must be one of {BACKENDS}, got {backend!r}")
         self.device = device if isinstance(device, torch.device) else resolve_device(device)
-        self.precision = precision
-        self.channels_last = (precision == "bf16") if channels_last is None else channels_last
+        self.precision = resolve_precision(precision, self.device)
+        self.channels_last = True if channels_last is None else bool(channels_last)
+        self.backend_name = backend
         self.size = size
         self.min_depth = float(min_depth)
         self.backend = get_backend(flow, **(flow_params or {})) if isinstance(flow, str) else flow
@@ -149,6 +250,9 @@ class DepthStreamer:
         self.model = model.to(self.device).eval()
         if self.channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
+        self._graphs: dict[tuple, Callable] = {}
+        self._frame_buffers: list[torch.Tensor | None] = [None, None]
+        self._flow_buffer: torch.Tensor | None = None
         self.times = StageTimes()
         self.reset()
 
@@ -158,6 +262,7 @@ class DepthStreamer:
         self._prev_rgb: np.ndarray | None = None
         self._prev_frame: torch.Tensor | None = None
         self._state: torch.Tensor | None = None
+        self._flip = 0
 
     @property
     def state(self) -> torch.Tensor | None:
@@ -167,15 +272,20 @@ class DepthStreamer:
         """(width, height) the model runs at for a frame of (height, width)."""
         return self.size if self.size is not None else (frame_size[1], frame_size[0])
 
-    # -- one frame ------------------------------------------------------------------------
-    def _tensor(self, array: np.ndarray, scale: float | None) -> torch.Tensor:
-        t = torch.from_numpy(np.ascontiguousarray(array)).to(self.device, non_blocking=True)
-        t = t.permute(2, 0, 1).unsqueeze(0).float()
-        if scale is not None:
-            t = t * scale
-        if self.channels_last:
-            t = t.contiguous(memory_format=torch.channels_last)
-        return t
+    # -- tensors --------------------------------------------------------------------------
+    def _empty(self, channels: int, height: int, width: int) -> torch.Tensor:
+        fmt = torch.channels_last if self.channels_last else torch.contiguous_format
+        t = torch.empty(1, channels, height, width, device=self.device)
+        return t.contiguous(memory_format=fmt)
+
+    def _into(self, buffer: torch.Tensor | None, array: np.ndarray) -> torch.Tensor:
+        """``array`` (H×W×C) into a reused 1×C×H×W float32 buffer (reallocated on a new size)."""
+        h, w, c = array.shape
+        if buffer is None or tuple(buffer.shape) != (1, c, h, w):
+            buffer = self._empty(c, h, w)
+        source = torch.from_numpy(np.ascontiguousarray(array)).permute(2, 0, 1).unsqueeze(0)
+        buffer.copy_(source, non_blocking=self.device.type == "cuda")
+        return buffer
 
     def _sync(self) -> None:
         if self.device.type == "cuda":
@@ -186,8 +296,41 @@ class DepthStreamer:
             return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 
-    def step(self, rgb: np.ndarray) -> np.ndarray:
-        """Depth (H×W float32 metres, ≥ ``min_depth``) of the next frame (H×W×3 uint8 RGB)."""
+    def _graph(self, frame: torch.Tensor) -> Callable:
+        """The step function of the backend for inputs shaped like ``frame`` (cached)."""
+        key = tuple(frame.shape)
+        graph = self._graphs.get(key)
+        if graph is not None:
+            return graph
+        module = _StepGraph(self.model).eval()
+        if self.backend_name == "compile":
+            import torch._inductor.config as inductor_config
+
+            compiled = torch.compile(module, dynamic=False)
+
+            def graph(*inputs, _fn=compiled):
+                with inductor_config.patch(freezing=True):
+                    return _fn(*inputs)
+
+        else:  # jit: traced for this size, frozen, oneDNN-optimised (conv + ReLU fused)
+            n, _, h, w = frame.shape
+            example = (
+                frame,
+                frame,
+                self._empty(2, h, w).zero_(),
+                self._empty(*self.model.state_shape(n, h, w)[1:]).zero_(),
+            )
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                traced = torch.jit.trace(module, example, check_trace=False)
+                graph = torch.jit.optimize_for_inference(torch.jit.freeze(traced))
+        self._graphs[key] = graph
+        return graph
+
+    # -- one frame, in two stages -----------------------------------------------------------
+    def prepare(self, rgb: np.ndarray) -> Prepared:
+        """Stage 1: validate the frame, backward flow into the previous one, resize both to
+        the model size. Carries only the previous frame as read."""
         rgb = np.asarray(rgb)
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             raise DataError(f"frames must be H×W×3 uint8 RGB, got {rgb.dtype} {rgb.shape}")
@@ -196,26 +339,54 @@ class DepthStreamer:
             ph, pw = self._prev_rgb.shape[:2]
             raise DataError(f"frame size changed within a sequence: {pw}x{ph} then {w}x{h}")
         mw, mh = self.model_size((h, w))
-
         t0 = time.perf_counter()
         flow = None if self._prev_rgb is None else self.backend(self._prev_rgb, rgb)
-        t1 = time.perf_counter()
-
         small, flow = to_model_size(rgb, flow, mw, mh)
-        frame = self._tensor(small, 1.0 / 255.0)
-        flow_t = None if flow is None else self._tensor(flow, None)
+        self.times.flow_s += time.perf_counter() - t0
+        self._prev_rgb = rgb
+        return Prepared(rgb, small, flow)
+
+    def infer(self, prepared: Prepared) -> np.ndarray:
+        """Stage 2: the network on a prepared frame; depth at the frame's size (H×W float32
+        metres, ≥ ``min_depth``). Carries the model-size previous frame and the state."""
+        h, w = prepared.rgb.shape[:2]
+        t1 = time.perf_counter()
+        # two frame buffers in turn: the previous frame stays valid while the next is filled
+        buffer = self._into(self._frame_buffers[self._flip], prepared.small)
+        self._frame_buffers[self._flip] = buffer
+        self._flip ^= 1
+        frame = buffer.mul_(1.0 / 255.0)
+        flow_t = None
+        if prepared.flow is not None:
+            flow_t = self._flow_buffer = self._into(self._flow_buffer, prepared.flow)
+        first = self._state is None
         with torch.inference_mode(), self._autocast():
-            depth, state, _ = self.model.step(frame, self._prev_frame, flow_t, self._state)
+            if self.backend_name == "eager":
+                checks = getattr(self.model, "check_inputs", None)
+                if checks is not None:  # validate once per sequence, on its first frame
+                    self.model.check_inputs = first
+                try:
+                    depth, state, _ = self.model.step(frame, self._prev_frame, flow_t, self._state)
+                finally:
+                    if checks is not None:
+                        self.model.check_inputs = checks
+            else:
+                if first:  # the eager step checks the inputs and gives the same first output
+                    depth, state, _ = self.model.step(frame, None, None, None)
+                else:
+                    depth, state = self._graph(frame)(frame, self._prev_frame, flow_t, self._state)
         state = state.float()
         depth = depth.float()[0, 0].clamp_min(self.min_depth).cpu().numpy()
         self._sync()
-        t2 = time.perf_counter()
-
-        self._prev_rgb, self._prev_frame, self._state = rgb, frame, state
+        self._prev_frame, self._state = frame, state
+        out = np.ascontiguousarray(to_frame_size(depth, w, h), dtype=np.float32)
         self.times.frames += 1
-        self.times.flow_s += t1 - t0
-        self.times.network_s += t2 - t1
-        return np.ascontiguousarray(to_frame_size(depth, w, h), dtype=np.float32)
+        self.times.network_s += time.perf_counter() - t1
+        return out
+
+    def step(self, rgb: np.ndarray) -> np.ndarray:
+        """Depth (H×W float32 metres, ≥ ``min_depth``) of the next frame (H×W×3 uint8 RGB)."""
+        return self.infer(self.prepare(rgb))
 
     __call__ = step
 
@@ -258,48 +429,96 @@ class Sink(Protocol):
     def end(self, job: StreamJob, completed: bool) -> None: ...
 
 
+class _End:
+    """Queue item: the stage before finished (``error`` set when it failed)."""
+
+    def __init__(self, error: BaseException | None = None) -> None:
+        self.error = error
+
+
+class _Stage(threading.Thread):
+    """A daemon thread that runs ``work(put)`` and ends its output queue with an ``_End``.
+
+    ``put`` blocks while the (bounded) queue is full and raises ``_Stopped`` once ``stop`` is
+    set, so a stuck consumer never leaves the thread hanging.
+    """
+
+    def __init__(self, name: str, work: Callable, out: queue.Queue, stop: threading.Event):
+        super().__init__(name=name, daemon=True)
+        self.work, self.out, self.stop = work, out, stop
+
+    def put(self, item: Any) -> None:
+        while True:
+            if self.stop.is_set():
+                raise _Stopped
+            try:
+                self.out.put(item, timeout=0.05)
+                return
+            except queue.Full:
+                continue
+
+    def run(self) -> None:
+        error: BaseException | None = None
+        try:
+            self.work(self.put)
+        except _Stopped:
+            pass
+        except BaseException as exc:  # handed to the consumer, raised there
+            error = exc
+        with contextlib.suppress(_Stopped):
+            self.put(_End(error))
+
+
+class _Stopped(Exception):
+    pass
+
+
+def _get(q: queue.Queue, *threads: threading.Thread) -> Any:
+    """Next item of ``q``; waits in short slices so that KeyboardInterrupt gets through."""
+    while True:
+        try:
+            return q.get(timeout=0.05)
+        except queue.Empty:
+            if not any(t.is_alive() for t in threads) and q.empty():
+                return _End(RuntimeError("a streaming stage ended without a result"))
+
+
+def _close(iterator: Any) -> None:
+    close = getattr(iterator, "close", None)
+    if close is not None:
+        with contextlib.suppress(Exception):
+            close()
+
+
 def stream(
     streamer: DepthStreamer,
     job: StreamJob,
     sinks: Sequence[Sink] = (),
     progress: Any = None,
     on_frame: Callable[[int], None] | None = None,
+    overlap: bool = True,
+    queue_size: int = 2,
 ) -> StageTimes:
     """Run one sequence through ``streamer`` (state reset first) into ``sinks``.
 
     ``progress``: an object with ``update(n)`` (a tqdm bar); ``on_frame(i)`` is called after
-    each frame (benchmarks hook memory probes there). Sinks see ``end(completed=False)`` when
-    the stream fails or is interrupted, so they can discard partial files. Returns the timings
-    of this sequence (also accumulated in ``streamer.times``).
+    each frame is written (benchmarks hook memory probes there). Sinks see
+    ``end(completed=False)`` when the stream fails or is interrupted, so they can discard
+    partial files; frames before a failure are written, as on the sequential path. With
+    ``overlap`` reading + flow, the network and the sinks run in three threads joined by
+    queues of ``queue_size`` frames (constant memory); the outputs are the same as without.
+    Returns the timings of this sequence (also accumulated in ``streamer.times``).
     """
     streamer.reset()
     before = StageTimes(**vars(streamer.times))
     times = StageTimes()
+    start = time.perf_counter()
     for sink in sinks:
         sink.begin(job)
     completed = False
     try:
-        frames: Iterator[np.ndarray] = iter(job.frames())
-        index = 0
-        while True:
-            t0 = time.perf_counter()
-            try:
-                rgb = next(frames)
-            except StopIteration:
-                break
-            times.read_s += time.perf_counter() - t0
-            depth = streamer.step(rgb)
-            t1 = time.perf_counter()
-            result = FrameResult(job, index, rgb, depth)
-            for sink in sinks:
-                sink.write(result)
-            times.write_s += time.perf_counter() - t1
-            del result, depth
-            index += 1
-            if progress is not None:
-                progress.update(1)
-            if on_frame is not None:
-                on_frame(index)
+        run = _run_overlapped if overlap else _run_sequential
+        index = run(streamer, job, sinks, times, progress, on_frame, max(1, queue_size))
         if index == 0:
             raise DataError(f"{job.key}: the input holds no frames")
         completed = True
@@ -307,12 +526,128 @@ def stream(
         for sink in sinks:
             sink.end(job, completed)
         streamer.reset()
+    times.wall_s = time.perf_counter() - start
     times.frames = streamer.times.frames - before.frames
     times.flow_s = streamer.times.flow_s - before.flow_s
     times.network_s = streamer.times.network_s - before.network_s
     streamer.times.read_s += times.read_s
     streamer.times.write_s += times.write_s
+    streamer.times.wall_s += times.wall_s
     return times
+
+
+def _write(result: FrameResult, sinks, times: StageTimes, progress, on_frame) -> None:
+    t0 = time.perf_counter()
+    for sink in sinks:
+        sink.write(result)
+    times.write_s += time.perf_counter() - t0
+    if progress is not None:
+        progress.update(1)
+    if on_frame is not None:
+        on_frame(result.index + 1)
+
+
+def _run_sequential(streamer, job, sinks, times, progress, on_frame, queue_size) -> int:
+    frames: Iterator[np.ndarray] = iter(job.frames())
+    index = 0
+    try:
+        while True:
+            t0 = time.perf_counter()
+            try:
+                rgb = next(frames)
+            except StopIteration:
+                break
+            times.read_s += time.perf_counter() - t0
+            depth = streamer.infer(streamer.prepare(rgb))
+            _write(FrameResult(job, index, rgb, depth), sinks, times, progress, on_frame)
+            del depth
+            index += 1
+    finally:
+        _close(frames)
+    return index
+
+
+def _run_overlapped(streamer, job, sinks, times, progress, on_frame, queue_size) -> int:
+    stop = threading.Event()
+    prepared_q: queue.Queue = queue.Queue(maxsize=queue_size)
+    results_q: queue.Queue = queue.Queue(maxsize=queue_size)
+
+    def read_and_flow(put: Callable[[Any], None]) -> None:
+        frames: Iterator[np.ndarray] = iter(job.frames())
+        try:
+            while not stop.is_set():
+                t0 = time.perf_counter()
+                try:
+                    rgb = next(frames)
+                except StopIteration:
+                    return
+                times.read_s += time.perf_counter() - t0
+                put(streamer.prepare(rgb))
+        finally:
+            _close(frames)
+
+    writer_stop = threading.Event()  # set on interrupt: pending frames are not written
+
+    def write_all(put: Callable[[Any], None]) -> None:
+        while True:
+            item = _get(results_q, threading.main_thread())
+            if isinstance(item, _End):
+                return
+            if writer_stop.is_set():
+                continue
+            _write(item, sinks, times, progress, on_frame)
+
+    producer = _Stage("flowgru-read-flow", read_and_flow, prepared_q, stop)
+    writer_out: queue.Queue = queue.Queue()
+    writer = _Stage("flowgru-write", write_all, writer_out, threading.Event())
+    producer.start()
+    writer.start()
+    index = 0
+    error: BaseException | None = None
+    try:
+        while True:
+            item = _get(prepared_q, producer)
+            if isinstance(item, _End):
+                if item.error is not None:
+                    raise item.error
+                break
+            depth = streamer.infer(item)
+            result = FrameResult(job, index, item.rgb, depth)
+            del item, depth
+            while True:  # hand over to the writer, unless the writer failed
+                if not writer.is_alive() or not writer_out.empty():
+                    break
+                try:
+                    results_q.put(result, timeout=0.05)
+                    break
+                except queue.Full:
+                    continue
+            if not writer_out.empty():  # the writer stopped early: it failed
+                break
+            del result
+            index += 1
+    except BaseException as exc:
+        error = exc
+        if not isinstance(exc, Exception):  # KeyboardInterrupt and the like: stop at once
+            writer_stop.set()
+        raise
+    finally:
+        stop.set()
+        while producer.is_alive():  # unblock a producer waiting on a full queue
+            with contextlib.suppress(queue.Empty):
+                prepared_q.get(timeout=0.05)
+        producer.join()
+        while writer.is_alive():  # the writer drains what the network finished, then ends
+            try:
+                results_q.put(_End(), timeout=0.05)
+                break
+            except queue.Full:
+                continue
+        writer.join()
+        ended = writer_out.get_nowait() if not writer_out.empty() else None
+        if error is None and ended is not None and ended.error is not None:
+            raise ended.error
+    return index
 
 
 def synthetic_frames(
