@@ -1,4 +1,4 @@
-"""Constant memory: stream 2,000 frames through the predict pipeline and compare peak RSS.
+"""Constant memory: stream 10,000 frames through the predict pipeline and compare peak RSS.
 
 A random-texture pan is encoded to an H.264 video first (``--source video``, default) and
 then streamed exactly as ``flowgru predict VIDEO`` does (video decoding, DIS flow,
@@ -60,10 +60,12 @@ def main(argv: list[str] | None = None) -> int:
     from flowgru.model import FlowGRU, ModelConfig
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=2000)
+    parser.add_argument("--frames", type=int, default=10000)
     parser.add_argument("--size", default="128x64", help="frame size WxH (128x64)")
     parser.add_argument("--width", type=float, default=0.125, help="model width (0.125)")
-    parser.add_argument("--precision", choices=("fp32", "bf16"), default="fp32")
+    parser.add_argument("--precision", choices=("auto", "fp32", "bf16"), default="auto")
+    parser.add_argument("--backend", choices=("eager", "jit"), default="eager")
+    parser.add_argument("--no-overlap", action="store_true", help="sequential stages")
     parser.add_argument("--source", choices=("video", "synthetic"), default="video")
     parser.add_argument("--probe", type=int, default=100, help="first probe frame (100)")
     parser.add_argument("--tolerance-mb", type=float, default=5.0)
@@ -90,7 +92,9 @@ def main(argv: list[str] | None = None) -> int:
                 count=args.frames,
             )
         model = FlowGRU(ModelConfig(width=args.width))
-        streamer = DepthStreamer(model, flow="dis", precision=args.precision, device="cpu")
+        streamer = DepthStreamer(
+            model, flow="dis", precision=args.precision, device="cpu", backend=args.backend
+        )
         sinks = [DepthPngSink(out)]
         if not args.no_video:
             sinks.append(VideoSink(out / "depth.mp4"))
@@ -106,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
                     flush=True,
                 )
 
-        times = run_stream(streamer, job, sinks, on_frame=on_frame)
+        times = run_stream(streamer, job, sinks, on_frame=on_frame, overlap=not args.no_overlap)
         last = times.frames
         probes[last] = (peak_rss_mb(), current_rss_mb())
         written = len(list((out / "depth").glob("*.png")))
@@ -133,6 +137,9 @@ def main(argv: list[str] | None = None) -> int:
                     "size": [width, height],
                     "width": args.width,
                     "source": args.source,
+                    "precision": streamer.precision,
+                    "overlap": not args.no_overlap,
+                    "seconds": round(times.wall_s, 1),
                     "peak_rss_mb": {str(k): round(v[0], 2) for k, v in sorted(probes.items())},
                     "current_rss_mb": {str(k): round(v[1], 2) for k, v in sorted(probes.items())},
                     "growth_mb": round(growth, 2),

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from flowgru.cli import main
 
 
 def test_bench_json(tmp_path, capsys):
     out = tmp_path / "bench.json"
     argv = ["bench", "--size", "48x32", "--width", "0.125,0.25", "--frames", "2", "--warmup", "1"]
+    argv += ["--backend", "eager", "--no-onnx", "--stream", "none", "--rounds", "1"]
     assert main([*argv, "--flow-size", "48x32", "--device", "cpu", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     rows = [(r["width"], r["precision"], r["channels_last"]) for r in data["network"]]
@@ -24,3 +27,23 @@ def test_bench_json(tmp_path, capsys):
     assert data["flow"][0]["method"] == "dis" and data["flow"][0]["ms_per_frame"] > 0
     assert "width 0.25" in capsys.readouterr().out
     assert main(["bench", "--precision", "fp16"]) == 1
+
+
+def test_bench_peak_efficiency_stream_and_onnx(tmp_path, capsys):
+    pytest.importorskip("onnxruntime")
+    out = tmp_path / "bench.json"
+    argv = ["bench", "--size", "40x24", "--width", "0.125", "--frames", "1", "--warmup", "1"]
+    argv += ["--precision", "bf16", "--backend", "eager,jit", "--onnx", "--rounds", "2"]
+    argv += ["--stream", "0.125@48x32", "--stream-frames", "4", "--flow-size", "40x24"]
+    assert main([*argv, "--device", "cpu", "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["peak"]["bf16"]["tflops"] > 0 and data["peak"]["fp32"]["tflops"] > 0
+    assert len(data["peak"]["bf16"]["tflops_per_round"]) == 2  # interleaved rounds
+    assert data["flops"]["0.125"] > 0 and data["largest_conv"]["flops"] > 0
+    backends = [(r["backend"], r["precision"]) for r in data["network"]]
+    assert backends == [("eager", "bf16"), ("jit", "bf16"), ("onnxruntime", "fp32")]
+    assert all(0 < r["efficiency"] and r["frames"] == 2 for r in data["network"])
+    (run,) = data["stream"]
+    assert run["frames"] == 4 and data["fps_end_to_end"] == run["overlapped"]["fps_end_to_end"]
+    assert set(run["sequential"]["ms_per_frame_stage"]) == {"read", "flow", "network", "write"}
+    assert "end to end" in capsys.readouterr().out

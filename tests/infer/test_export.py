@@ -10,7 +10,14 @@ import torch
 
 from flowgru.cli import main
 from flowgru.errors import ConfigError
-from flowgru.infer.export import INPUT_NAMES, OUTPUT_NAMES, export_onnx
+from flowgru.infer.export import (
+    INPUT_NAMES,
+    OUTPUT_NAMES,
+    example_inputs,
+    export_onnx,
+    onnx_session,
+    quantize_int8,
+)
 from flowgru.model import FlowGRU, ModelConfig
 from flowgru.model.checkpoint import load_model, save_weights
 
@@ -46,11 +53,12 @@ def test_export_report_and_graph_signature(exported):
     assert [i.name for i in session.get_inputs()] == INPUT_NAMES
     assert [o.name for o in session.get_outputs()] == OUTPUT_NAMES
     state_shape = list(model.state_shape(1, H, W))
+    assert report["dynamic"] and state_shape[:2] == [1, model.state_shape(1, H, W)[1]]
     assert [i.shape for i in session.get_inputs()] == [
-        [1, 3, H, W],
-        [1, 3, H, W],
-        [1, 2, H, W],
-        state_shape,
+        [1, 3, "height", "width"],
+        [1, 3, "height", "width"],
+        [1, 2, "height", "width"],
+        [1, state_shape[1], "height_4", "width_4"],
     ]
     assert not [p for p in path.parent.iterdir() if ".part" in p.name]
 
@@ -94,3 +102,37 @@ def test_export_command(tmp_path, capsys):
     assert "opset must be >= 16" in capsys.readouterr().err
     with pytest.raises(ConfigError):
         export_onnx(load_model(checkpoint), tmp_path / "x.onnx", width=2, height=2)
+
+
+@pytest.mark.parametrize(("width", "height"), [(64, 40), (37, 29)])
+def test_dynamic_graph_matches_pytorch_at_other_sizes(exported, width, height):
+    """One graph for every size: a multiple of 4 (nothing to pad) and an odd size."""
+    model, path, _ = exported
+    session = onnx_session(path)
+    inputs = example_inputs(model, width, height, seed=4)
+    depth, state = session.run(OUTPUT_NAMES, dict(zip(INPUT_NAMES, (t.numpy() for t in inputs))))
+    with torch.inference_mode():
+        want_depth, want_state, _ = model.step(*inputs)
+    assert depth.shape == (1, 1, height, width)
+    np.testing.assert_allclose(depth, want_depth.numpy(), atol=1e-4, rtol=1e-4)
+    np.testing.assert_allclose(state, want_state.numpy(), atol=1e-4, rtol=1e-4)
+
+
+def test_static_export_and_int8_copy(tmp_path):
+    model = _model()
+    static = tmp_path / "static.onnx"
+    report = export_onnx(model, static, width=32, height=24, dynamic=False)
+    assert not report["dynamic"] and report["max_abs_diff"]["depth"] < 1e-4
+    assert onnx_session(static).get_inputs()[0].shape == [1, 3, 24, 32]
+
+    dynamic = tmp_path / "dynamic.onnx"
+    export_onnx(model, dynamic, width=48, height=32, check=False)
+    int8 = quantize_int8(dynamic, tmp_path / "dynamic.int8.onnx")
+    names = {n.op_type for n in __import__("onnx").load(str(int8)).graph.node}
+    assert "QuantizeLinear" in names and "DequantizeLinear" in names
+    inputs = example_inputs(model, 48, 32, seed=2)
+    feed = dict(zip(INPUT_NAMES, (t.numpy() for t in inputs)))
+    depth8, _ = onnx_session(int8).run(OUTPUT_NAMES, feed)
+    depth32, _ = onnx_session(dynamic).run(OUTPUT_NAMES, feed)
+    # int8 is an approximation: close in the mean, not to the last bit
+    assert np.abs(depth8 - depth32).mean() < 0.1 * np.abs(depth32).mean()

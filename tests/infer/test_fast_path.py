@@ -149,7 +149,8 @@ def test_overlapped_reads_ahead_a_bounded_number_of_frames():
     def on_frame(i):
         written[0] = i
 
-    stream(DepthStreamer(_tiny_model()), _job_of(frames), on_frame=on_frame, queue_size=2)
+    streamer = DepthStreamer(_tiny_model())
+    stream(streamer, _job_of(frames), on_frame=on_frame, overlap=True, queue_size=2)
     # queued (2) + one in the network + one with the writer (2 queued) + one being read
     assert max(ahead) <= 2 + 1 + 2 + 1 + 1
     assert written[0] == 12
@@ -184,7 +185,7 @@ def test_overlapped_read_error_after_the_frames_before_it():
 
     sink = _Recorder()
     with pytest.raises(DataError, match="broken frame"):
-        stream(DepthStreamer(_tiny_model()), _job_of(frames), [sink])
+        stream(DepthStreamer(_tiny_model()), _job_of(frames), [sink], overlap=True)
     assert sink.written == [0, 1, 2] and sink.ended == [False]
     assert _no_stage_threads()
 
@@ -192,7 +193,7 @@ def test_overlapped_read_error_after_the_frames_before_it():
 def test_overlapped_sink_error_stops_the_stream():
     sink = _Recorder(fail_at=2)
     with pytest.raises(OSError, match="disk full"):
-        stream(DepthStreamer(_tiny_model()), _job(_frames(10, 32, 24)), [sink])
+        stream(DepthStreamer(_tiny_model()), _job(_frames(10, 32, 24)), [sink], overlap=True)
     assert sink.written == [0, 1] and sink.ended == [False]
     assert _no_stage_threads()
 
@@ -218,7 +219,7 @@ def test_overlapped_keyboard_interrupt_shuts_down(where):
 
         streamer.infer = infer
     with pytest.raises(KeyboardInterrupt):
-        stream(streamer, _job_of(frames), [sink])
+        stream(streamer, _job_of(frames), [sink], overlap=True)
     assert sink.ended == [False] and len(sink.written) <= 3
     assert _no_stage_threads()
     assert streamer.state is None  # reset for the next sequence

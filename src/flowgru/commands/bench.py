@@ -1,20 +1,33 @@
-"""``flowgru bench``: network and flow milliseconds per frame of the streaming pipeline.
+"""``flowgru bench``: speed of the streaming pipeline against a conv peak measured in the same run.
 
-The network figure is the ``DepthStreamer`` network stage (frame to tensor, ``model.step``
-under ``inference_mode`` with the state carried, depth back to NumPy) on frames already at the
-model size, for each width and precision (``bf16`` runs in autocast with channels-last
-weights). The flow figure is the backward-flow backend on the same frames. Warm-up frames are
-not timed. Memory over long streams: ``benchmarks/bench_memory.py``.
+All in one process, interleaved (every round times each setting once, so a change of load on a
+shared machine hits all of them alike):
+
+* ``peak``: a reference TFLOP/s of the model's own largest convolution (the full model at
+  ``--size``), bf16 and fp32, channels-last, timed alone;
+* ``network``: ms per frame of the streamer's network stage (frame to tensor, ``model.step``
+  with the state carried, depth back to NumPy) for each width × precision × backend, on frames
+  already at the model size; ``onnxruntime`` rows run the exported step graph (fp32, and int8
+  with ``--int8``); ``efficiency`` = model FLOPs / time / the peak of the row's precision;
+* ``flow``: the backward-flow backend per frame;
+* ``stream``: end to end, as ``flowgru predict VIDEO`` runs it (H.264 decoding, DIS flow,
+  network, PNG + side-by-side video writing) over ``--stream-frames`` frames of a random-texture
+  pan encoded first, sequential and overlapped; ``fps_end_to_end`` and ms per stage.
+
+Warm-up frames are not timed. Memory over long streams: ``benchmarks/bench_memory.py``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import sys
+import tempfile
 import time
+from pathlib import Path
 from typing import Any
 
 
@@ -28,14 +41,28 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
         help="channel multipliers to time (default 1,0.5,0.25; 1 = the full official model)",
     )
     p.add_argument("--variant", choices=("official", "paper"), default="official")
-    p.add_argument("--frames", type=int, default=5, help="timed frames per setting (5)")
+    p.add_argument("--frames", type=int, default=5, help="timed frames per setting and round (5)")
+    p.add_argument("--rounds", type=int, default=2, help="interleaved rounds (2)")
     p.add_argument("--warmup", type=int, default=2, help="untimed frames first (2)")
     p.add_argument(
         "--precision",
         default="fp32,bf16",
         metavar="P[,P...]",
-        help="fp32 and/or bf16 (bf16 with channels-last), default both",
+        help="fp32, bf16 and/or auto (default fp32,bf16; all channels-last)",
     )
+    p.add_argument(
+        "--backend",
+        default="eager,jit",
+        metavar="B[,B...]",
+        help="PyTorch backends: eager, jit, compile (default eager,jit)",
+    )
+    p.add_argument(
+        "--onnx",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="also time onnxruntime (default: when onnxruntime is installed)",
+    )
+    p.add_argument("--int8", action="store_true", help="also time onnxruntime int8 (dynamic)")
     p.add_argument("--flow", choices=("dis", "farneback"), default="dis")
     p.add_argument("--dis-preset", choices=("ultrafast", "fast", "medium"), default="medium")
     p.add_argument(
@@ -43,6 +70,20 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
         default="960x320,1242x375",
         metavar="WxH[,WxH]",
         help="frame sizes for the flow timing (default 960x320 and KITTI's 1242x375)",
+    )
+    p.add_argument(
+        "--stream",
+        default="bundled@640x272",
+        metavar="M@WxH[,...]",
+        help="end-to-end runs: model (bundled = the default checkpoint, or a width of a "
+        "random official model) at a video size (default bundled@640x272; none: skip)",
+    )
+    p.add_argument("--stream-frames", type=int, default=200, help="frames per end-to-end run (200)")
+    p.add_argument(
+        "--stream-precision", default="auto", help="precision of the end-to-end runs (auto)"
+    )
+    p.add_argument(
+        "--stream-backend", default="eager", help="backend of the end-to-end runs (eager)"
     )
     p.add_argument("--device", default="auto", metavar="cpu|cuda|auto")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
@@ -63,6 +104,83 @@ def _list(text: str, kind, what: str) -> list:
     return values
 
 
+def _stats(samples: list[float]) -> dict[str, float]:
+    return {
+        "ms_per_frame": round(statistics.fmean(samples), 3),
+        "ms_per_frame_median": round(statistics.median(samples), 3),
+        "ms_per_frame_min": round(min(samples), 3),
+    }
+
+
+def _model(width: float, variant: str):
+    import torch
+
+    from flowgru.model import FlowGRU, ModelConfig
+
+    torch.manual_seed(0)
+    return FlowGRU(ModelConfig(variant=variant, width=width))
+
+
+class _NetworkCase:
+    """One network row: a streamer (or an onnxruntime session) and its prepared frames."""
+
+    def __init__(self, width, variant, precision, backend, size, device, frames) -> None:
+        from flowgru.infer.stream import DepthStreamer, synthetic_frames
+
+        self.width, self.variant, self.backend = width, variant, backend
+        model = _model(width, variant)
+        self.params = sum(p.numel() for p in model.parameters())
+        onnx = backend.startswith("onnxruntime")
+        self.streamer = DepthStreamer(
+            model,
+            flow="dis",
+            precision="fp32" if onnx else precision,
+            device=device,
+            backend="eager" if onnx else backend,
+        )
+        self.precision = precision if onnx else self.streamer.precision
+        # the first frame (no flow) starts the sequence; later rounds cycle through the rest
+        prepared = [self.streamer.prepare(f) for f in synthetic_frames(frames + 1, *size, seed=1)]
+        self.first, self.prepared = prepared[0], prepared[1:]
+        self.samples: list[float] = []
+        self.session = None
+        self._i = 0
+        if backend.startswith("onnxruntime"):
+            self._onnx(model, size, int8=backend.endswith("int8"))
+
+    def _onnx(self, model, size, int8: bool) -> None:
+        import numpy as np
+
+        from flowgru.infer.export import OUTPUT_NAMES, export_onnx, onnx_session, quantize_int8
+
+        self.tmp = tempfile.TemporaryDirectory()
+        path = Path(self.tmp.name, "step.onnx")
+        export_onnx(model, path, width=size[0], height=size[1], check=False)
+        if int8:
+            path = quantize_int8(path, Path(self.tmp.name, "step.int8.onnx"))
+        self.session = onnx_session(path)
+        w, h = size
+        self.feed = {
+            "frame": np.random.default_rng(0).random((1, 3, h, w), np.float32),
+            "prev_frame": np.random.default_rng(1).random((1, 3, h, w), np.float32),
+            "flow": np.zeros((1, 2, h, w), np.float32),
+            "state": np.zeros(model.state_shape(1, h, w), np.float32),
+        }
+        self.outputs = OUTPUT_NAMES
+
+    def once(self) -> float:
+        t0 = time.perf_counter()
+        if self.session is not None:
+            _, state = self.session.run(self.outputs, self.feed)
+            self.feed["state"] = state
+        elif self._i == 0:
+            self.streamer.infer(self.first)
+        else:
+            self.streamer.infer(self.prepared[(self._i - 1) % len(self.prepared)])
+        self._i += 1
+        return 1000.0 * (time.perf_counter() - t0)
+
+
 def time_network(
     width: float,
     size: tuple[int, int],
@@ -71,34 +189,23 @@ def time_network(
     warmup: int = 2,
     device: str = "cpu",
     variant: str = "official",
+    backend: str = "eager",
 ) -> dict[str, Any]:
     """ms per frame of the streamer's network stage for a randomly initialised model."""
-    import torch
-
-    from flowgru.infer.stream import DepthStreamer, synthetic_frames
-    from flowgru.model import FlowGRU, ModelConfig
-
-    torch.manual_seed(0)
-    model = FlowGRU(ModelConfig(variant=variant, width=width))
-    params = sum(p.numel() for p in model.parameters())
-    streamer = DepthStreamer(model, flow="dis", size=None, precision=precision, device=device)
-    samples = []
-    for i, rgb in enumerate(synthetic_frames(warmup + frames, *size, seed=1)):
-        before = streamer.times.network_s
-        streamer(rgb)
-        if i >= warmup:
-            samples.append(1000.0 * (streamer.times.network_s - before))
+    case = _NetworkCase(width, variant, precision, backend, size, device, warmup + frames)
+    for _ in range(warmup):
+        case.once()
+    samples = [case.once() for _ in range(frames)]
     return {
         "width": width,
         "variant": variant,
-        "params": params,
-        "precision": precision,
-        "channels_last": streamer.channels_last,
+        "params": case.params,
+        "precision": case.precision,
+        "backend": backend,
+        "channels_last": case.streamer.channels_last,
         "size": list(size),
         "frames": frames,
-        "ms_per_frame": round(statistics.fmean(samples), 3),
-        "ms_per_frame_median": round(statistics.median(samples), 3),
-        "ms_per_frame_min": round(min(samples), 3),
+        **_stats(samples),
     }
 
 
@@ -127,12 +234,122 @@ def time_flow(
     }
 
 
+def _parse_stream(text: str) -> list[tuple[str, tuple[int, int]]]:
+    from flowgru.errors import ConfigError
+    from flowgru.infer.stream import parse_size
+
+    if str(text).strip().lower() in ("", "none", "off"):
+        return []
+    specs = []
+    for item in _list(text, str, "--stream"):
+        model, _, size = item.partition("@")
+        parsed = parse_size(size)
+        if parsed is None or not model:
+            raise ConfigError(f"--stream: {item!r} is not MODEL@WxH (e.g. bundled@640x272)")
+        if model != "bundled":
+            try:
+                float(model)
+            except ValueError:
+                raise ConfigError(
+                    f"--stream: model {model!r} is not 'bundled' or a width"
+                ) from None
+        specs.append((model, parsed))
+    return specs
+
+
+def time_stream(
+    model_name: str,
+    size: tuple[int, int],
+    frames: int,
+    precision: str,
+    backend: str,
+    device: str,
+    variant: str = "official",
+    flow_params: dict | None = None,
+) -> dict[str, Any]:
+    """End to end as ``flowgru predict VIDEO --out DIR`` runs it, sequential then overlapped."""
+    from flowgru.commands.predict import discover_jobs
+    from flowgru.infer.sinks import DepthPngSink, VideoSink, h264_writer
+    from flowgru.infer.stream import DepthStreamer, stream, synthetic_frames
+    from flowgru.model.checkpoint import load_model
+
+    model = load_model(None) if model_name == "bundled" else _model(float(model_name), variant)
+    streamer = DepthStreamer(
+        model,
+        flow="dis",
+        flow_params=flow_params or {"preset": "medium"},
+        precision=precision,
+        device=device,
+        backend=backend,
+    )
+    result: dict[str, Any] = {
+        "model": model_name,
+        "width": model.config.width,
+        "size": list(size),
+        "frames": frames,
+        "precision": streamer.precision,
+        "backend": backend,
+    }
+    with tempfile.TemporaryDirectory() as tmp:
+        video = Path(tmp, "input.mp4")
+        writer = h264_writer(video, size[0], size[1], 10.0, 8.0)
+        for rgb in synthetic_frames(frames, *size, seed=3):
+            writer.send(rgb.tobytes())
+        writer.close()
+        (job,) = discover_jobs(video, ("image_02",))[1]
+        for overlap in (False, True):
+            out = Path(tmp, f"out_{overlap}")
+            sinks = [DepthPngSink(out), VideoSink(out / "depth.mp4")]
+            times = stream(streamer, job, sinks, overlap=overlap)
+            stages = {
+                s: round(times.ms_per_frame(s), 3) for s in ("read", "flow", "network", "write")
+            }
+            result["overlapped" if overlap else "sequential"] = {
+                "fps_end_to_end": round(times.fps, 3),
+                "ms_per_frame_wall": round(times.ms_per_frame("wall"), 3),
+                "ms_per_frame_stage": stages,
+            }
+    result["fps_end_to_end"] = result["overlapped"]["fps_end_to_end"]
+    result["overlap_speedup"] = round(
+        result["overlapped"]["fps_end_to_end"] / result["sequential"]["fps_end_to_end"], 3
+    )
+    return result
+
+
+def _host() -> dict[str, Any]:
+    from flowgru.infer.stream import cpu_flags
+
+    name = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    name = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    flags = cpu_flags()
+    return {
+        "cpu": name,
+        "cores": os.cpu_count(),
+        "isa": sorted(f for f in flags if f in ("avx512f", "avx512_bf16", "amx_bf16", "amx_int8")),
+        "load_average": [round(v, 2) for v in os.getloadavg()]
+        if hasattr(os, "getloadavg")
+        else None,
+        "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
+    }
+
+
 def run(args: argparse.Namespace) -> int:
+    from flowgru.infer.omp import prefer_passive_wait
+
+    prefer_passive_wait()
     import torch
 
     from flowgru.atomic import write_text
     from flowgru.errors import ConfigError
-    from flowgru.infer.stream import PRECISIONS, parse_size, resolve_device
+    from flowgru.infer.perf import conv_peak, largest_conv, model_flops
+    from flowgru.infer.stream import BACKENDS, PRECISION_CHOICES, parse_size, resolve_device
 
     size = parse_size(args.size)
     if size is None:
@@ -140,14 +357,27 @@ def run(args: argparse.Namespace) -> int:
     widths = _list(args.width, float, "--width")
     precisions = _list(args.precision, str, "--precision")
     for p in precisions:
-        if p not in PRECISIONS:
-            raise ConfigError(f"--precision: {p!r} is not one of {PRECISIONS}")
+        if p not in PRECISION_CHOICES:
+            raise ConfigError(f"--precision: {p!r} is not one of {PRECISION_CHOICES}")
+    backends = _list(args.backend, str, "--backend")
+    for b in backends:
+        if b not in BACKENDS:
+            raise ConfigError(f"--backend: {b!r} is not one of {BACKENDS}")
     flow_sizes = [parse_size(s) for s in _list(args.flow_size, str, "--flow-size")]
-    if args.frames < 1 or args.warmup < 0:
-        raise ConfigError("--frames must be >= 1 and --warmup >= 0")
+    streams = _parse_stream(args.stream)
+    if args.frames < 1 or args.warmup < 0 or args.rounds < 1 or args.stream_frames < 2:
+        raise ConfigError("--frames and --rounds must be >= 1, --warmup >= 0, --stream-frames >= 2")
     if args.threads:
         torch.set_num_threads(args.threads)
     device = resolve_device(args.device)
+    onnx = args.onnx
+    if onnx is None:
+        try:
+            import onnxruntime  # noqa: F401
+
+            onnx = device.type == "cpu"
+        except ImportError:
+            onnx = False
 
     results: dict[str, Any] = {
         "device": str(device),
@@ -156,26 +386,124 @@ def run(args: argparse.Namespace) -> int:
         else platform.processor() or platform.machine(),
         "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
+        "host": _host(),
         "network": [],
         "flow": [],
     }
-    print(f"network, {size[0]}x{size[1]}, {device} ({torch.get_num_threads()} threads):")
+
+    # the reference: the full model's own largest conv, and every width's FLOPs
+    reference = largest_conv(_model(1.0, args.variant), *size)
+    flops = {w: model_flops(_model(w, args.variant), *size) for w in widths}
+    results["largest_conv"] = reference.to_dict()
+    results["flops"] = {f"{w:g}": f for w, f in flops.items()}
+    peak_precisions = ["fp32", "bf16"]
+
+    cases = []
     for width in widths:
-        row = []
         for precision in precisions:
-            r = time_network(
-                width, size, precision, args.frames, args.warmup, str(device), args.variant
-            )
-            results["network"].append(r)
-            label = precision + ("+channels_last" if r["channels_last"] else "")
-            row.append(f"{label} {r['ms_per_frame']:.1f} ms")
-        print(f"  width {width:g} ({results['network'][-1]['params']:,} params): " + ", ".join(row))
+            for backend in backends:
+                cases.append(
+                    _NetworkCase(
+                        width,
+                        args.variant,
+                        precision,
+                        backend,
+                        size,
+                        str(device),
+                        args.warmup + args.frames,
+                    )
+                )
+        if onnx:
+            cases.append(_NetworkCase(width, args.variant, "fp32", "onnxruntime", size, "cpu", 1))
+            if args.int8:
+                cases.append(
+                    _NetworkCase(width, args.variant, "int8", "onnxruntime-int8", size, "cpu", 1)
+                )
+    for case in cases:
+        for _ in range(args.warmup):
+            case.once()
+
+    peaks: dict[str, list[dict]] = {p: [] for p in peak_precisions}
+    print(
+        f"network, {size[0]}x{size[1]}, {device} ({torch.get_num_threads()} threads), "
+        f"{args.rounds} interleaved rounds:"
+    )
+    for _ in range(args.rounds):
+        for p in peak_precisions:
+            peaks[p].append(conv_peak(reference, p, device=device))
+        for case in cases:
+            case.samples += [case.once() for _ in range(args.frames)]
+    results["peak"] = {}
+    for p, runs in peaks.items():
+        best = max(r["tflops"] for r in runs)
+        results["peak"][p] = {
+            "tflops": best,
+            "tflops_per_round": [r["tflops"] for r in runs],
+            "conv": f"{reference.in_channels}->{reference.out_channels} {reference.kernel}x"
+            f"{reference.kernel} on {reference.height}x{reference.width}, channels-last",
+        }
+    print(
+        "  conv peak (largest conv of the full model, "
+        f"{results['peak']['bf16']['conv']}): "
+        + ", ".join(f"{p} {results['peak'][p]['tflops']:.3f} TFLOP/s" for p in peak_precisions)
+    )
+    for case in cases:
+        stats = _stats(case.samples)
+        flop = flops[case.width]
+        peak_key = "bf16" if case.precision == "bf16" else "fp32"
+        achieved = flop / (stats["ms_per_frame_median"] / 1000.0)
+        row = {
+            "width": case.width,
+            "variant": case.variant,
+            "params": case.params,
+            "precision": case.precision,
+            "backend": case.backend,
+            "channels_last": case.session is None and case.streamer.channels_last,
+            "size": list(size),
+            "frames": len(case.samples),
+            **stats,
+            "gflop": round(flop / 1e9, 3),
+            "tflops": round(achieved / 1e12, 4),
+            "efficiency": round(achieved / (results["peak"][peak_key]["tflops"] * 1e12), 6),
+            "efficiency_reference": f"{peak_key} conv peak",
+        }
+        results["network"].append(row)
+        print(
+            f"  width {case.width:g} ({case.params:,} params, {flop / 1e9:.1f} GFLOP) "
+            f"{case.precision} {case.backend}: {stats['ms_per_frame_median']:.1f} ms, "
+            f"{achieved / 1e12:.3f} TFLOP/s = {100 * row['efficiency']:.0f} % of {peak_key} peak"
+        )
         sys.stdout.flush()
+
     flow_params = {"preset": args.dis_preset} if args.flow == "dis" else {}
     for flow_size in flow_sizes:
         r = time_flow(flow_size, args.flow, flow_params, frames=args.frames)
         results["flow"].append(r)
         print(f"flow {args.flow} {flow_size[0]}x{flow_size[1]}: {r['ms_per_frame']:.1f} ms/frame")
+
+    results["stream"] = []
+    for model_name, stream_size in streams:
+        r = time_stream(
+            model_name,
+            stream_size,
+            args.stream_frames,
+            args.stream_precision,
+            args.stream_backend,
+            str(device),
+            args.variant,
+            flow_params,
+        )
+        results["stream"].append(r)
+        seq, ovl = r["sequential"], r["overlapped"]
+        print(
+            f"end to end {model_name} @ {stream_size[0]}x{stream_size[1]}, {r['precision']}, "
+            f"{args.stream_frames} frames: {ovl['fps_end_to_end']:.2f} fps overlapped, "
+            f"{seq['fps_end_to_end']:.2f} fps sequential; ms/frame "
+            + ", ".join(f"{k} {v:.1f}" for k, v in ovl["ms_per_frame_stage"].items())
+        )
+    if results["stream"]:
+        results["fps_end_to_end"] = results["stream"][0]["fps_end_to_end"]
+    results["host"]["load_average_end"] = [round(v, 2) for v in os.getloadavg()]
     if args.json:
         write_text(args.json, json.dumps(results, indent=2) + "\n")
     return 0

@@ -12,7 +12,9 @@ from flowgru.commands import add_command
 EPILOG = """\
 graph: (frame 1x3xHxW RGB [0,1], prev_frame, flow 1x2xHxW backward pixels, state)
        -> (depth 1x1xHxW metres, new_state). First frame: prev_frame = frame, zero flow and
-       state. Feed new_state back as state on the next frame. Fixed size (--size).
+       state. Feed new_state back as state on the next frame.
+       Height and width are dynamic (checked at --size and at a second size) unless --static
+       (fixed at --size). --int8 also writes FILE.int8.onnx, statically quantised.
 """
 
 
@@ -22,7 +24,13 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
         "--checkpoint", default=None, metavar="C", help="weights file or bundled model name"
     )
     p.add_argument("--onnx", required=True, metavar="FILE", help="ONNX file to write")
-    p.add_argument("--size", default="960x320", metavar="WxH", help="input size (960x320)")
+    p.add_argument(
+        "--size", default="960x320", metavar="WxH", help="check size, or the fixed size (960x320)"
+    )
+    p.add_argument("--static", action="store_true", help="fixed height and width (--size)")
+    p.add_argument(
+        "--int8", action="store_true", help="also write an int8 (QDQ) copy, FILE.int8.onnx"
+    )
     p.add_argument("--opset", type=int, default=17, help="ONNX opset (>= 16; default 17)")
     p.add_argument("--no-check", action="store_true", help="skip the onnxruntime comparison")
     p.add_argument("--json", metavar="FILE", help="also write the export report as JSON")
@@ -39,11 +47,25 @@ def run(args: argparse.Namespace) -> int:
 
     size = parse_size(args.size)
     if size is None:
-        raise ConfigError("export needs a fixed --size WxH")
+        raise ConfigError("export needs --size WxH")
     model = load_model(args.checkpoint)
     report = export_onnx(
-        model, args.onnx, width=size[0], height=size[1], opset=args.opset, check=not args.no_check
+        model,
+        args.onnx,
+        width=size[0],
+        height=size[1],
+        opset=args.opset,
+        check=not args.no_check,
+        dynamic=not args.static,
     )
+    if args.int8:
+        from pathlib import Path
+
+        from flowgru.infer.export import quantize_int8
+
+        int8 = quantize_int8(args.onnx, Path(args.onnx).with_suffix(".int8.onnx"))
+        report["int8"] = str(int8)
+        print(f"wrote {int8} (int8 QDQ, calibrated on synthetic frames)")
     report["checkpoint"] = args.checkpoint or "flowgru"
     print(f"wrote {args.onnx} ({report['bytes'] / 1e6:.1f} MB, opset {args.opset})")
     print("inputs:  " + ", ".join(f"{k} {v}" for k, v in report["inputs"].items()))

@@ -276,6 +276,9 @@ def _video_path(out: Path, jobs: list, job) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
+    from flowgru.infer.omp import prefer_passive_wait
+
+    prefer_passive_wait()  # before torch loads: no spinning OpenMP workers on shared cores
     import torch
     from tqdm import tqdm
 

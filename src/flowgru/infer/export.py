@@ -1,6 +1,7 @@
 """ONNX export of one FlowGRU step with the hidden state as an explicit input and output.
 
-The graph is ``(frame, prev_frame, flow, state) -> (depth, new_state)`` at a fixed size:
+The graph is ``(frame, prev_frame, flow, state) -> (depth, new_state)``; height H and width
+W are dynamic (any size, as ``model.step``) unless exported with ``dynamic=False``:
 
 =============  ==================  =========================================================
 name           shape               meaning
@@ -13,9 +14,13 @@ depth          1×1×H×W float32     metres (raw regression; clamp to > 0 downs
 new_state      like ``state``      h^t, to feed back as ``state`` on the next frame
 =============  ==================  =========================================================
 
-The warp is ``grid_sample`` (bilinear, border), which needs opset ≥ 16. ``export_onnx``
-checks the file against PyTorch with onnxruntime on two sets of inputs and returns the
-largest absolute differences.
+The warp is ``grid_sample`` (bilinear, border), which needs opset ≥ 16. The graph is traced
+at a size ≡ 2 (mod 4) in both directions, so that the padding to a multiple of 4 is in it
+(with amounts computed from the input's shape, zero where none is needed). ``export_onnx``
+checks the file against PyTorch with onnxruntime on two sets of inputs at the given size
+and, when dynamic, at a second size of other residues mod 4, and returns the largest absolute
+differences. ``quantize_int8`` writes a statically quantised (QDQ, per-channel int8 weights,
+uint8 activations calibrated on synthetic frames) copy for onnxruntime.
 """
 
 from __future__ import annotations
@@ -70,13 +75,19 @@ def example_inputs(
     return frame, prev, flow, state.clone()
 
 
-def _run_torch(graph: StepGraph, inputs) -> list[np.ndarray]:
-    with torch.inference_mode():
-        return [t.numpy() for t in graph(*inputs)]
+def trace_size(width: int, height: int) -> tuple[int, int]:
+    """The size a dynamic graph is traced at: ``(width, height)`` moved to ≡ 2 (mod 4), so
+    that the tracer records the padding ops (a size with nothing to pad would leave them
+    out, and the graph would then be wrong for sizes that need them)."""
+
+    def fix(n: int) -> int:
+        return n if n % 4 == 2 else max(n - n % 4, 4) + 2
+
+    return fix(width), fix(height)
 
 
-def check_onnx(path: str | os.PathLike, graph: StepGraph, inputs_list) -> dict[str, float]:
-    """Max |ONNX − PyTorch| per output over ``inputs_list`` (onnxruntime, CPU)."""
+def onnx_session(path: str | os.PathLike, threads: int | None = None):
+    """An onnxruntime CPU session for ``path`` (quiet logs; ``threads`` intra-op threads)."""
     try:
         import onnxruntime as ort
     except ImportError:
@@ -85,7 +96,19 @@ def check_onnx(path: str | os.PathLike, graph: StepGraph, inputs_list) -> dict[s
         ) from None
     options = ort.SessionOptions()
     options.log_severity_level = 3
-    session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    if threads:
+        options.intra_op_num_threads = threads
+    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+
+
+def _run_torch(graph: StepGraph, inputs) -> list[np.ndarray]:
+    with torch.inference_mode():
+        return [t.numpy() for t in graph(*inputs)]
+
+
+def check_onnx(path: str | os.PathLike, graph: StepGraph, inputs_list) -> dict[str, float]:
+    """Max |ONNX − PyTorch| per output over ``inputs_list`` (onnxruntime, CPU)."""
+    session = onnx_session(path)
     diffs = dict.fromkeys(OUTPUT_NAMES, 0.0)
     for inputs in inputs_list:
         feed = {name: t.numpy() for name, t in zip(INPUT_NAMES, inputs)}
@@ -105,8 +128,13 @@ def export_onnx(
     height: int = 320,
     opset: int = 17,
     check: bool = True,
+    dynamic: bool = True,
 ) -> dict[str, Any]:
-    """Write ``path`` (atomically); returns the shapes, opset and max abs diffs (if checked)."""
+    """Write ``path`` (atomically); returns the shapes, opset and max abs diffs (if checked).
+
+    ``width``×``height`` is the size of the fixed graph (``dynamic=False``) or the first size
+    the dynamic graph is checked at.
+    """
     if opset < MIN_OPSET:
         raise ConfigError(f"opset must be >= {MIN_OPSET} (grid_sample), got {opset}")
     if width < 4 or height < 4:
@@ -118,18 +146,25 @@ def export_onnx(
     graph = StepGraph(model).eval()
     try:
         inputs = example_inputs(model, width, height, seed=0)
+        traced = example_inputs(model, *trace_size(width, height), seed=0) if dynamic else inputs
+        axes: dict[str, dict[int, str]] = {}
+        if dynamic:
+            full, quarter = {2: "height", 3: "width"}, {2: "height_4", 3: "width_4"}
+            axes = {name: full for name in ("frame", "prev_frame", "flow", "depth")}
+            axes.update(state=quarter, new_state=quarter)
         path = Path(path)
         with atomic_path(path, suffix=".onnx") as tmp, warnings.catch_warnings():
             warnings.simplefilter("ignore")
             try:
                 torch.onnx.export(
                     graph,
-                    inputs,
+                    traced,
                     str(tmp),
                     input_names=INPUT_NAMES,
                     output_names=OUTPUT_NAMES,
                     opset_version=opset,
                     do_constant_folding=True,
+                    dynamic_axes=axes or None,
                     dynamo=False,
                 )
             except Exception as exc:  # the exporter raises many types
@@ -138,15 +173,97 @@ def export_onnx(
             "onnx": str(path),
             "opset": opset,
             "size": [width, height],
+            "dynamic": dynamic,
             "inputs": {n: list(t.shape) for n, t in zip(INPUT_NAMES, inputs)},
             "outputs": {"depth": [1, 1, height, width], "new_state": list(inputs[3].shape)},
             "config": model.config.to_dict(),
             "bytes": path.stat().st_size,
         }
         if check:
-            others = example_inputs(model, width, height, seed=1)
-            result["max_abs_diff"] = check_onnx(path, graph, [inputs, others])
+            checks = [inputs, example_inputs(model, width, height, seed=1)]
+            if dynamic:  # a second size, of other residues mod 4 than the first
+                other = (width + 3 if width % 4 != 1 else width + 2, height + 1)
+                checks.append(example_inputs(model, *other, seed=2))
+                result["checked_sizes"] = [[width, height], list(other)]
+            result["max_abs_diff"] = check_onnx(path, graph, checks)
         return result
     finally:
         if checks_before is not None:
             model.check_inputs = checks_before
+
+
+def calibration_feeds(
+    path: str | os.PathLike, frames: list[np.ndarray], flow: str = "dis"
+) -> list[dict[str, np.ndarray]]:
+    """Inputs of a real sequence for int8 calibration: ``frames`` (H×W×3 uint8 RGB, in order)
+    with their DIS flows and the states the float graph at ``path`` carries through them."""
+    from flowgru.flow.backends import get_backend
+
+    backend = get_backend(flow)
+    session = onnx_session(path)
+    feeds, prev_rgb, prev, state = [], None, None, None
+    for rgb in frames:
+        frame = np.ascontiguousarray(rgb.transpose(2, 0, 1)[None], dtype=np.float32) / 255.0
+        h, w = rgb.shape[:2]
+        if prev_rgb is None:
+            flow_t = np.zeros((1, 2, h, w), np.float32)
+            state_shape = [d.shape for d in session.get_inputs() if d.name == "state"][0]
+            channels = state_shape[1]
+            state = np.zeros((1, channels, -(-h // 4), -(-w // 4)), np.float32)
+            prev = frame
+        else:
+            flow_t = np.ascontiguousarray(backend(prev_rgb, rgb).transpose(2, 0, 1)[None])
+        feed = {"frame": frame, "prev_frame": prev, "flow": flow_t, "state": state}
+        feeds.append(feed)
+        _, state = session.run(OUTPUT_NAMES, feed)
+        prev_rgb, prev = rgb, frame
+    return feeds
+
+
+def quantize_int8(
+    path: str | os.PathLike,
+    out: str | os.PathLike,
+    frames: list[np.ndarray] | None = None,
+) -> Path:
+    """A statically quantised copy of the step graph at ``path``: QDQ format, int8 weights
+    per output channel, uint8 activations with min/max ranges calibrated on ``frames``
+    (default: 6 frames of a synthetic random-texture pan at 192×96). Returns ``out``."""
+    try:
+        from onnxruntime.quantization import (
+            CalibrationDataReader,
+            QuantFormat,
+            QuantType,
+            quantize_static,
+        )
+    except ImportError:
+        raise ExportError("onnxruntime is not installed (pip install 'flowgru[onnx]')") from None
+    if frames is None:
+        from flowgru.infer.stream import synthetic_frames
+
+        frames = list(synthetic_frames(6, 192, 96, seed=5))
+    feeds = calibration_feeds(path, frames)
+
+    class Reader(CalibrationDataReader):
+        def __init__(self) -> None:
+            self._it = iter(feeds)
+
+        def get_next(self):
+            return next(self._it, None)
+
+    out = Path(out)
+    with atomic_path(out, suffix=".onnx") as tmp, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            quantize_static(
+                str(path),
+                str(tmp),
+                Reader(),
+                quant_format=QuantFormat.QDQ,
+                per_channel=True,
+                activation_type=QuantType.QUInt8,
+                weight_type=QuantType.QInt8,
+                op_types_to_quantize=["Conv", "ConvTranspose"],
+            )
+        except Exception as exc:  # onnxruntime raises many types
+            raise ExportError(f"int8 quantisation failed: {exc}") from None
+    return out

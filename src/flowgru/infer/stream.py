@@ -19,7 +19,7 @@ of the stream. Per frame:
 
 Steps 1-2 are ``DepthStreamer.prepare``, 3-4 ``DepthStreamer.infer``; ``step`` does both.
 ``stream(streamer, job, sinks)`` runs a whole sequence into sinks (``flowgru.infer.sinks``)
-and returns its timings. With ``overlap`` (the default) it runs three stages at once, joined
+and returns its timings. With ``overlap`` (the CLI's default) it runs three stages at once, joined
 by bounded queues: reading + flow of frame t+1 in one thread while the network runs frame t
 in the caller's thread, and the sinks (PNG encoding, video) in a third. OpenCV and torch
 release the GIL, so the stages really overlap; the outputs are the same, byte for byte, as
@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import os
 import queue
 import threading
 import time
@@ -287,6 +288,13 @@ class DepthStreamer:
         buffer.copy_(source, non_blocking=self.device.type == "cuda")
         return buffer
 
+    def _zeros_like_flow(self, frame: torch.Tensor) -> torch.Tensor:
+        n, _, h, w = frame.shape
+        buffer = self._flow_buffer
+        if buffer is None or tuple(buffer.shape) != (n, 2, h, w):
+            buffer = self._empty(2, h, w)
+        return buffer.zero_()
+
     def _sync(self) -> None:
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
@@ -374,6 +382,8 @@ class DepthStreamer:
                 if first:  # the eager step checks the inputs and gives the same first output
                     depth, state, _ = self.model.step(frame, None, None, None)
                 else:
+                    if flow_t is None:  # the graph has no optional inputs
+                        flow_t = self._flow_buffer = self._zeros_like_flow(frame)
                     depth, state = self._graph(frame)(frame, self._prev_frame, flow_t, self._state)
         state = state.float()
         depth = depth.float()[0, 0].clamp_min(self.min_depth).cpu().numpy()
@@ -490,13 +500,22 @@ def _close(iterator: Any) -> None:
             close()
 
 
+def overlap_by_default() -> bool:
+    """Overlap the stages unless they would fight spinning OpenMP workers for the cores: on
+    when ``OMP_WAIT_POLICY=PASSIVE`` (``flowgru.infer.omp``; the CLI sets it) or when a core
+    is left over beside torch's threads for the flow and writer threads."""
+    if os.environ.get("OMP_WAIT_POLICY", "").upper() == "PASSIVE":
+        return True
+    return (os.cpu_count() or 1) > torch.get_num_threads() + 1
+
+
 def stream(
     streamer: DepthStreamer,
     job: StreamJob,
     sinks: Sequence[Sink] = (),
     progress: Any = None,
     on_frame: Callable[[int], None] | None = None,
-    overlap: bool = True,
+    overlap: bool | None = None,
     queue_size: int = 2,
 ) -> StageTimes:
     """Run one sequence through ``streamer`` (state reset first) into ``sinks``.
@@ -507,6 +526,7 @@ def stream(
     partial files; frames before a failure are written, as on the sequential path. With
     ``overlap`` reading + flow, the network and the sinks run in three threads joined by
     queues of ``queue_size`` frames (constant memory); the outputs are the same as without.
+    ``overlap=None``: :func:`overlap_by_default`.
     Returns the timings of this sequence (also accumulated in ``streamer.times``).
     """
     streamer.reset()
@@ -517,6 +537,8 @@ def stream(
         sink.begin(job)
     completed = False
     try:
+        if overlap is None:
+            overlap = overlap_by_default()
         run = _run_overlapped if overlap else _run_sequential
         index = run(streamer, job, sinks, times, progress, on_frame, max(1, queue_size))
         if index == 0:

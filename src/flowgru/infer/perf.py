@@ -1,0 +1,141 @@
+"""Machine and model figures for ``flowgru bench``: FLOPs, the largest conv, a conv peak.
+
+``model_flops`` counts the floating-point operations of one ``model.step``
+(``torch.utils.flop_counter``: convolutions, transposed convolutions and matmuls, 2 per
+multiply-add; the element-wise work is not counted). ``largest_conv`` finds the convolution of
+the step with the most FLOPs, and ``conv_peak`` times that one convolution alone, in the
+memory format and precision the streamer uses: the reference ``efficiency`` is measured
+against (network FLOPs / network time / conv peak).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+
+@dataclass(frozen=True)
+class ConvShape:
+    """One 2-D convolution: input N×C×H×W, ``out_channels``, kernel, stride, dilation,
+    padding, and its FLOPs (2 per multiply-add)."""
+
+    batch: int
+    in_channels: int
+    height: int
+    width: int
+    out_channels: int
+    kernel: int
+    stride: int
+    dilation: int
+    padding: int
+    flops: int
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _inputs(model: nn.Module, width: int, height: int) -> tuple[torch.Tensor, ...]:
+    g = torch.Generator().manual_seed(0)
+    frame = torch.rand(1, 3, height, width, generator=g)
+    prev = torch.rand(1, 3, height, width, generator=g)
+    flow = torch.randn(1, 2, height, width, generator=g)
+    return frame, prev, flow, model.init_state(1, height, width, torch.device("cpu"))
+
+
+def model_flops(model: nn.Module, width: int, height: int) -> int:
+    """FLOPs of one ``model.step`` on a ``width``×``height`` frame (CPU, fp32)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    model = model.cpu().eval()
+    inputs = _inputs(model, width, height)
+    counter = FlopCounterMode(display=False)
+    with torch.inference_mode(), counter:
+        model.step(*inputs)
+    return int(counter.get_total_flops())
+
+
+def largest_conv(model: nn.Module, width: int, height: int) -> ConvShape:
+    """The ``nn.Conv2d`` of one step on a ``width``×``height`` frame with the most FLOPs."""
+    found: list[ConvShape] = []
+
+    def hook(module: nn.Conv2d, args, output) -> None:
+        x = args[0]
+        k = module.kernel_size[0]
+        flops = 2 * output.numel() * (module.in_channels // module.groups) * k * k
+        found.append(
+            ConvShape(
+                x.shape[0],
+                x.shape[1],
+                x.shape[2],
+                x.shape[3],
+                module.out_channels,
+                k,
+                module.stride[0],
+                module.dilation[0],
+                module.padding[0] if isinstance(module.padding, tuple) else 0,
+                int(flops),
+            )
+        )
+
+    model = model.cpu().eval()
+    handles = [m.register_forward_hook(hook) for m in model.modules() if isinstance(m, nn.Conv2d)]
+    try:
+        with torch.inference_mode():
+            model.step(*_inputs(model, width, height))
+    finally:
+        for h in handles:
+            h.remove()
+    return max(found, key=lambda c: c.flops)
+
+
+def conv_peak(
+    shape: ConvShape,
+    precision: str,
+    seconds: float = 0.3,
+    device: torch.device | str = "cpu",
+    channels_last: bool = True,
+) -> dict:
+    """TFLOP/s of one convolution of ``shape`` (bias, ReLU fused by oneDNN is not assumed:
+    the conv alone), ``precision`` ``fp32`` or ``bf16`` (autocast, as the streamer runs it).
+
+    Runs for about ``seconds`` after two warm-up calls; returns the best and median rates.
+    """
+    device = torch.device(device)
+    fmt = torch.channels_last if channels_last else torch.contiguous_format
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(shape.batch, shape.in_channels, shape.height, shape.width, generator=g)
+    w = torch.randn(shape.out_channels, shape.in_channels, shape.kernel, shape.kernel, generator=g)
+    b = torch.zeros(shape.out_channels)
+    x, w, b = x.to(device).contiguous(memory_format=fmt), w.to(device), b.to(device)
+    w = w.contiguous(memory_format=fmt)
+    autocast = (
+        torch.autocast(device_type=device.type, dtype=torch.bfloat16)
+        if precision == "bf16"
+        else contextlib.nullcontext()
+    )
+    samples: list[float] = []
+
+    def once() -> float:
+        t0 = time.perf_counter()
+        F.conv2d(x, w, b, shape.stride, shape.padding, shape.dilation)
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+        return time.perf_counter() - t0
+
+    with torch.inference_mode(), autocast:
+        once(), once()
+        start = time.perf_counter()
+        while time.perf_counter() - start < seconds or len(samples) < 3:
+            samples.append(once())
+    samples.sort()
+    return {
+        "precision": precision,
+        "tflops": round(shape.flops / samples[0] / 1e12, 4),
+        "tflops_median": round(shape.flops / samples[len(samples) // 2] / 1e12, 4),
+        "calls": len(samples),
+    }
