@@ -1,7 +1,9 @@
 """Training throughput and memory of the small CPU config.
 
 Prints, in one run: training frames per second (frames of clips through forward, loss,
-backward and Adam step) for ``synthetic_cpu_small`` at fp32 and bf16, and the peak resident
+backward and Adam step) and samples (clips) per second for ``synthetic_cpu_small`` at fp32
+and bf16, the bf16 / fp32 speed ratio, the two loss curves side by side (same seed, same
+clips: bf16 should match fp32 within noise), and the peak resident
 memory of K = 1 against K = 4 truncated BPTT. Each figure comes from its own subprocess, so
 peaks do not mix. The clips are the in-memory toy clips at the config's crop size and clip
 length (the synthetic drives' loading cost is left out; set ``--data synthetic`` to use
@@ -51,7 +53,10 @@ def one(precision: str, bptt: int, steps: int, data: str, clip: int | None) -> d
         with open(os.path.join(out, "log.jsonl"), encoding="utf-8") as f:
             records = [json.loads(line) for line in f if '"train"' in line]
     fps = [r["frames_per_s"] for r in records[1:]]  # step 1 warms up
+    clip = cfg.data.clip_length
     return {
+        "samples_per_s": sum(fps) / len(fps) / clip,
+        "loss": [r.get("total") for r in records],
         "precision": precision,
         "bptt": bptt,
         "threads": torch.get_num_threads(),
@@ -104,9 +109,16 @@ def main() -> int:
     )
     for r in (fp32, bf16):
         print(
-            f"  train {r['precision']}: {r['frames_per_s']:.2f} frames/s "
+            f"  train {r['precision']}: {r['frames_per_s']:.2f} frames/s, "
+            f"{r['samples_per_s']:.3f} samples/s "
             f"({r['s_per_step']:.2f} s per step of {r['clip_length']}x{r['batch_size']} frames)"
         )
+    print(f"  bf16 / fp32 speed: {bf16['frames_per_s'] / fp32['frames_per_s']:.2f}x")
+    pairs = [(a, b) for a, b in zip(fp32["loss"], bf16["loss"]) if a is not None and b is not None]
+    if pairs:
+        print("  loss per step, fp32 vs bf16: " + ", ".join(f"{a:.4f}/{b:.4f}" for a, b in pairs))
+        worst = max(abs(a - b) / abs(a) for a, b in pairs if a)
+        print(f"  largest relative loss difference: {100 * worst:.2f} %")
     print(
         f"  peak RSS over 4-frame clips: K=1 {k1['peak_rss_mib']:.0f} MiB, "
         f"K=4 {k4['peak_rss_mib']:.0f} MiB"

@@ -45,5 +45,6 @@ def test_bench_peak_efficiency_stream_and_onnx(tmp_path, capsys):
     assert all(0 < r["efficiency"] and r["frames"] == 2 for r in data["network"])
     (run,) = data["stream"]
     assert run["frames"] == 4 and data["fps_end_to_end"] == run["overlapped"]["fps_end_to_end"]
+    assert run["sequential"]["frames"] == run["overlapped"]["frames"] >= 4
     assert set(run["sequential"]["ms_per_frame_stage"]) == {"read", "flow", "network", "write"}
     assert "end to end" in capsys.readouterr().out

@@ -18,6 +18,7 @@ from flowgru.infer.export import (
     onnx_session,
     quantize_int8,
 )
+from flowgru.infer.stream import synthetic_frames
 from flowgru.model import FlowGRU, ModelConfig
 from flowgru.model.checkpoint import load_model, save_weights
 
@@ -127,7 +128,8 @@ def test_static_export_and_int8_copy(tmp_path):
 
     dynamic = tmp_path / "dynamic.onnx"
     export_onnx(model, dynamic, width=48, height=32, check=False)
-    int8 = quantize_int8(dynamic, tmp_path / "dynamic.int8.onnx")
+    calibration = list(synthetic_frames(4, 48, 32, seed=5))
+    int8 = quantize_int8(dynamic, tmp_path / "dynamic.int8.onnx", calibration)
     names = {n.op_type for n in __import__("onnx").load(str(int8)).graph.node}
     assert "QuantizeLinear" in names and "DequantizeLinear" in names
     inputs = example_inputs(model, 48, 32, seed=2)

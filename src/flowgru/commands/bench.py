@@ -12,7 +12,8 @@ shared machine hits all of them alike):
 * ``flow``: the backward-flow backend per frame;
 * ``stream``: end to end, as ``flowgru predict VIDEO`` runs it (H.264 decoding, DIS flow,
   network, PNG + side-by-side video writing) over ``--stream-frames`` frames of a random-texture
-  pan encoded first, sequential and overlapped; ``fps_end_to_end`` and ms per stage.
+  pan encoded first, sequential and overlapped in alternating segments; ``fps_end_to_end`` and
+  ms per stage (with overlap the stages run at once: their sum exceeds the wall time).
 
 Warm-up frames are not timed. Memory over long streams: ``benchmarks/bench_memory.py``.
 """
@@ -20,9 +21,12 @@ Warm-up frames are not timed. Memory over long streams: ``benchmarks/bench_memor
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import itertools
 import json
 import os
 import platform
+import shutil
 import statistics
 import sys
 import tempfile
@@ -79,6 +83,12 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
         "random official model) at a video size (default bundled@640x272; none: skip)",
     )
     p.add_argument("--stream-frames", type=int, default=200, help="frames per end-to-end run (200)")
+    p.add_argument(
+        "--stream-segments",
+        type=int,
+        default=4,
+        help="alternating sequential/overlapped segments per end-to-end run (4)",
+    )
     p.add_argument(
         "--stream-precision", default="auto", help="precision of the end-to-end runs (auto)"
     )
@@ -266,11 +276,13 @@ def time_stream(
     device: str,
     variant: str = "official",
     flow_params: dict | None = None,
+    segments: int = 4,
 ) -> dict[str, Any]:
-    """End to end as ``flowgru predict VIDEO --out DIR`` runs it, sequential then overlapped."""
+    """End to end as ``flowgru predict VIDEO --out DIR`` runs it: ``frames`` frames each
+    sequential and overlapped, in ``segments`` alternating segments."""
     from flowgru.commands.predict import discover_jobs
     from flowgru.infer.sinks import DepthPngSink, VideoSink, h264_writer
-    from flowgru.infer.stream import DepthStreamer, stream, synthetic_frames
+    from flowgru.infer.stream import DepthStreamer, StageTimes, stream, synthetic_frames
     from flowgru.model.checkpoint import load_model
 
     model = load_model(None) if model_name == "bundled" else _model(float(model_name), variant)
@@ -297,18 +309,30 @@ def time_stream(
             writer.send(rgb.tobytes())
         writer.close()
         (job,) = discover_jobs(video, ("image_02",))[1]
-        for overlap in (False, True):
-            out = Path(tmp, f"out_{overlap}")
-            sinks = [DepthPngSink(out), VideoSink(out / "depth.mp4")]
-            times = stream(streamer, job, sinks, overlap=overlap)
+        # sequential and overlapped alternate, segment by segment, so that a change of load
+        # on a shared machine hits both alike; each segment is a sequence of its own
+        per_segment = max(2, -(-frames // segments))
+        segment = dataclasses.replace(
+            job, frames=lambda: itertools.islice(iter(job.frames()), per_segment)
+        )
+        totals = {False: StageTimes(), True: StageTimes()}
+        for k in range(segments):
+            for overlap in (False, True):
+                out = Path(tmp, f"out_{overlap}_{k}")
+                sinks = [DepthPngSink(out), VideoSink(out / "depth.mp4")]
+                totals[overlap].add(stream(streamer, segment, sinks, overlap=overlap))
+                shutil.rmtree(out, ignore_errors=True)
+        for overlap, times in totals.items():
             stages = {
                 s: round(times.ms_per_frame(s), 3) for s in ("read", "flow", "network", "write")
             }
             result["overlapped" if overlap else "sequential"] = {
+                "frames": times.frames,
                 "fps_end_to_end": round(times.fps, 3),
                 "ms_per_frame_wall": round(times.ms_per_frame("wall"), 3),
                 "ms_per_frame_stage": stages,
             }
+        result["segments"] = segments
     result["fps_end_to_end"] = result["overlapped"]["fps_end_to_end"]
     result["overlap_speedup"] = round(
         result["overlapped"]["fps_end_to_end"] / result["sequential"]["fps_end_to_end"], 3
@@ -492,6 +516,7 @@ def run(args: argparse.Namespace) -> int:
             str(device),
             args.variant,
             flow_params,
+            max(1, args.stream_segments),
         )
         results["stream"].append(r)
         seq, ovl = r["sequential"], r["overlapped"]

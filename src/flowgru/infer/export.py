@@ -25,6 +25,7 @@ uint8 activations calibrated on synthetic frames) copy for onnxruntime.
 
 from __future__ import annotations
 
+import logging
 import os
 import warnings
 from pathlib import Path
@@ -192,6 +193,20 @@ def export_onnx(
             model.check_inputs = checks_before
 
 
+def synthetic_drive_frames(seed: int, count: int, width: int, height: int) -> list[np.ndarray]:
+    """``count`` H×W×3 uint8 frames of the synthetic street drive ``seed`` (``flowgru synth``'s
+    renderer, in memory)."""
+    from flowgru.data.synthetic import render
+    from flowgru.data.synthetic.scene import build_scene
+
+    cam = render.PinholeGrid(render.Intrinsics.kitti(width, height))
+    scene = build_scene(seed, count)
+    return [
+        np.ascontiguousarray(render.shade(scene, cam, render.cast_camera(scene, cam, f)))
+        for f in range(count)
+    ]
+
+
 def calibration_feeds(
     path: str | os.PathLike, frames: list[np.ndarray], flow: str = "dis"
 ) -> list[dict[str, np.ndarray]]:
@@ -227,7 +242,9 @@ def quantize_int8(
 ) -> Path:
     """A statically quantised copy of the step graph at ``path``: QDQ format, int8 weights
     per output channel, uint8 activations with min/max ranges calibrated on ``frames``
-    (default: 6 frames of a synthetic random-texture pan at 192×96). Returns ``out``."""
+    (default: 8 frames of a synthetic street drive at 384×128, seed 99, not one of the eval
+    drives; calibrating on a random-texture pan instead raised Abs Rel by 18 %, on a drive
+    it stays within about 1 % of fp32, docs/performance.md). Returns ``out``."""
     try:
         from onnxruntime.quantization import (
             CalibrationDataReader,
@@ -238,9 +255,7 @@ def quantize_int8(
     except ImportError:
         raise ExportError("onnxruntime is not installed (pip install 'flowgru[onnx]')") from None
     if frames is None:
-        from flowgru.infer.stream import synthetic_frames
-
-        frames = list(synthetic_frames(6, 192, 96, seed=5))
+        frames = synthetic_drive_frames(seed=99, count=8, width=384, height=128)
     feeds = calibration_feeds(path, frames)
 
     class Reader(CalibrationDataReader):
@@ -253,6 +268,7 @@ def quantize_int8(
     out = Path(out)
     with atomic_path(out, suffix=".onnx") as tmp, warnings.catch_warnings():
         warnings.simplefilter("ignore")
+        logging.disable(logging.WARNING)  # the quantiser logs advice on the root logger
         try:
             quantize_static(
                 str(path),
@@ -266,4 +282,6 @@ def quantize_int8(
             )
         except Exception as exc:  # onnxruntime raises many types
             raise ExportError(f"int8 quantisation failed: {exc}") from None
+        finally:
+            logging.disable(logging.NOTSET)
     return out

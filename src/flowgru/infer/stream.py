@@ -311,15 +311,8 @@ class DepthStreamer:
         if graph is not None:
             return graph
         module = _StepGraph(self.model).eval()
-        if self.backend_name == "compile":
-            import torch._inductor.config as inductor_config
-
-            compiled = torch.compile(module, dynamic=False)
-
-            def graph(*inputs, _fn=compiled):
-                with inductor_config.patch(freezing=True):
-                    return _fn(*inputs)
-
+        if self.backend_name == "compile":  # inductor options: weights frozen as constants
+            graph = torch.compile(module, dynamic=False, options={"freezing": True})
         else:  # jit: traced for this size, frozen, oneDNN-optimised (conv + ReLU fused)
             n, _, h, w = frame.shape
             example = (
