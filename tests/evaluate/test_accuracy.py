@@ -177,3 +177,29 @@ def test_mean_over_frames_is_unweighted():
     frames = [{"abs_rel": 0.1, "a1": 1.0}, {"abs_rel": 0.3, "a1": 0.5}]
     out = mean_metrics(frames, ("abs_rel", "a1", "rmse"))
     assert out == {"abs_rel": pytest.approx(0.2), "a1": pytest.approx(0.75), "rmse": None}
+
+
+def test_official_protocol_scales_over_the_whole_frame_and_clamps_at_80():
+    # GT: 10 m in the crop, 40 m in the top rows (outside the Garg crop). paper: the ratio is
+    # taken inside the crop (10/1); official: over every GT pixel of the frame.
+    h, w = 100, 200
+    gt = np.full((h, w), 10.0)
+    gt[:30] = 40.0
+    pred = np.ones((h, w))
+    paper = frame_accuracy(pred, gt, crop="garg")
+    official = frame_accuracy(pred, gt, crop="garg", protocol="official")
+    assert paper["scale"] == pytest.approx(10.0) and paper["abs_rel"] == pytest.approx(0.0)
+    assert official["scale"] == pytest.approx(10.0)  # 70 % of pixels are 10 m: median 10
+    gt[:60] = 40.0  # now most GT pixels of the frame are 40 m
+    official = frame_accuracy(pred, gt, crop="garg", protocol="official")
+    assert official["scale"] == pytest.approx(40.0)
+    # clamp: [1e-3, 80] whatever min_depth and cap (paper: [min_depth, cap])
+    from flowgru.evaluate.accuracy import scale_prediction
+
+    pred = np.full((h, w), 100.0)
+    pred[0, 0] = 1e-5
+    kw = dict(cap=50.0, min_depth=1.0, median_scaling=False)
+    scaled, _, _ = scale_prediction(pred, gt, protocol="official", **kw)
+    assert scaled.max() == pytest.approx(80.0) and scaled.min() == pytest.approx(1e-3)
+    scaled, _, _ = scale_prediction(pred, gt, **kw)
+    assert scaled.max() == pytest.approx(50.0) and scaled.min() == pytest.approx(1.0)

@@ -128,9 +128,11 @@ def test_known_tdt_without_median_scaling(kitti_root, tmp_path):
     assert result["tdt"] == pytest.approx(1.0)
     assert result["tdt_lt1"] == pytest.approx(1 / 3)
     assert result["tdt_lt2"] == 1.0
+    # the official script scores frames 2..N-2 only: here frame 2, |D2 - D1| = 1.5
     official = evaluate(pred, kitti_root, protocol="official", **common)
-    assert official["tdt"] == pytest.approx(1.0)
+    assert official["tdt"] == pytest.approx(1.5) and official["tdt_frames"] == 1
     assert official["settings"]["protocol"] == "official"
+    assert official["settings"]["tdt_frame_range"] == "2..N-2"
 
 
 def test_default_farneback_flow_and_1_50_cap(kitti_root, tmp_path, capsys):

@@ -143,3 +143,44 @@ def test_official_no_confident_pixel_is_nan():
 def test_unknown_protocol():
     with pytest.raises(ValueError, match="protocol"):
         tdt_from_error_map(np.zeros((2, 2)), np.zeros((2, 2), bool), protocol="x")
+
+
+def test_official_resize_keeps_flow_vectors_unscaled():
+    # The authors' script resizes the flow to 1242x376 with INTER_AREA and does not rescale
+    # its vectors: a uniform 4 px flow at 320x960 stays 4 px (bilinear rescaling: 5.175 px).
+    from flowgru.evaluate.temporal import _prepare
+
+    flow = np.zeros((320, 960, 2))
+    flow[..., 0] = 4.0
+    depth = np.ones((320, 960))
+    image = np.zeros((320, 960, 3))
+    *_, f = _prepare(depth, depth, image, image, flow, "official")
+    assert tuple(f.shape[-2:]) == OFFICIAL_SIZE
+    assert float(f[0, 0].min()) == pytest.approx(4.0) and float(f[0, 0].max()) == pytest.approx(4)
+    *_, f_paper = _prepare(depth, depth, image, image, flow, "paper")
+    assert float(f_paper[0, 0].mean()) == pytest.approx(4.0)  # paper: same size, untouched
+
+
+def test_official_area_resize_is_cv2_inter_area():
+    import cv2
+
+    from flowgru.evaluate.temporal import _prepare
+
+    rng = np.random.default_rng(5)
+    depth = rng.uniform(1, 50, (200, 600))
+    image = rng.uniform(0, 255, (200, 600, 3))
+    d, _, i, _, _ = _prepare(depth, depth, image, image, np.zeros((200, 600, 2)), "official")
+    want = cv2.resize(depth, (1242, 376), interpolation=cv2.INTER_AREA)
+    np.testing.assert_allclose(d[0, 0].numpy(), want, rtol=0, atol=1e-9)
+    want_i = cv2.resize(image, (1242, 376), interpolation=cv2.INTER_AREA)
+    np.testing.assert_allclose(i[0].permute(1, 2, 0).numpy(), want_i, rtol=0, atol=1e-9)
+
+
+def test_official_tdt_ratio_uses_all_prediction_pixels():
+    from flowgru.evaluate.temporal import official_tdt_ratio
+
+    gt = np.zeros((4, 4))
+    gt[0, :3] = [10.0, 20.0, 30.0]  # median 20 over the valid pixels only
+    pred = np.arange(1, 17, dtype=np.float64).reshape(4, 4)  # median of all 16: 8.5
+    assert official_tdt_ratio(pred, gt) == pytest.approx(20.0 / 8.5)
+    assert official_tdt_ratio(pred, np.zeros((4, 4))) is None

@@ -17,6 +17,10 @@ Per frame (``frame_accuracy``):
    pixels.
 
 Frames are averaged with equal weight (``mean_metrics``).
+
+``protocol="official"`` is the authors' evaluation script: step 3's ratio is taken over every
+pixel with ground truth in the whole frame (``gt > 0``: no crop, no cap), and step 4 clamps to
+[1e-3, 80] whatever the cap; the metrics (step 5) still use the crop and the cap.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ import numpy as np
 from flowgru.errors import DataError
 
 ACCURACY_KEYS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+OFFICIAL_CLAMP = (1e-3, 80.0)  # the authors' script clamps the scaled prediction to this
 CROPS = ("garg", "eigen", "none")
 
 # Fractions of (height, height, width, width): first row, end row, first column, end column.
@@ -141,11 +146,13 @@ def scale_prediction(
     crop: str = "garg",
     median_scaling: bool = True,
     name: str = "prediction",
+    protocol: str = "paper",
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """Steps 1-4 of the protocol: ``(pred at GT size, scaled and clamped; valid mask; ratio)``.
 
     ``ratio`` is 1.0 when median scaling is off. Raises DataError for a NaN or all-zero
     prediction; returns an all-False mask when the frame has no valid ground truth.
+    ``protocol="official"``: the ratio over all GT pixels of the frame, the clamp [1e-3, 80].
     """
     pred = check_prediction(pred, name)
     gt = np.asarray(gt, dtype=np.float32)
@@ -153,13 +160,17 @@ def scale_prediction(
         raise DataError(f"{name}: ground truth must be H×W, got shape {gt.shape}")
     pred = resize_depth(pred, gt.shape[0], gt.shape[1])
     mask = valid_mask(gt, min_depth=min_depth, cap=cap, crop=crop)
+    official = protocol == "official"
+    with np.errstate(invalid="ignore"):
+        scale_mask = (gt > 0) & np.isfinite(gt) if official else mask
     ratio = 1.0
     if median_scaling and mask.any():
         try:
-            ratio = median_scale_ratio(pred, gt, mask)
+            ratio = median_scale_ratio(pred, gt, scale_mask)
         except DataError as exc:
             raise DataError(f"{name}: {exc}") from None
-    scaled = np.clip(pred * np.float32(ratio), min_depth, cap).astype(np.float32)
+    low, high = OFFICIAL_CLAMP if official else (min_depth, cap)
+    scaled = np.clip(pred * np.float32(ratio), low, high).astype(np.float32)
     return scaled, mask, ratio
 
 
@@ -172,11 +183,13 @@ def frame_accuracy(
     crop: str = "garg",
     median_scaling: bool = True,
     name: str = "prediction",
+    protocol: str = "paper",
 ) -> dict[str, float] | None:
     """Eigen metrics of one frame, plus ``scale`` (the median ratio) and ``pixels``.
 
     ``pred`` is an H'×W' depth map in metres at any size, ``gt`` H×W metres with 0 (or any value
     outside ``(min_depth, cap)``) for missing depth. Returns None when no pixel is valid.
+    ``protocol`` as in ``scale_prediction``.
     """
     scaled, mask, ratio = scale_prediction(
         pred,
@@ -186,6 +199,7 @@ def frame_accuracy(
         crop=crop,
         median_scaling=median_scaling,
         name=name,
+        protocol=protocol,
     )
     if not mask.any():
         return None

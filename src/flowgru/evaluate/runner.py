@@ -17,8 +17,10 @@ Which frames count:
   across two scales (one raw, one scaled: Cityscapes has depth for one frame in 30, the
   KITTI annotation maps skip the first and last 5 frames); with ``tdt_borrow_scale=False``, or
   when neither frame has ground truth, predictions are used raw.
-- The authors' TDT script used frames 2..N-2 of each test drive; restrict frames with a split
-  or with the set of predictions given to reproduce that.
+- ``protocol="official"`` is the authors' scripts: accuracy median-scales over all GT pixels
+  of the frame and clamps to [1e-3, 80] (``accuracy.scale_prediction``); TDT scales each
+  prediction by ``temporal.official_tdt_ratio`` without a clamp, resizes with INTER_AREA to
+  1242×376 and scores only frames 2..N-2 of each sequence (positions in its frame list).
 
 The flow for TDT (``tdt_flow``): ``farneback`` or ``dis`` (computed from the frames with
 ``flowgru.flow.backends``), ``gt`` (a synthetic root's ``flow_gt``), or a folder of ``.flo``
@@ -53,6 +55,7 @@ from flowgru.evaluate.temporal import (
     TDT_KEYS,
     TDT_THRESHOLD,
     frame_tdt,
+    official_tdt_ratio,
     tdt_from_error_map,
 )
 
@@ -128,12 +131,14 @@ def score_frame(
     crop: str = "garg",
     median_scaling: bool = True,
     name: str = "prediction",
+    protocol: str = "paper",
 ) -> tuple[dict[str, float] | None, float | None]:
     """Accuracy of one frame and the scale to apply to it for TDT.
 
     Returns ``(metrics, ratio)``: ``metrics`` as ``frame_accuracy`` and ``ratio`` the median
     ratio (1.0 with median scaling off), both None without ground truth or without a valid
-    pixel. Raises DataError for a NaN or all-zero prediction.
+    pixel. Raises DataError for a NaN or all-zero prediction. With ``protocol="official"``
+    the TDT ratio is the script's (``official_tdt_ratio``), not the accuracy's.
     """
     pred = check_prediction(pred, name)
     if gt is None:
@@ -146,17 +151,32 @@ def score_frame(
         crop=crop,
         median_scaling=median_scaling,
         name=name,
+        protocol=protocol,
     )
+    if protocol == "official" and median_scaling:
+        return metrics, official_tdt_ratio(pred, gt)
     return (None, None) if metrics is None else (metrics, metrics["scale"])
 
 
 def tdt_depth(
-    pred: np.ndarray, ratio: float | None, *, min_depth: float = 1e-3, cap: float = 80.0
+    pred: np.ndarray,
+    ratio: float | None,
+    *,
+    min_depth: float = 1e-3,
+    cap: float = 80.0,
+    clamp: bool = True,
 ) -> np.ndarray:
-    """The prediction as TDT sees it: ``clip(pred · ratio, min_depth, cap)``, raw if no ratio."""
+    """The prediction as TDT sees it: ``clip(pred · ratio, min_depth, cap)``, raw if no ratio;
+    ``clamp=False`` (the official protocol) scales without the clip."""
     if ratio is None:
         return np.asarray(pred, dtype=np.float32)
-    return np.clip(pred * np.float32(ratio), min_depth, cap).astype(np.float32)
+    scaled = np.asarray(pred, dtype=np.float32) * np.float32(ratio)
+    return np.clip(scaled, min_depth, cap).astype(np.float32) if clamp else scaled
+
+
+def official_tdt_frames(frames: list[int]) -> set[int]:
+    """Frames the authors' TDT script scores: positions 2..N-2 of a sequence's frame list."""
+    return set(frames[2 : len(frames) - 1])
 
 
 def pair_ratios(
@@ -251,8 +271,12 @@ def _settings_dict(s: EvalSettings, pred_dir: Path, data_root: Path) -> dict:
         "channel sum (paper)" if s.protocol == "paper" else "channel mean (official)"
     )
     d["tdt_normalisation"] = "all pixels" if s.protocol == "paper" else "confident pixels"
-    d["tdt_size"] = "frame size" if s.protocol == "paper" else "1242x376"
+    d["tdt_size"] = "frame size" if s.protocol == "paper" else "1242x376 (INTER_AREA)"
     d["resize"] = "bilinear prediction -> ground-truth size"
+    if s.protocol == "official":
+        d["accuracy_scaling"] = "all GT pixels of the frame; clamp [1e-3, 80]"
+        d["tdt_scaling"] = "median(GT valid) / median(all prediction pixels); no clamp"
+        d["tdt_frame_range"] = "2..N-2"
     d["pred"] = str(pred_dir)
     d["data"] = str(data_root)
     d["version"] = _version()
@@ -341,9 +365,12 @@ def evaluate_detailed(
                     crop=s.crop,
                     median_scaling=s.median_scaling,
                     name=str(path),
+                    protocol=s.protocol,
                 )
                 return pred, metrics, ratio, gt is not None
 
+            official = s.protocol == "official"
+            tdt_frames = official_tdt_frames(seq.frames) if official else None
             for frame in frames:
                 if not exists[frame]:
                     cache.clear()
@@ -361,14 +388,16 @@ def evaluate_detailed(
                         if (pred_dir / seq.relative_path(prev, ".png")).is_file():
                             p_pred, _, p_ratio, _ = load(prev)
                             cache[prev] = (p_pred, p_ratio, seq.read_image(prev))
-                    if prev is not None and prev in cache:
+                    scored = tdt_frames is None or frame in tdt_frames
+                    if prev is not None and prev in cache and scored:
                         prev_pred, prev_ratio, prev_image = cache[prev]
                         r_t, r_prev = pair_ratios(ratio, prev_ratio, s.tdt_borrow_scale)
                         flow = backend.frame_flow(seq, frame, prev_image, image)
+                        limits = dict(min_depth=s.min_depth, cap=s.cap, clamp=not official)
                         record.update(
                             frame_tdt(
-                                tdt_depth(pred, r_t, min_depth=s.min_depth, cap=s.cap),
-                                tdt_depth(prev_pred, r_prev, min_depth=s.min_depth, cap=s.cap),
+                                tdt_depth(pred, r_t, **limits),
+                                tdt_depth(prev_pred, r_prev, **limits),
                                 image,
                                 prev_image,
                                 flow,

@@ -8,16 +8,23 @@ pointing into frame t-1, in pixels):
     E(p) = C^t(p) · |D^t(p) - D̄^t(p)|
 
 ``protocol="paper"``: d is the L1 norm over the RGB channels (a sum) and TDT = ΣE / N with N the
-number of pixels. ``protocol="official"`` follows the authors' script: d is the channel mean,
-TDT = ΣE / ΣC, and all maps are resized to 1242×376 first (depth and images bilinearly, flow
-bilinearly with its vectors rescaled). In both, TDT<k is the fraction of *all* pixels with
-E < k (k = 1, 2, 3; non-confident pixels have E = 0 and so count as below k).
+number of pixels (eq. 15); maps at another size than the frames are resized to the frames'
+size (bilinear; flow vectors rescaled). ``protocol="official"`` follows the authors' script: d
+is the channel mean, TDT = ΣE / ΣC, and the depth maps, both frames and the flow are resized to
+1242×376 with ``cv2.INTER_AREA`` first, the flow vectors *not* rescaled (as the script does).
+In both, TDT<k is the fraction of *all* pixels with E < k (k = 1, 2, 3; non-confident pixels
+have E = 0 and so count as below k).
+
+The depth each protocol compares (``runner.tdt_depth``): paper, the prediction median-scaled
+and clamped as for accuracy; official, ``D · median(GT valid, whole frame) / median(D, all
+pixels)`` without a clamp (``official_tdt_ratio``).
 
 Lower TDT is better; higher TDT<k is better (the paper's Table III).
 """
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import torch
 
@@ -73,6 +80,28 @@ def confidence_mask(
     return torch.exp(-eps * photometric_distance(image, warped, protocol)) > th
 
 
+def official_tdt_ratio(pred: np.ndarray, gt: np.ndarray) -> float | None:
+    """The authors' TDT scale: median(GT over its valid pixels of the whole frame, no crop,
+    no cap) / median(prediction over all its pixels); None without a valid GT pixel."""
+    gt = np.asarray(gt, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        valid = gt[(gt > 0) & np.isfinite(gt)]
+    med_pred = float(np.median(np.asarray(pred, dtype=np.float64)))
+    if valid.size == 0 or not med_pred > 0:
+        return None
+    return float(np.median(valid)) / med_pred
+
+
+def _area_resize(x: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """cv2.INTER_AREA resize of a 1×C×H×W float64 tensor (values, flow vectors unscaled)."""
+    if tuple(x.shape[-2:]) == (height, width):
+        return x
+    hwc = np.ascontiguousarray(x[0].permute(1, 2, 0).numpy())
+    out = cv2.resize(hwc, (width, height), interpolation=cv2.INTER_AREA)
+    out = out.reshape(height, width, -1)
+    return torch.from_numpy(out).permute(2, 0, 1)[None]
+
+
 def _prepare(depth, prev_depth, image, prev_image, flow, protocol):
     d_t = _as_nchw(depth, channels_last=False)
     d_prev = _as_nchw(prev_depth, channels_last=False)
@@ -85,8 +114,8 @@ def _prepare(depth, prev_depth, image, prev_image, flow, protocol):
         raise ValueError(f"images differ in shape: {tuple(i_t.shape)} vs {tuple(i_prev.shape)}")
     if protocol == "official":
         height, width = OFFICIAL_SIZE
-    else:
-        height, width = i_t.shape[-2:]
+        return tuple(_area_resize(x, height, width) for x in (d_t, d_prev, i_t, i_prev, f))
+    height, width = i_t.shape[-2:]
     d_t = resize_image(d_t, height, width)
     d_prev = resize_image(d_prev, height, width)
     i_t = resize_image(i_t, height, width)
