@@ -9,7 +9,7 @@ and TDT) and constant-memory streaming inference.
 from __future__ import annotations
 
 __version__ = "0.1.0"
-__all__ = ["FlowGRU", "ModelConfig", "__version__"]
+__all__ = ["FlowGRU", "ModelConfig", "load_model", "__version__"]
 
 
 def __getattr__(name: str):
@@ -22,4 +22,8 @@ def __getattr__(name: str):
         from flowgru.model.config import ModelConfig
 
         return ModelConfig
+    if name == "load_model":
+        from flowgru.model.checkpoint import load_model
+
+        return load_model
     raise AttributeError(f"module 'flowgru' has no attribute {name!r}")

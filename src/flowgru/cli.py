@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": ("evaluate", "Eigen accuracy metrics and TDT of any method's predictions"),
     "bench": ("bench", "speed and memory figures"),
     "export": ("export", "export one model step with explicit state to ONNX"),
+    "import-tf": ("import_tf", "convert the authors' TensorFlow checkpoint to .safetensors"),
 }
 
 

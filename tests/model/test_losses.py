@@ -11,7 +11,9 @@ from flowgru.losses import (
     edge_aware_smoothness,
     flowgru_loss,
     photometric_loss,
+    release_smoothness,
     scale_invariant_loss,
+    smoothness,
 )
 from flowgru.ops.image import ssim
 
@@ -120,3 +122,58 @@ def test_total_uses_the_paper_weights():
     flow_part = sum(t[f"photo_{i}"] + 0.1 * t[f"flow_smooth_{i}"] for i in (1, 2, 3))
     expected = t["si"] + 0.1 * t["depth_smooth"] + 0.05 * flow_part
     assert torch.allclose(t["total"], expected)
+
+
+def _release_smoothness_loops(field: np.ndarray, image: np.ndarray, gamma: float) -> float:
+    """NOTES.md's release form written out with explicit loops (an independent check)."""
+
+    def gx(a):
+        return a[:, :, :-1] - a[:, :, 1:]
+
+    def gy(a):
+        return a[:, :-1, :] - a[:, 1:, :]
+
+    def s(d, i):
+        total = 0.0
+        for g in (gx, gy):
+            gd, gi = g(d), g(i)
+            _, h, w = gd.shape
+            acc = 0.0
+            for y in range(h):
+                for x in range(w):
+                    weight = math.exp(-gamma * np.mean(np.abs(gi[:, y, x])))
+                    acc += np.mean(np.abs(gd[:, y, x])) * weight
+            total += 0.5 * acc / (h * w)
+        return total
+
+    return 0.5 * (s(gx(field), gx(image)) + s(gy(field), gy(image)))
+
+
+def test_release_smoothness_matches_an_independent_loop_implementation():
+    g = torch.Generator().manual_seed(3)
+    field = torch.rand(1, 1, 7, 9, generator=g)
+    image = torch.rand(1, 3, 7, 9, generator=g) * 0.2
+    want = _release_smoothness_loops(field[0].numpy(), image[0].numpy(), 10.0)
+    assert release_smoothness(field, image, 10.0).item() == pytest.approx(want, rel=1e-5)
+
+
+def test_release_smoothness_closed_forms_and_the_mixed_term():
+    flat = torch.zeros(1, 3, 5, 6)
+    y, x = torch.meshgrid(torch.arange(5.0), torch.arange(6.0), indexing="ij")
+    # x²: ∂xx = 2 only; weight ¼ → ½ · (½ · 2) = 0.5 (second_order form: 2)
+    quad = (x**2)[None, None]
+    assert release_smoothness(quad, flat).item() == pytest.approx(0.5)
+    assert smoothness(quad, flat, form="second_order").item() == pytest.approx(2.0)
+    # x·y: only the mixed derivative (= 1), counted twice with ¼ each → 0.5 (second_order: 0)
+    mixed = (x * y)[None, None]
+    assert release_smoothness(mixed, flat).item() == pytest.approx(0.5)
+    assert smoothness(mixed, flat, form="second_order").item() == pytest.approx(0.0)
+    with pytest.raises(ValueError, match="smoothness form"):
+        smoothness(mixed, flat, form="laplacian")
+
+
+def test_presets_pick_the_smoothness_form():
+    from flowgru.model.config import ModelConfig
+
+    assert ModelConfig(variant="official").smoothness == "release"
+    assert ModelConfig(variant="paper").smoothness == "second_order"

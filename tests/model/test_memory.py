@@ -40,7 +40,11 @@ def test_confidence_formula_mean_and_sum():
 
 def _memory(**kw):
     config = ModelConfig(width=0.25, **kw)
-    return FlowGuidedMemory(32, config), config.channels(64)
+    hidden = config.channels(64)
+    memory = FlowGuidedMemory(
+        32, hidden, config.memory, config.confidence, config.epsilon, config.confidence_reduce
+    )
+    return memory, hidden
 
 
 def test_update_gate_zero_passes_the_warped_state_through():

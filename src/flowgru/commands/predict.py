@@ -17,6 +17,7 @@ from typing import Any
 
 from flowgru.commands import add_command
 from flowgru.errors import ConfigError, DataError
+from flowgru.model.config import RECURRENCES
 
 EPILOG = """\
 outputs (DIR):
@@ -44,7 +45,15 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
         "--checkpoint",
         default=None,
         metavar="C",
-        help="weights file (.safetensors / .pt) or bundled model name (default: flowgru)",
+        help="weights file (.safetensors / .pt), a TensorFlow checkpoint of the authors' "
+        "release (converted on the fly), or a bundled model name (default: flowgru)",
+    )
+    p.add_argument(
+        "--recurrence",
+        choices=RECURRENCES,
+        default=None,
+        help="how steps pair their inputs (default: what the checkpoint records; imports of "
+        "the release: release_test, the pairing of the published numbers; see docs/model.md)",
     )
     p.add_argument(
         "--size",
@@ -264,7 +273,7 @@ def run(args: argparse.Namespace) -> int:
     from flowgru.atomic import write_text
     from flowgru.infer.sinks import DepthPngSink, NpySink, VideoSink, write_summary
     from flowgru.infer.stream import DepthStreamer, StageTimes, parse_size, resolve_device, stream
-    from flowgru.model.checkpoint import load_model, resolve_checkpoint
+    from flowgru.model.checkpoint import checkpoint_digest, load_model, resolve_checkpoint
 
     out = Path(args.out)
     size = parse_size(args.size)
@@ -275,7 +284,7 @@ def run(args: argparse.Namespace) -> int:
 
     kind, jobs = discover_jobs(args.input, cameras, args.fps)
     checkpoint = resolve_checkpoint(args.checkpoint)
-    model = load_model(args.checkpoint, map_location=device)
+    model = load_model(args.checkpoint, map_location=device, recurrence=args.recurrence)
     channels_last = {"auto": None, "on": True, "off": False}[args.channels_last]
     flow_params = {"preset": args.dis_preset} if args.flow == "dis" else {}
     streamer = DepthStreamer(
@@ -289,7 +298,7 @@ def run(args: argparse.Namespace) -> int:
         min_depth=args.min_depth,
     )
     settings = {
-        "checkpoint": _file_digest(checkpoint),
+        "checkpoint": checkpoint_digest(checkpoint),
         "config": model.config.to_dict(),
         "size": list(size) if size else None,
         "precision": args.precision,

@@ -13,6 +13,8 @@ model:
   width: 0.25
   memory: flowgru
   init: residual
+  standardise_range: 1.0   # the bundled models' form (frames on [0, 1]); the release: 255
+  smoothness: second_order # as the bundled models were trained; the release's: release
 data:
   kind: synthetic
   root: data/synth_train

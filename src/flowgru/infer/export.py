@@ -88,7 +88,8 @@ def check_onnx(path: str | os.PathLike, graph: StepGraph, inputs_list) -> dict[s
     session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
     diffs = dict.fromkeys(OUTPUT_NAMES, 0.0)
     for inputs in inputs_list:
-        feed = {name: t.numpy() for name, t in zip(INPUT_NAMES, inputs)}
+        used = {i.name for i in session.get_inputs()}  # release_test drops prev_frame
+        feed = {name: t.numpy() for name, t in zip(INPUT_NAMES, inputs) if name in used}
         got = session.run(OUTPUT_NAMES, feed)
         want = _run_torch(graph, inputs)
         for name, a, b in zip(OUTPUT_NAMES, got, want):

@@ -1,13 +1,20 @@
 """Model weights as data: safetensors files whose metadata carry the model config.
 
 ``save_weights`` / ``load_weights`` handle ``.safetensors`` (bundled models, exports of
-trained ones); ``load_model`` also reads the trainer's ``.pt`` checkpoints (a dict with
-``model`` and ``config``) and the names of bundled models (``flowgru``, ``per_frame``).
-A checkpoint of another variant, width or ablation setting is refused with a clear message.
+trained ones, imports of the authors' TensorFlow weights); ``load_model`` also reads the
+trainer's ``.pt`` checkpoints (a dict with ``model`` and ``config``), the names of bundled
+models (``flowgru``, ``per_frame``) and TensorFlow checkpoints of the authors' release
+(converted on the fly; ``flowgru import-tf`` converts once). A checkpoint of another variant,
+width or ablation setting is refused with a clear message.
+
+Configs stored before the architecture settings existed were trained with frames
+standardised on [0, 1] and the second-order smoothness: keys they lack are read as
+``LEGACY_SETTINGS``.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -22,6 +29,8 @@ from flowgru.model.config import ModelConfig
 from flowgru.model.network import FlowGRU
 
 CONFIG_KEY = "flowgru_config"
+# what configs stored before these settings existed were trained with
+LEGACY_SETTINGS = {"standardise_range": 1.0, "smoothness": "second_order"}
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
 
 
@@ -37,7 +46,7 @@ def resolve_checkpoint(name_or_path: str | os.PathLike | None) -> Path:
     if name in bundled:
         return bundled[name]
     path = Path(name)
-    if path.is_file():
+    if path.is_file() or _is_tf_checkpoint(path):
         return path
     if name_or_path is None:
         raise CheckpointError(
@@ -46,6 +55,30 @@ def resolve_checkpoint(name_or_path: str | os.PathLike | None) -> Path:
         )
     known = ", ".join(bundled) or "none"
     raise CheckpointError(f"{name}: no such checkpoint file or bundled model (bundled: {known})")
+
+
+def _is_tf_checkpoint(path: Path) -> bool:
+    from flowgru.tfimport.release import is_tf_checkpoint
+
+    return is_tf_checkpoint(path)
+
+
+def checkpoint_digest(path: str | os.PathLike) -> str:
+    """A short SHA-256 of a checkpoint's bytes (all files of a TensorFlow checkpoint)."""
+    path = Path(path)
+    if _is_tf_checkpoint(path):
+        from flowgru.tfimport.bundle import TFCheckpoint
+
+        ckpt = TFCheckpoint(path)
+        files = [ckpt.index_path] + [ckpt.shard_path(i) for i in range(ckpt.num_shards)]
+    else:
+        files = [path]
+    h = hashlib.sha256()
+    for file in files:
+        with open(file, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+    return h.hexdigest()[:16]
 
 
 def save_weights(
@@ -68,12 +101,25 @@ def read_metadata(path: str | os.PathLike) -> dict[str, str]:
         raise CheckpointError(f"{path}: not a readable safetensors file ({exc})") from None
 
 
+def stored_config(data: dict[str, Any]) -> ModelConfig:
+    """A model config as a checkpoint stores it (older ones lack the settings)."""
+    data = dict(data)
+    for key, value in LEGACY_SETTINGS.items():
+        data.setdefault(key, value)
+    return ModelConfig.from_dict(data)
+
+
 def _read(path: Path) -> tuple[ModelConfig, dict[str, torch.Tensor]]:
+    from flowgru.tfimport.release import is_tf_checkpoint, read_release_state, release_config
+
+    if is_tf_checkpoint(path):
+        state, _ = read_release_state(path)
+        return release_config(), state
     if path.suffix == ".safetensors":
         metadata = read_metadata(path)
         if CONFIG_KEY not in metadata:
             raise CheckpointError(f"{path}: no '{CONFIG_KEY}' in its metadata")
-        config = ModelConfig.from_dict(json.loads(metadata[CONFIG_KEY]))
+        config = stored_config(json.loads(metadata[CONFIG_KEY]))
         return config, load_file(str(path))
     try:
         data = torch.load(path, map_location="cpu", weights_only=False)
@@ -82,7 +128,7 @@ def _read(path: Path) -> tuple[ModelConfig, dict[str, torch.Tensor]]:
     if not isinstance(data, dict) or "model" not in data or "config" not in data:
         raise CheckpointError(f"{path}: expected a dict with 'model' and 'config' keys")
     model_cfg = data["config"].get("model", data["config"])
-    return ModelConfig.from_dict(dict(model_cfg)), data["model"]
+    return stored_config(dict(model_cfg)), data["model"]
 
 
 def load_state(model: FlowGRU, state: dict[str, torch.Tensor], source: str, config) -> None:
@@ -116,10 +162,19 @@ def load_model(
     name_or_path: str | os.PathLike | None = None,
     expect: ModelConfig | None = None,
     map_location: str | torch.device = "cpu",
+    recurrence: str | None = None,
 ) -> FlowGRU:
-    """Build a FlowGRU from a checkpoint (file or bundled name); ``expect`` checks its config."""
+    """An eval-mode FlowGRU from a checkpoint: a bundled name (``None``: ``flowgru``), a
+    ``.safetensors`` or trainer ``.pt`` file, or a TensorFlow checkpoint of the release.
+
+    ``recurrence`` (``paper``, ``release_train``, ``release_test``) overrides the one the
+    checkpoint records (imports of the release record ``release_test``); ``expect`` checks
+    the stored config.
+    """
     path = resolve_checkpoint(name_or_path)
     config, state = _read(path)
+    if recurrence is not None:
+        config = config.replace(recurrence=recurrence)
     if expect is not None and expect != config:
         raise CheckpointError(
             f"{path}: checkpoint config {config.to_dict()} differs from the expected "

@@ -1,21 +1,35 @@
-"""Model configuration: which variant of FlowGRU to build and how wide.
+"""Model configuration: a preset (``variant``), a width, ablation switches and the
+architecture settings in which the paper and the authors' release differ.
 
-``variant="official"`` reproduces the authors' TensorFlow release (5,703,805 parameters at
-width 1); ``variant="paper"`` follows Table I of the paper as written. The differences:
+``variant`` names a preset that fills in every setting left as ``None``:
 
-=================================  ================================  ==========================
-part                               ``paper`` (Table I / text)         ``official`` (release)
-=================================  ================================  ==========================
-flow refine network input          8 ch: O, I^t, I^{t-1}             11 ch: + (I^t − I^{t-1})
-decoder kernels                    5×5                               3×3
-down(R1), down(R2) in the FRN      vectors rescaled by 1/2           not rescaled
-matching confidence (eq. 6)        L1 norm (sum over channels)       mean over channels
-stride-2 padding                   symmetric (1 each side)           TF 'SAME' (bottom/right)
-1/2, 1/4 image resize              bilinear, half-pixel centres      every 2nd / 4th pixel
-=================================  ================================  ==========================
+=====================  =================================  ==================================
+setting                ``paper`` (Table I / text)         ``official`` (release)
+=====================  =================================  ==================================
+``padding``            ``symmetric`` (1 each side)        ``tf_same`` (stride 2: bottom/right)
+``decoder_kernel``     5                                  3
+``output_kernel``      5                                  1
+``refine_difference``  False: 8-ch input O, I^t, I^{t-1}  True: 11 ch, + (I^t − I^{t-1})
+``rescale_refined``    True: down(R1), down(R2) × 1/2     False: not rescaled
+``confidence_reduce``  ``sum`` (L1 norm, eq. 6)           ``mean`` over channels
+``downsample``         ``average`` (bilinear, half-pixel  ``subsample`` (TF 1.4 resize: every
+                       centres = 2×2 mean at 1/2)         2nd / 4th pixel from the top-left)
+``standardise_range``  255 (frames standardised on        255
+                       [0, 255], var + 1e-4)
+``recurrence``         ``paper``                          ``paper``
+``smoothness``         ``second_order`` (∂xx, ∂yy)        ``release`` (+ mixed term twice,
+                                                          each ¼; ``flowgru.losses``)
+=====================  =================================  ==================================
 
-Both use: reset gate applied to h̄ before the h-path conv (Table I), 5×5 gates with bias on
-the x-path only, ReLU everywhere but the heads, a linear 1×1 output regressing metres.
+``recurrence`` is how a step pairs its inputs (``docs/model.md``): ``paper`` is eqs. 1-5
+(h^t = GRU(x^t, M ⊙ W(h^{t-1}))), which in the forward pass is also the release's training
+graph (``release_train`` is the same forward pass, named for imported weights);
+``release_test`` is the release's test.py pairing, which produced the published numbers.
+``standardise_range`` 1 is this project's earlier form (frames standardised on [0, 1], var +
+1e-4): the bundled models were trained with it and their files say so.
+
+Both presets use: the reset gate applied to h̄ before the h-path conv (Table I), 5×5 gates
+with bias on the x-path only, ReLU everywhere but the heads, a linear output regressing metres.
 """
 
 from __future__ import annotations
@@ -28,6 +42,53 @@ from flowgru.errors import ConfigError
 
 Variant = Literal["paper", "official"]
 Memory = Literal["flowgru", "convgru", "none"]
+Padding = Literal["tf_same", "symmetric"]
+Downsample = Literal["subsample", "average"]
+Reduce = Literal["mean", "sum"]
+Recurrence = Literal["paper", "release_train", "release_test"]
+
+VARIANTS = ("paper", "official")
+MEMORIES = ("flowgru", "convgru", "none")
+RECURRENCES = ("paper", "release_train", "release_test")
+
+# The settings each preset fills in (see the table above).
+PRESETS: dict[str, dict[str, Any]] = {
+    "official": dict(
+        padding="tf_same",
+        decoder_kernel=3,
+        output_kernel=1,
+        refine_difference=True,
+        rescale_refined=False,
+        confidence_reduce="mean",
+        downsample="subsample",
+        standardise_range=255.0,
+        recurrence="paper",
+        smoothness="release",
+    ),
+    "paper": dict(
+        padding="symmetric",
+        decoder_kernel=5,
+        output_kernel=5,
+        refine_difference=False,
+        rescale_refined=True,
+        confidence_reduce="sum",
+        downsample="average",
+        standardise_range=255.0,
+        recurrence="paper",
+        smoothness="second_order",
+    ),
+}
+SETTINGS = tuple(PRESETS["official"])
+_CHOICES = {
+    "padding": ("tf_same", "symmetric"),
+    "decoder_kernel": (1, 3, 5),
+    "output_kernel": (1, 3, 5),
+    "confidence_reduce": ("mean", "sum"),
+    "downsample": ("subsample", "average"),
+    "standardise_range": (1.0, 255.0),
+    "recurrence": RECURRENCES,
+    "smoothness": ("release", "second_order"),
+}
 
 
 @dataclass(frozen=True)
@@ -62,11 +123,21 @@ class ModelConfig:
     epsilon: float = 1.0
     output_bias: float | None = None
     init: Literal["release", "residual"] = "release"
+    padding: Padding | None = None
+    decoder_kernel: int | None = None
+    output_kernel: int | None = None
+    refine_difference: bool | None = None
+    rescale_refined: bool | None = None
+    confidence_reduce: Reduce | None = None
+    downsample: Downsample | None = None
+    standardise_range: float | None = None
+    recurrence: Recurrence | None = None
+    smoothness: Literal["release", "second_order"] | None = None
 
     def __post_init__(self) -> None:
-        if self.variant not in ("paper", "official"):
+        if self.variant not in VARIANTS:
             raise ConfigError(f"model.variant must be 'paper' or 'official', got {self.variant!r}")
-        if self.memory not in ("flowgru", "convgru", "none"):
+        if self.memory not in MEMORIES:
             raise ConfigError(
                 f"model.memory must be 'flowgru', 'convgru' or 'none', got {self.memory!r}"
             )
@@ -81,14 +152,33 @@ class ModelConfig:
             raise ConfigError(f"model.init must be 'release' or 'residual', got {self.init!r}")
         if not self.epsilon > 0:
             raise ConfigError(f"model.epsilon must be positive, got {self.epsilon!r}")
+        for name, preset in PRESETS[self.variant].items():
+            value = getattr(self, name)
+            if value is None:
+                object.__setattr__(self, name, preset)  # frozen: resolve once, here
+            elif isinstance(preset, bool) and not isinstance(value, bool):
+                raise ConfigError(f"model.{name} must be true or false, got {value!r}")
+            elif name in _CHOICES and value not in _CHOICES[name]:
+                choices = ", ".join(repr(c) for c in _CHOICES[name])
+                raise ConfigError(f"model.{name} must be one of {choices}, got {value!r}")
+        object.__setattr__(self, "standardise_range", float(self.standardise_range))
+
+    def settings(self) -> dict[str, Any]:
+        """The resolved architecture settings (the preset's, or overridden)."""
+        return {name: getattr(self, name) for name in SETTINGS}
+
+    def replace(self, **changes: Any) -> ModelConfig:
+        """A copy with ``changes``; a new ``variant`` re-fills the settings not given."""
+        data = self.to_dict()
+        if changes.get("variant", self.variant) != self.variant:
+            for name in SETTINGS:
+                data[name] = None
+        data.update(changes)
+        return ModelConfig.from_dict(data)
 
     def channels(self, base: int) -> int:
         """Scale a channel count of Table I by ``width`` (at least 1)."""
         return max(1, int(round(base * self.width)))
-
-    @property
-    def official(self) -> bool:
-        return self.variant == "official"
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

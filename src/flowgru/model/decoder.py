@@ -10,23 +10,41 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from flowgru.model.config import ModelConfig
-from flowgru.model.layers import Conv, UpConv
+from flowgru.model.layers import Conv, UpConv, channels
 
 
 class Decoder(nn.Module):
-    def __init__(self, hidden_channels: int, skip_channels: int, config: ModelConfig) -> None:
+    """The decoder of Table I.
+
+    Args:
+        hidden_channels: channels of h^t; ``skip_channels``: of the concatenated Econv1b skips.
+        width: channel multiplier (32 and 16 channels at width 1).
+        kernel: kernel of the up-convs and convs (3 in the release, 5 in Table I).
+        output_kernel: kernel of the linear output conv (1 in the release, 5 in Table I).
+        same_padding: up-convs as adjoints of TF 'SAME' stride-2 convs (the release).
+        output_bias: give the output conv a bias (``ModelConfig.output_bias``).
+    """
+
+    def __init__(
+        self,
+        hidden_channels: int,
+        skip_channels: int,
+        width: float = 1.0,
+        kernel: int = 3,
+        output_kernel: int = 1,
+        same_padding: bool = True,
+        output_bias: bool = False,
+    ) -> None:
         super().__init__()
-        c = config.channels
-        k = 3 if config.official else 5
-        same = config.official
+        c = lambda base: channels(base, width)  # noqa: E731
+        k = kernel
+        same = same_padding
         self.up1 = UpConv(hidden_channels, c(32), k, same_padding=same)  # Dconv1a
         self.conv1 = Conv(c(32) + skip_channels, c(32), k)  # Dconv1b
         self.up2 = UpConv(c(32), c(16), k, same_padding=same)  # Dconv2a
         self.conv2 = Conv(c(16), c(16), k)  # Dconv2b
-        out_k = 1 if config.official else 5  # release: 1×1; Table I: 5×5
         self.output = nn.Conv2d(  # linear; a bias only with config.output_bias
-            c(16), 1, out_k, padding=out_k // 2, bias=config.output_bias is not None
+            c(16), 1, output_kernel, padding=output_kernel // 2, bias=output_bias
         )
 
     def forward(

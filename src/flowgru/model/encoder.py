@@ -12,8 +12,7 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from flowgru.model.config import ModelConfig
-from flowgru.model.layers import Conv
+from flowgru.model.layers import Conv, channels
 
 # (name, base in, base out, stride, dilation) for every layer after Econv1a.
 _LAYERS = [
@@ -36,12 +35,18 @@ _LAYERS = [
 
 
 class EncoderStream(nn.Module):
-    """One stream of the encoder. Returns (Econv8b at 1/4, Econv1b at 1/2 for the skip)."""
+    """One stream of the encoder. Returns (Econv8b at 1/4, Econv1b at 1/2 for the skip).
 
-    def __init__(self, in_channels: int, config: ModelConfig) -> None:
+    Args:
+        in_channels: 3 (standardised RGB) or 2 (flow).
+        width: channel multiplier of Table I's counts.
+        same_padding: TF 'SAME' padding for the stride-2 convs (the release).
+    """
+
+    def __init__(self, in_channels: int, width: float = 1.0, same_padding: bool = True) -> None:
         super().__init__()
-        c = config.channels
-        same = config.official
+        c = lambda base: channels(base, width)  # noqa: E731
+        same = same_padding
         self.conv1a = Conv(in_channels, c(32), 3, stride=2, same_padding=same)
         for name, cin, cout, stride, dilation in _LAYERS:
             self.add_module(
@@ -61,10 +66,10 @@ class EncoderStream(nn.Module):
 class TwoStreamEncoder(nn.Module):
     """Spatial (RGB) and temporal (flow) streams fused with the learned scalar k."""
 
-    def __init__(self, config: ModelConfig) -> None:
+    def __init__(self, width: float = 1.0, same_padding: bool = True) -> None:
         super().__init__()
-        self.rgb = EncoderStream(3, config)
-        self.flow = EncoderStream(2, config)
+        self.rgb = EncoderStream(3, width, same_padding)
+        self.flow = EncoderStream(2, width, same_padding)
         self.k = nn.Parameter(torch.tensor(0.5))
         self.out_channels = 2 * self.rgb.out_channels
         self.skip_channels = 2 * self.rgb.skip_channels

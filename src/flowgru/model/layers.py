@@ -12,6 +12,11 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 
+def channels(base: int, width: float) -> int:
+    """A channel count of Table I scaled by ``width`` (at least 1)."""
+    return max(1, int(round(base * width)))
+
+
 def _tf_same_pad(size: int, kernel: int, stride: int, dilation: int) -> tuple[int, int]:
     effective = (kernel - 1) * dilation + 1
     out = -(-size // stride)

@@ -17,7 +17,6 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from flowgru.model.config import ModelConfig
 from flowgru.ops.warp import backward_warp
 
 
@@ -31,14 +30,33 @@ def matching_confidence(
 
 
 class FlowGuidedMemory(nn.Module):
-    def __init__(self, in_channels: int, config: ModelConfig) -> None:
+    """The flow-guided ConvGRU.
+
+    Args:
+        in_channels: channels of x^t (both streams).
+        hidden_channels: channels of h (64 at width 1).
+        mode: ``"flowgru"``, ``"convgru"`` (h̄ = h^{t-1}) or ``"none"`` (h̄ = 0).
+        confidence: weight the warped state by M (eq. 1); only with ``"flowgru"``.
+        epsilon: ε of eq. 6.
+        reduce: ``"mean"`` (release) or ``"sum"`` (the L1 norm of eq. 6) over channels.
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        hidden_channels: int,
+        mode: str = "flowgru",
+        confidence: bool = True,
+        epsilon: float = 1.0,
+        reduce: str = "mean",
+    ) -> None:
         super().__init__()
-        hidden = config.channels(64)
+        hidden = hidden_channels
         self.hidden_channels = hidden
-        self.mode = config.memory
-        self.use_confidence = config.confidence and config.memory == "flowgru"
-        self.epsilon = config.epsilon
-        self.reduce = "mean" if config.official else "sum"
+        self.mode = mode
+        self.use_confidence = confidence and mode == "flowgru"
+        self.epsilon = epsilon
+        self.reduce = reduce
         # x-paths carry the biases b_z, b_r, b_h̃; h-paths have none (as in the release).
         self.x_update = nn.Conv2d(in_channels, hidden, 5, padding=2)  # Gxz
         self.x_reset = nn.Conv2d(in_channels, hidden, 5, padding=2)  # Gxr

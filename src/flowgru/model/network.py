@@ -24,8 +24,14 @@ from flowgru.model.memory import FlowGuidedMemory
 from flowgru.model.refine import FlowRefineNet
 
 
-def standardise(frame: torch.Tensor, eps: float = 1e-4) -> torch.Tensor:
-    """Per-frame standardisation: (I − mean) / sqrt(var + 1e-4) over pixels and channels."""
+def standardise(frame: torch.Tensor, value_range: float = 255.0, eps: float = 1e-4) -> torch.Tensor:
+    """Per-frame standardisation of ``frame · value_range`` (frames are RGB in [0, 1]):
+    (I − mean) / sqrt(var + 1e-4), mean and var over all pixels and channels.
+
+    The release standardises I in [0, 255] (``value_range=255``); with ``value_range=1`` the
+    1e-4 weighs 255² times more (the form the bundled models were trained with).
+    """
+    frame = frame * value_range if value_range != 1 else frame
     mean = frame.mean(dim=(1, 2, 3), keepdim=True)
     var = frame.var(dim=(1, 2, 3), keepdim=True, unbiased=False)
     return (frame - mean) / torch.sqrt(var + eps)
@@ -53,12 +59,32 @@ class FlowGRU(nn.Module):
         super().__init__()
         config = config or ModelConfig()
         if overrides:
-            config = ModelConfig.from_dict({**config.to_dict(), **overrides})
+            config = config.replace(**overrides)
         self.config = config
-        self.encoder = TwoStreamEncoder(config)
-        self.refine = FlowRefineNet(config) if config.refine else None
-        self.memory = FlowGuidedMemory(self.encoder.out_channels, config)
-        self.decoder = Decoder(self.memory.hidden_channels, self.encoder.skip_channels, config)
+        same = config.padding == "tf_same"
+        self.encoder = TwoStreamEncoder(config.width, same)
+        self.refine = (
+            FlowRefineNet(config.width, same, config.refine_difference, config.rescale_refined)
+            if config.refine
+            else None
+        )
+        self.memory = FlowGuidedMemory(
+            self.encoder.out_channels,
+            config.channels(64),
+            config.memory,
+            config.confidence,
+            config.epsilon,
+            config.confidence_reduce,
+        )
+        self.decoder = Decoder(
+            self.memory.hidden_channels,
+            self.encoder.skip_channels,
+            config.width,
+            config.decoder_kernel,
+            config.output_kernel,
+            same,
+            config.output_bias is not None,
+        )
         self.check_inputs = True
         self.reset_parameters()
 
@@ -89,9 +115,10 @@ class FlowGRU(nn.Module):
 
     # -- helpers ---------------------------------------------------------------------------
     def downsample(self, x: torch.Tensor) -> torch.Tensor:
-        """Halve a map: every 2nd pixel from the top-left (TF 1.4 resize, ``official``) or
-        bilinear with half-pixel centres, which at exactly 1/2 is the 2×2 mean (``paper``)."""
-        if self.config.official:
+        """Halve a map: every 2nd pixel from the top-left (``subsample``: TF 1.4's bilinear
+        resize, which samples dst · in/out without a half-pixel offset) or bilinear with
+        half-pixel centres, which at exactly 1/2 is the 2×2 mean (``average``)."""
+        if self.config.downsample == "subsample":
             return x[..., ::2, ::2]
         return F.avg_pool2d(x, 2)
 
@@ -149,17 +176,29 @@ class FlowGRU(nn.Module):
         Args:
             frame: I^t, N×3×H×W RGB in [0, 1].
             prev_frame: I^{t−1}; ``None`` for the first frame (the frame is its own previous).
+                The ``release_test`` recurrence ignores it (see below).
             flow: O^t, backward flow N×2×H×W in pixels; ``None`` means zero flow.
-            state: h^{t−1} from the previous step; ``None`` means zeros.
+            state: what the previous step returned; ``None`` means zeros.
 
         Returns:
-            ``(depth, state, extras)``: depth N×1×H×W in metres (raw regression), the new
-            hidden state h^t, and ``extras`` with ``flows`` [R1, R2, R3], ``confidence`` M^t
-            (1/4), and the RGB pyramids ``images``/``prev_images`` at the flows' sizes.
+            ``(depth, state, extras)``: depth N×1×H×W in metres (the raw regression), the
+            state to pass to the next step, and ``extras`` with ``flows`` [R1, R2, R3],
+            ``confidence`` M^t (1/4), ``hidden`` h^t (the state the depth is decoded from),
+            ``aligned`` M^t ⊙ W(·; R3^t), and the RGB pyramids ``images``/``prev_images``.
+
+        ``config.recurrence`` decides what is carried:
+
+        - ``paper`` / ``release_train``: h̄ = M ⊙ W(h^{t−1}; R3) (eq. 1), h^t = GRU(x^t, h̄)
+          (eqs. 2-5); returns h^t as the state.
+        - ``release_test``: the release's test-time pairing. The "previous" inputs are the
+          frame itself and its own flow, so h̄ = GRU(x^t, c) with c the carried state,
+          a = M ⊙ W(h̄; R3) with M comparing the frame with itself warped, h^t = GRU(x^t, a);
+          returns a as the state.
         """
         self._validate(frame, prev_frame, flow, state)
+        test_pairing = self.config.recurrence == "release_test"
         n, _, h, w = frame.shape
-        if prev_frame is None:
+        if prev_frame is None or test_pairing:
             prev_frame = frame
         if flow is None:
             flow = frame.new_zeros(n, 2, h, w)
@@ -172,7 +211,9 @@ class FlowGRU(nn.Module):
         if state is None:
             state = self.init_state(n, h, w, frame.device, frame.dtype)
 
-        std, prev_std = standardise(frame), standardise(prev_frame)
+        value_range = self.config.standardise_range
+        std = standardise(frame, value_range)
+        prev_std = std if prev_frame is frame else standardise(prev_frame, value_range)
         flows = [flow]
         images, prev_images = [frame], [prev_frame]
         for _ in range(2):  # D(O)/2 and D(D(O))/4, with the frames at the same sizes
@@ -185,19 +226,24 @@ class FlowGRU(nn.Module):
         x, skips = self.encoder(std, flow)
         std_quarter = self.downsample(self.downsample(std))
         prev_std_quarter = self.downsample(self.downsample(prev_std))
-        state, confidence = self.memory(x, state, flows[2], std_quarter, prev_std_quarter)
-        depth = self.decoder(state, skips, frame.shape[-2:])[..., :h, :w]
+        previous = self.memory.gates(x, state) if test_pairing else state
+        aligned, confidence = self.memory.align(previous, flows[2], std_quarter, prev_std_quarter)
+        hidden = self.memory.gates(x, aligned)
+        depth = self.decoder(hidden, skips, frame.shape[-2:])[..., :h, :w]
 
         def crop(maps: list[torch.Tensor]) -> list[torch.Tensor]:  # undo the padding
             return [m[..., : -(-h // 2**i), : -(-w // 2**i)] for i, m in enumerate(maps)]
 
+        quarter = (slice(None), slice(None), slice(0, -(-h // 4)), slice(0, -(-w // 4)))
         extras = {
             "flows": crop(flows),
             "images": crop(images),
             "prev_images": crop(prev_images),
-            "confidence": confidence[..., : -(-h // 4), : -(-w // 4)],
+            "confidence": confidence[quarter],
+            "hidden": hidden[quarter],
+            "aligned": aligned[quarter],
         }
-        return depth, state, extras
+        return depth, (aligned if test_pairing else hidden), extras
 
     forward = step
 

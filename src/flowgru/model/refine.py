@@ -11,17 +11,33 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from flowgru.model.config import ModelConfig
-from flowgru.model.layers import Conv
+from flowgru.model.layers import Conv, channels
 
 
 class FlowRefineNet(nn.Module):
-    def __init__(self, config: ModelConfig) -> None:
+    """The refine network of Table I.
+
+    Args:
+        width: channel multiplier (32 feature channels at width 1).
+        same_padding: TF 'SAME' padding for the stride-2 convs (the release).
+        with_difference: the release's 11-channel input [O, I^t, I^{t-1}, I^t − I^{t-1}];
+            ``False`` is Table I's 8 channels.
+        rescale_refined: multiply down(R1), down(R2) by 1/2 before the next scale's head (the
+            paper's convention for flow vectors); the release feeds them unrescaled.
+    """
+
+    def __init__(
+        self,
+        width: float = 1.0,
+        same_padding: bool = True,
+        with_difference: bool = True,
+        rescale_refined: bool = False,
+    ) -> None:
         super().__init__()
-        c = config.channels(32)
-        same = config.official
-        self.with_difference = config.official  # release input: [O, I^t, I^{t-1}, I^t − I^{t-1}]
-        self.rescale_refined = not config.official  # release feeds down(R) unrescaled
+        c = channels(32, width)
+        same = same_padding
+        self.with_difference = with_difference
+        self.rescale_refined = rescale_refined
         in_channels = 2 + 3 + 3 + (3 if self.with_difference else 0)
         self.feat1 = Conv(in_channels, c, 3)  # Fconv1a
         self.feat2 = Conv(c, c, 3, stride=2, same_padding=same)  # Fconv2a

@@ -83,7 +83,9 @@ class WindowRunner(nn.Module):
                 depth, state, extras = self.net.step(frames[:, t], prev, flow, state)
             depth, extras = depth.float(), _to_float(extras)
             state = state.float()
-            terms = flowgru_loss(depth, target[:, t], extras, self.weights)
+            terms = flowgru_loss(
+                depth, target[:, t], extras, self.weights, self.net.config.smoothness
+            )
             totals.append(terms["total"])
             for k, val in terms.items():
                 terms_sum[k] = terms_sum.get(k, 0.0) + val.detach()
