@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import tempfile
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -57,3 +59,39 @@ def write_bytes(path: str | os.PathLike, data: bytes) -> None:
 
 def write_text(path: str | os.PathLike, text: str) -> None:
     write_bytes(path, text.encode("utf-8"))
+
+
+# ``.NAME.XXXXXXXX.part`` or ``.NAME.XXXXXXXX.part.EXT``: the temporary names of atomic_path
+_PART = re.compile(r"^\..+\.[A-Za-z0-9_]{8}\.part(\.[A-Za-z0-9]+)?$")
+
+
+def is_part_file(path: str | os.PathLike) -> bool:
+    """True for the temporary file name of an unfinished ``atomic_path`` write."""
+    return bool(_PART.match(Path(path).name))
+
+
+def remove_orphans(
+    folder: str | os.PathLike, recursive: bool = True, min_age_s: float = 0.0
+) -> list[Path]:
+    """Delete the temporary files a killed job left in ``folder``; return their paths.
+
+    Only names of the ``atomic_path`` pattern are touched, and only those last modified at
+    least ``min_age_s`` seconds ago (a folder other processes write into passes a margin).
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    now = time.time()
+    found = folder.rglob(".*.part*") if recursive else folder.glob(".*.part*")
+    removed = []
+    for path in found:
+        try:
+            if not is_part_file(path) or not path.is_file():
+                continue
+            if now - path.stat().st_mtime < min_age_s:
+                continue
+            path.unlink()
+        except OSError:  # gone meanwhile, or not ours to delete: leave it
+            continue
+        removed.append(path)
+    return removed

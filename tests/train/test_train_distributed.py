@@ -41,5 +41,5 @@ def test_two_process_gloo_matches_one_process(tmp_path):
     assert [r["step"] for r in records if r["event"] == "train"] == [1, 2, 3]  # rank 0 only
     ckpts = sorted(p.name for p in (tmp_path / "ddp" / "checkpoints").iterdir())
     assert ckpts == ["ckpt_00000002.pt", "ckpt_00000003.pt"]
-    state = torch.load(tmp_path / "ddp" / "checkpoints" / ckpts[-1], weights_only=False)
+    state = torch.load(tmp_path / "ddp" / "checkpoints" / ckpts[-1], weights_only=True)
     assert len(state["rng"]) == 2 and state["world_size"] == 2  # per-rank RNG states

@@ -53,7 +53,7 @@ def test_sigkill_mid_epoch_then_resume_matches_uninterrupted(tmp_path):
     # keep_last = 2; the final checkpoint holds the whole state and loads as a model
     kept = [step for step, _ in list_checkpoints(out / "checkpoints")]
     assert kept == [6, 8]
-    final = torch.load(latest_checkpoint(out / "checkpoints"), weights_only=False)
+    final = torch.load(latest_checkpoint(out / "checkpoints"), weights_only=True)
     assert final["position"] == {"epoch": 2, "batch": 4, "step": 8, "updates": 24}
     assert {"python", "numpy", "torch"} <= set(final["rng"][0])
     model = load_model(latest_checkpoint(out / "checkpoints"))

@@ -20,6 +20,7 @@ from flowgru.atomic import atomic_path
 from flowgru.errors import CheckpointError
 from flowgru.model.config import ModelConfig
 from flowgru.model.network import FlowGRU
+from flowgru.safeload import load_torch_file
 
 CONFIG_KEY = "flowgru_config"
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
@@ -75,10 +76,7 @@ def _read(path: Path) -> tuple[ModelConfig, dict[str, torch.Tensor]]:
             raise CheckpointError(f"{path}: no '{CONFIG_KEY}' in its metadata")
         config = ModelConfig.from_dict(json.loads(metadata[CONFIG_KEY]))
         return config, load_file(str(path))
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # torch raises many types for corrupt files
-        raise CheckpointError(f"{path}: not a readable checkpoint ({exc})") from None
+    data = load_torch_file(path)  # weights_only=True: no code in the file can run
     if not isinstance(data, dict) or "model" not in data or "config" not in data:
         raise CheckpointError(f"{path}: expected a dict with 'model' and 'config' keys")
     model_cfg = data["config"].get("model", data["config"])

@@ -16,14 +16,16 @@ from __future__ import annotations
 import os
 import random
 import re
+import shutil
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from flowgru.atomic import atomic_path
-from flowgru.errors import CheckpointError
+from flowgru.atomic import atomic_path, remove_orphans
+from flowgru.errors import CheckpointError, ConfigError
+from flowgru.safeload import load_torch_file
 
 PATTERN = re.compile(r"^ckpt_(\d{8})\.pt$")
 
@@ -51,9 +53,12 @@ def latest_checkpoint(folder: str | os.PathLike) -> Path | None:
 
 
 def rng_state() -> dict[str, Any]:
+    """Python, NumPy, torch (and CUDA) RNG states as plain values and tensors only, so that a
+    checkpoint loads with ``weights_only=True``."""
+    name, keys, pos, has_gauss, gauss = np.random.get_state()
     state = {
         "python": random.getstate(),
-        "numpy": np.random.get_state(),
+        "numpy": [name, torch.from_numpy(np.asarray(keys, np.int64)), pos, has_gauss, gauss],
         "torch": torch.get_rng_state(),
     }
     if torch.cuda.is_available():
@@ -62,11 +67,19 @@ def rng_state() -> dict[str, Any]:
 
 
 def set_rng_state(state: dict[str, Any]) -> None:
-    random.setstate(state["python"])
-    np.random.set_state(state["numpy"])
+    random.setstate(_as_python_state(state["python"]))
+    name, keys, pos, has_gauss, gauss = state["numpy"]
+    keys = keys.numpy() if isinstance(keys, torch.Tensor) else np.asarray(keys)
+    np.random.set_state((name, keys.astype(np.uint32), int(pos), int(has_gauss), float(gauss)))
     torch.set_rng_state(state["torch"])
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def _as_python_state(state: Any) -> tuple:
+    """``random.setstate`` wants tuples; a round trip may give lists."""
+    version, internal, gauss = state
+    return (version, tuple(internal), gauss)
 
 
 def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
@@ -78,11 +91,11 @@ def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
 
 
 def load_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
+    """Read a trainer checkpoint with ``weights_only=True`` (no code in it can run)."""
     path = Path(path)
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # corrupt or foreign files raise many types
-        raise CheckpointError(f"{path}: not a readable checkpoint ({exc})") from None
+    data = load_torch_file(path)
+    if not isinstance(data, dict):
+        raise CheckpointError(f"{path}: not a trainer checkpoint (a {type(data).__name__})")
     missing = [k for k in ("model", "optimizer", "position", "config") if k not in data]
     if not isinstance(data, dict) or missing:
         raise CheckpointError(f"{path}: not a trainer checkpoint (missing {missing})")
@@ -97,3 +110,69 @@ def prune(folder: str | os.PathLike, keep_last: int) -> list[Path]:
         path.unlink(missing_ok=True)
         removed.append(path)
     return removed
+
+
+# ------------------------------------------------------------------------------ run folders
+RUN_ENTRIES = ("config.yaml", "log.jsonl", "model.safetensors", "checkpoints", "tb")
+
+
+def run_entries(out_dir: str | os.PathLike) -> list[str]:
+    """The names of ``RUN_ENTRIES`` present in ``out_dir``: a past run lives there if any."""
+    out_dir = Path(out_dir)
+    return [name for name in RUN_ENTRIES if (out_dir / name).exists()]
+
+
+def prepare_run_dir(
+    out_dir: str | os.PathLike, resume: bool, force: bool, is_main: bool = True
+) -> list[Path]:
+    """Refuse to train over an existing run unless ``resume`` or ``force``; return removals.
+
+    ``resume`` keeps everything (training continues from the latest checkpoint). ``force``
+    starts over: the old run's checkpoints, log, TensorBoard files and final weights are
+    deleted first (by the main process), so no older checkpoint with a higher step number
+    stays mixed in. Temporary files of a killed run are removed in both cases.
+    """
+    out_dir = Path(out_dir)
+    if resume and force:
+        raise ConfigError("--resume and --force exclude each other (continue, or start over)")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ConfigError(f"{out_dir}: --out exists and is not a folder")
+    present = run_entries(out_dir)
+    if present and not (resume or force):
+        raise ConfigError(
+            f"{out_dir}: already holds a run ({', '.join(present)}); pass --resume to continue "
+            "it or --force to start over (deletes its checkpoints, log and weights)"
+        )
+    removed: list[Path] = []
+    if not is_main:
+        return removed
+    if force and present:
+        for name in ("log.jsonl", "model.safetensors"):
+            if (out_dir / name).is_file():
+                (out_dir / name).unlink()
+                removed.append(out_dir / name)
+        for _, path in list_checkpoints(out_dir / "checkpoints"):
+            path.unlink()
+            removed.append(path)
+        if (out_dir / "tb").is_dir():
+            shutil.rmtree(out_dir / "tb")
+            removed.append(out_dir / "tb")
+    removed += remove_orphans(out_dir / "checkpoints", recursive=False)
+    return removed
+
+
+def check_resume_config(state: dict[str, Any], model_config: dict[str, Any], path: Path) -> None:
+    """CheckpointError when the checkpoint's model config differs from the run's."""
+    saved = state.get("config", {})
+    saved = saved.get("model", saved) if isinstance(saved, dict) else {}
+    if not isinstance(saved, dict):
+        raise CheckpointError(f"{path}: its 'config' holds no model settings")
+    diff = {
+        k: (saved.get(k), v) for k, v in model_config.items() if k in saved and saved.get(k) != v
+    }
+    if diff:
+        raise CheckpointError(
+            f"{path}: cannot resume, the checkpoint was trained with another model: "
+            + ", ".join(f"model.{k}={a!r} (config asks {b!r})" for k, (a, b) in diff.items())
+            + "; resume with the run's own config or start a new run (--force or another --out)"
+        )

@@ -1,0 +1,97 @@
+"""Reading ``.pt`` files without running code from them.
+
+``torch.load(weights_only=True)`` unpickles only tensors, containers and plain values; a file
+that asks for anything else (a class, a function such as ``os.system``) is refused before any
+of it runs. ``load_torch_file`` adds the checks that make every failure one clear
+:class:`~flowgru.errors.CheckpointError` naming the file: missing, empty, a safetensors file
+under another extension, a pickle with code or foreign objects, or a corrupt file.
+
+Older trainer checkpoints hold NumPy's RNG state as an array; the NumPy types needed to
+rebuild plain arrays are allowed (they construct arrays, never call arbitrary callables).
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from flowgru.errors import CheckpointError
+
+
+def _numpy_globals() -> list[Any]:
+    """The NumPy callables a pickled ndarray (or its dtype) needs, nothing else."""
+    names = []
+    core = getattr(np, "_core", None) or np.core
+    names.append(core.multiarray._reconstruct)
+    names += [np.ndarray, np.dtype]
+    dtypes = getattr(np, "dtypes", None)
+    if dtypes is not None:
+        names += [
+            getattr(dtypes, n)
+            for n in ("UInt32DType", "Int64DType", "Float64DType", "Float32DType")
+            if hasattr(dtypes, n)
+        ]
+    return names
+
+
+def looks_like_safetensors(head: bytes) -> bool:
+    """True when ``head`` (the first bytes of a file) starts a safetensors file.
+
+    A safetensors file is an 8-byte little-endian header length, then a JSON header ``{...``.
+    """
+    if len(head) < 10:
+        return False
+    size = int.from_bytes(head[:8], "little")
+    return 2 <= size < (100 << 20) and head[8:9] == b"{"
+
+
+def load_torch_file(path: str | os.PathLike) -> Any:
+    """Load a ``.pt`` file with ``weights_only=True``; CheckpointError for anything wrong."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(16)
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: checkpoint file not found") from None
+    except IsADirectoryError:
+        raise CheckpointError(f"{path}: is a folder, not a checkpoint file") from None
+    except OSError as exc:
+        raise CheckpointError(f"{path}: checkpoint unreadable ({exc.strerror or exc})") from None
+    if not head:
+        raise CheckpointError(f"{path}: checkpoint file is empty (0 bytes)")
+    if looks_like_safetensors(head):
+        raise CheckpointError(
+            f"{path}: is a safetensors file without the .safetensors extension; rename it to "
+            f"{path.with_suffix('.safetensors').name}"
+        )
+    try:
+        with torch.serialization.safe_globals(_numpy_globals()):
+            return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        detail = str(exc)
+        if "Unsupported global" in detail or "Weights only load failed" in detail:
+            raise CheckpointError(
+                f"{path}: refused to load: the file asks to run code or build objects other "
+                f"than tensors ({_global_name(detail)}); only weights are loaded"
+            ) from None
+        raise CheckpointError(f"{path}: not a readable checkpoint ({_first_line(exc)})") from None
+    except Exception as exc:  # torch raises many types for corrupt or truncated files
+        raise CheckpointError(f"{path}: not a readable checkpoint ({_first_line(exc)})") from None
+
+
+def _global_name(detail: str) -> str:
+    """The ``GLOBAL module.name`` torch reports for a refused pickle, if it says one."""
+    marker = "Unsupported global: GLOBAL "
+    if marker in detail:
+        return "global " + detail.split(marker, 1)[1].split()[0]
+    return "not a weights-only pickle"
+
+
+def _first_line(exc: BaseException) -> str:
+    lines = [line.strip() for line in str(exc).strip().splitlines() if line.strip()]
+    return (lines[0] if lines else type(exc).__name__)[:200]

@@ -1,0 +1,125 @@
+"""Checkpoints are read as data: a pickle that would run code is refused before it runs."""
+
+from __future__ import annotations
+
+import pickle
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from flowgru.cli import main
+from flowgru.errors import CheckpointError
+from flowgru.model.checkpoint import load_model, save_weights
+from flowgru.model.config import ModelConfig
+from flowgru.model.network import FlowGRU
+from flowgru.train.checkpoint import (
+    load_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
+
+
+class _Exploit:
+    """Unpickling this calls ``Path.touch(marker)``: the stand-in for a shell command."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.touch, (self.marker,))
+
+
+def _malicious_pt(tmp_path: Path) -> tuple[Path, Path]:
+    marker = tmp_path / "PWNED"
+    path = tmp_path / "evil.pt"
+    payload = {"model": {}, "config": {}, "optimizer": {}, "position": {}, "x": _Exploit(marker)}
+    with open(path, "wb") as f:
+        pickle.dump(payload, f, protocol=2)
+    # the payload is live: a plain unpickle would create the marker
+    with open(path, "rb") as f:
+        pickle.load(f)
+    assert marker.exists()
+    marker.unlink()
+    return path, marker
+
+
+@pytest.mark.parametrize("reader", [load_model, load_checkpoint], ids=["model", "trainer"])
+def test_malicious_pickle_does_not_run(tmp_path, reader):
+    path, marker = _malicious_pt(tmp_path)
+    with pytest.raises(CheckpointError, match="refused to load") as err:
+        reader(path)
+    assert str(path) in str(err.value)
+    assert not marker.exists()
+
+
+def test_malicious_pickle_via_cli_is_one_line(tmp_path, capsys):
+    path, marker = _malicious_pt(tmp_path)
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    cv2.imwrite(str(frames / "0.png"), np.zeros((32, 32, 3), np.uint8))
+    rc = main(["predict", str(frames), "--out", str(tmp_path / "out"), "--checkpoint", str(path)])
+    err = capsys.readouterr().err
+    assert rc == 1 and not marker.exists() and not (tmp_path / "out").exists()
+    assert err.count("\n") == 1 and "refused to load" in err and "Traceback" not in err
+
+
+def test_trainer_checkpoint_round_trips_with_weights_only(tmp_path):
+    np.random.seed(3)
+    torch.manual_seed(3)
+    state = rng_state()
+    expected = (np.random.rand(3), torch.rand(3))
+    net = FlowGRU(ModelConfig(width=0.125))
+    path = save_checkpoint(
+        tmp_path / "ckpt_00000001.pt",
+        {
+            "model": net.state_dict(),
+            "optimizer": {},
+            "position": {"step": 1},
+            "config": {},
+            "rng": [state],
+        },
+    )
+    data = load_checkpoint(path)
+    set_rng_state(data["rng"][0])
+    assert np.array_equal(np.random.rand(3), expected[0])
+    assert torch.equal(torch.rand(3), expected[1])
+
+
+def test_old_checkpoint_with_numpy_rng_still_loads(tmp_path):
+    """Checkpoints written before the change hold ``np.random.get_state()`` (an ndarray)."""
+    path = tmp_path / "ckpt_00000001.pt"
+    torch.save(
+        {
+            "model": {},
+            "optimizer": {},
+            "position": {},
+            "config": {},
+            "rng": [{"numpy": np.random.get_state()}],
+        },
+        path,
+    )
+    data = load_checkpoint(path)
+    assert data["rng"][0]["numpy"][1].dtype == np.uint32
+
+
+def test_safetensors_without_extension_is_named(tmp_path):
+    real = tmp_path / "model.safetensors"
+    save_weights(real, FlowGRU(ModelConfig(width=0.125)))
+    renamed = tmp_path / "model.bin"
+    renamed.write_bytes(real.read_bytes())
+    with pytest.raises(CheckpointError, match="safetensors file without the .safetensors") as err:
+        load_model(renamed)
+    assert str(renamed) in str(err.value)
+
+
+@pytest.mark.parametrize("content", [b"", b"\x80\x02garbage", b"PK\x03\x04" + bytes(40)])
+def test_corrupt_pt_is_a_checkpoint_error(tmp_path, content):
+    path = tmp_path / "bad.pt"
+    path.write_bytes(content)
+    with pytest.raises(CheckpointError) as err:
+        load_checkpoint(path)
+    assert str(path) in str(err.value)
