@@ -8,6 +8,7 @@ Modules are imported only for the command that runs, keeping start-up fast.
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import sys
 
@@ -57,6 +58,20 @@ def _unavailable(name: str):
     return run
 
 
+def os_error_message(exc: OSError) -> str:
+    """``PATH: problem`` for an operating-system error (one line, no errno jargon)."""
+    problem = exc.strerror or str(exc) or type(exc).__name__
+    hint = {
+        errno.ENOSPC: " (the disk is full: free space or write elsewhere)",
+        errno.EROFS: " (the file system is read-only: write elsewhere)",
+        errno.EACCES: " (no permission: write elsewhere or fix the permissions)",
+        errno.EDQUOT: " (disk quota exceeded)",
+    }.get(exc.errno or 0, "")
+    where = exc.filename if exc.filename is not None else "output"
+    other = f" -> {exc.filename2}" if exc.filename2 is not None else ""
+    return f"{where}{other}: {problem}{hint}".replace("\n", " ")
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     first = next((a for a in argv if not a.startswith("-")), None)
@@ -69,6 +84,9 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except FlowGRUError as exc:
         print(f"flowgru {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:  # a read-only or full disk, a path through a file, ...
+        print(f"flowgru {args.command}: error: {os_error_message(exc)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print(f"flowgru {args.command}: interrupted", file=sys.stderr)

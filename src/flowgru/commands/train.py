@@ -3,13 +3,15 @@
 Runs single-process, or one process per GPU/CPU slot under
 ``torchrun --nproc_per_node N -m flowgru train ...``. ``--config`` takes a YAML file or the
 name of a shipped config (``kitti_paper``, ``cityscapes_pretrain``, ``kitti_finetune``,
-``synthetic_cpu_small``); ``--set section.key=value`` overrides a key (YAML-typed).
+``synthetic_cpu_small``); ``--set section.key=value`` overrides a key (YAML-typed). An --out
+that already holds a run needs ``--resume`` (continue) or ``--force`` (start over).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 from pathlib import Path
 
 
@@ -19,6 +21,11 @@ def register(subparsers, name: str = "train", help_text: str | None = None) -> N
     p.add_argument("--out", default=None, help="output folder (default: runs/CONFIG_NAME)")
     p.add_argument(
         "--resume", action="store_true", help="continue from the latest checkpoint in --out"
+    )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="start over in an --out that holds a run (deletes its checkpoints, log, weights)",
     )
     p.add_argument(
         "--set",
@@ -39,10 +46,12 @@ def run(args: argparse.Namespace) -> int:
     if args.print_config:
         print(dump_config(cfg), end="")
         return 0
+    from flowgru.train.checkpoint import prepare_run_dir
     from flowgru.train.loop import train
 
     stem = Path(str(args.config)).name.removesuffix(".yaml").removesuffix(".yml")
     out = Path(args.out) if args.out else Path("runs") / stem
+    prepare_run_dir(out, args.resume, args.force, is_main=os.environ.get("RANK", "0") == "0")
     summary = train(cfg, out, resume=args.resume)
     if summary.get("rank", 0) == 0:
         print(json.dumps({k: summary[k] for k in ("step", "updates", "loss", "val", "out_dir")}))

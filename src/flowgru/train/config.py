@@ -14,6 +14,7 @@ synthetic_cpu_small`` works both from the repository and after ``pip install``.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import types
 import typing
@@ -198,6 +199,8 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{key} must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{key} must be a finite number, got {value!r}")
         return float(value)
     if tp is str:
         if not isinstance(value, str):
@@ -293,6 +296,14 @@ def config_from_dict(data: dict[str, Any] | None) -> Config:
 
 
 # --------------------------------------------------------------------------- overrides, files
+def yaml_problem(exc: yaml.YAMLError) -> str:
+    """A YAML error as one line: the problem and where (line, column)."""
+    problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+    mark = getattr(exc, "problem_mark", None)
+    where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    return f"{problem}{where}"
+
+
 def parse_override(text: str) -> tuple[list[str], Any]:
     """``"train.bptt=3"`` → (["train", "bptt"], 3), the value typed as YAML."""
     if "=" not in text:
@@ -304,7 +315,9 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     try:
         value = yaml.safe_load(raw) if raw.strip() else None
     except yaml.YAMLError as exc:
-        raise ConfigError(f"--set {key}: value {raw!r} is not valid YAML ({exc})") from None
+        raise ConfigError(
+            f"--set {key}: value {raw!r} is not valid YAML ({yaml_problem(exc)})"
+        ) from None
     return path, value
 
 
@@ -355,11 +368,17 @@ def load_config(
         try:
             data = yaml.safe_load(path.read_text(encoding="utf-8"))
         except yaml.YAMLError as exc:
-            raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+            raise ConfigError(f"{path}: not valid YAML ({yaml_problem(exc)})") from None
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"{path}: not a UTF-8 text file ({exc.reason})") from None
         if data is None:
             data = {}
         if not isinstance(data, dict):
             raise ConfigError(f"{path}: a config must be a mapping of sections")
+        try:  # the file alone first, so that its own errors name it
+            config_from_dict(data)
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: {exc}") from None
     return config_from_dict(apply_overrides(data, overrides))
 
 

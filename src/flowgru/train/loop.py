@@ -33,6 +33,7 @@ import torch
 import torch.nn as nn
 from torch.utils.data import DataLoader, DistributedSampler
 
+from flowgru.atomic import write_text
 from flowgru.errors import ConfigError
 from flowgru.losses import LossWeights, flowgru_loss
 from flowgru.model import FlowGRU
@@ -219,7 +220,6 @@ def _train(cfg: Config, out_dir: Path, resume: bool, info: dist_utils.DistInfo) 
     ckpt_dir = out_dir / "checkpoints"
     if info.is_main:
         out_dir.mkdir(parents=True, exist_ok=True)
-        (out_dir / "config.yaml").write_text(dump_config(cfg), encoding="utf-8")
     dist_utils.barrier(info)
 
     seed_everything(t.seed, t.deterministic)  # the same initial weights on every rank
@@ -257,6 +257,7 @@ def _train(cfg: Config, out_dir: Path, resume: bool, info: dist_utils.DistInfo) 
     resumed_from = None
     if latest:
         state = ckpt.load_checkpoint(latest)
+        ckpt.check_resume_config(state, cfg.model.to_dict(), Path(latest))
         net.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         schedule.load_state_dict(state["schedule"])
@@ -279,6 +280,9 @@ def _train(cfg: Config, out_dir: Path, resume: bool, info: dist_utils.DistInfo) 
         if t.init_from:
             _init_weights(net, t.init_from)
         seed_everything(t.seed + info.rank, t.deterministic)
+
+    if info.is_main:  # after the resume checks: a refused resume leaves the run as it was
+        write_text(out_dir / "config.yaml", dump_config(cfg))
 
     runner = WindowRunner(net, cfg.loss_weights(), t.precision)
     if info.distributed:

@@ -1,0 +1,100 @@
+"""``flowgru train`` never overwrites a run by accident, and refuses a resume it cannot do."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+import yaml
+
+from flowgru.cli import main
+from flowgru.train.checkpoint import checkpoint_name, list_checkpoints, prepare_run_dir
+
+TINY = {
+    "model": {"width": 0.125},
+    "data": {
+        "kind": "toy",
+        "crop": [32, 64],
+        "clip_length": 2,
+        "chunk_size": 2,
+        "samples": 4,
+        "workers": 0,
+    },
+    "optim": {"lr": 1e-3},
+    "train": {
+        "epochs": 1,
+        "batch_size": 4,
+        "max_steps": 1,
+        "progress": False,
+        "tensorboard": False,
+        "seed": 3,
+    },
+}
+
+
+@pytest.fixture
+def config(tmp_path):
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump(TINY), encoding="utf-8")
+    return path
+
+
+def _snapshot(folder):
+    return {p.relative_to(folder): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_existing_run_needs_resume_or_force(tmp_path, config, capsys):
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "config.yaml").write_text("old: run\n")
+    torch.save({"x": 1}, run / "checkpoints" / checkpoint_name(500))
+    before = _snapshot(run)
+    rc = main(["train", "--config", str(config), "--out", str(run)])
+    err = capsys.readouterr().err
+    assert rc == 1 and str(run) in err and "--resume" in err and "--force" in err
+    assert err.count("\n") == 1
+    assert _snapshot(run) == before  # nothing written or lost
+
+
+def test_force_starts_over_without_stale_checkpoints(tmp_path, config, capsys):
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "log.jsonl").write_text('{"event": "old"}\n')
+    torch.save({"x": 1}, run / "checkpoints" / checkpoint_name(500))
+    orphan = run / "checkpoints" / ".ckpt_00000600.pt.abcd1234.part"
+    orphan.write_bytes(b"half")
+    assert main(["train", "--config", str(config), "--out", str(run), "--force"]) == 0
+    assert [step for step, _ in list_checkpoints(run / "checkpoints")] == [1]
+    assert "old" not in (run / "log.jsonl").read_text()
+    assert not orphan.exists()
+    # resuming with another width is one clear error, and changes nothing
+    before = _snapshot(run)
+    capsys.readouterr()
+    rc = main(
+        [
+            "train",
+            "--config",
+            str(config),
+            "--out",
+            str(run),
+            "--resume",
+            "--set",
+            "model.width=0.25",
+        ]
+    )
+    err = capsys.readouterr().err
+    assert rc == 1 and "cannot resume" in err and "model.width=0.125" in err
+    assert checkpoint_name(1) in err and err.count("\n") == 1
+    assert _snapshot(run) == before
+
+
+def test_resume_and_force_together_are_refused(tmp_path):
+    with pytest.raises(Exception, match="exclude each other"):
+        prepare_run_dir(tmp_path, resume=True, force=True)
+
+
+def test_out_that_is_a_file_is_refused(tmp_path, config, capsys):
+    out = tmp_path / "run"
+    out.write_text("precious")
+    assert main(["train", "--config", str(config), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert str(out) in err and "not a folder" in err and out.read_text() == "precious"
