@@ -26,6 +26,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from flowgru.data.naming import natural_key, natural_sorted
 from flowgru.data.sequence import Sequence, check_frames
 from flowgru.errors import DataError
 
@@ -90,7 +91,7 @@ class DisparityDepth:
         own = self.camera_dir / self._name(frame, "camera.json")
         if own.is_file():
             return own
-        others = sorted(self.camera_dir.glob(f"{self.prefix}_*_camera.json"))
+        others = natural_sorted(self.camera_dir.glob(f"{self.prefix}_*_camera.json"))
         return others[0] if others else own
 
     def has(self, frame: int) -> bool:
@@ -116,17 +117,17 @@ def list_cityscapes_sequences(
     if not base.is_dir():
         raise DataError(f"{root}: no leftImg8bit_sequence folder (not a Cityscapes root)")
     sequences: list[Sequence] = []
-    for split_dir in sorted(p for p in base.iterdir() if p.is_dir()):
+    for split_dir in natural_sorted(p for p in base.iterdir() if p.is_dir()):
         if splits is not None and split_dir.name not in splits:
             continue
-        for city_dir in sorted(p for p in split_dir.iterdir() if p.is_dir()):
+        for city_dir in natural_sorted(p for p in split_dir.iterdir() if p.is_dir()):
             groups: dict[str, dict[int, Path]] = {}
             for path in city_dir.iterdir():
                 match = _NAME.match(path.name)
                 if match:
                     prefix = f"{match['city']}_{match['seq']}"
                     groups.setdefault(prefix, {})[int(match["frame"])] = path
-            for prefix, files in sorted(groups.items()):
+            for prefix, files in sorted(groups.items(), key=lambda item: natural_key(item[0])):
                 runs = _runs(sorted(files))
                 for run in runs:
                     run_files = {f: files[f] for f in run}

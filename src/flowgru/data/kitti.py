@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from flowgru.data.calib import KittiCalib, read_kitti_calib
+from flowgru.data.naming import natural_sorted
 from flowgru.data.sequence import NoDepth, Sequence, check_frames, read_rgb
 from flowgru.data.velodyne import read_velodyne, velodyne_depth
 from flowgru.depth_io import read_depth_png
@@ -117,7 +118,9 @@ def is_kitti_root(root: Path) -> bool:
 
 def _dirs(folder: Path) -> list[Path]:
     try:
-        return sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith("."))
+        return natural_sorted(
+            p for p in folder.iterdir() if p.is_dir() and not p.name.startswith(".")
+        )
     except OSError:
         return []
 

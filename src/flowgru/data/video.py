@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from flowgru.data.naming import natural_sorted
 from flowgru.data.sequence import image_size, read_rgb
 from flowgru.errors import DataError
 
@@ -106,9 +107,10 @@ def open_video(path: str | os.PathLike) -> VideoFile:
 
 
 def open_folder(path: str | os.PathLike) -> ImageFolder:
-    """Open a folder of images (sorted by name); a DataError if it holds none."""
+    """Open a folder of images in natural name order (``2.png`` before ``10.png``); a
+    DataError if it holds none."""
     path = Path(path)
-    files = sorted(
+    files = natural_sorted(
         p for p in path.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file()
     )
     if not files:

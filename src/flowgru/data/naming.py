@@ -1,0 +1,36 @@
+"""Natural order of file names: ``2.png`` before ``10.png``.
+
+Every listing of frames, drives or sequences sorts with ``natural_key``, so a folder of
+``0.png … 11.png`` is read 0, 1, 2, …, 11 (not 0, 1, 10, 11, 2, …). Names with zero-padded
+numbers (KITTI's ``0000000005.png``) keep their usual order.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import PurePath
+
+_DIGITS = re.compile(r"(\d+)")
+
+
+def natural_key(name: str | os.PathLike) -> tuple:
+    """Sort key of a name: its runs of digits compare as numbers, the rest as text.
+
+    A path sorts by its file name (then the full path, to break ties). Equal numbers written
+    with different zero padding (``01`` and ``1``) are ordered by the padding, so the order is
+    total and deterministic.
+    """
+    text = PurePath(name).name if isinstance(name, PurePath) else str(name)
+    parts: list[tuple[int, int | str, int]] = []
+    for i, chunk in enumerate(_DIGITS.split(text)):
+        if i % 2:
+            parts.append((1, int(chunk), len(chunk)))
+        elif chunk:
+            parts.append((0, chunk.casefold(), 0))
+    return (tuple(parts), str(name))
+
+
+def natural_sorted(names) -> list:
+    """``sorted(names, key=natural_key)``."""
+    return sorted(names, key=natural_key)
