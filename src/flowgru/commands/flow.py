@@ -2,8 +2,9 @@
 
 Every frame that has a previous frame gets ``CACHE/<backend>-<paramhash>/<relative path>.flo``
 (layout in ``flowgru.flow.cache``; CACHE defaults to ``ROOT/flow_cache``). Files are written
-atomically; a run skips every file already present and complete, so an interrupted run
-resumes where it stopped. Workers are processes, each with OpenCV limited to one thread.
+atomically; a run skips every file already present, complete and sane (finite values of
+plausible magnitude; others are recomputed), so an interrupted run resumes where it stopped.
+Workers are processes, each with OpenCV limited to one thread.
 """
 
 from __future__ import annotations
@@ -61,9 +62,10 @@ def _compute(task: tuple[Any, int, str]) -> float:
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from flowgru.atomic import remove_orphans
     from flowgru.data.groundtruth import list_sequences
     from flowgru.flow.backends import get_backend
-    from flowgru.flow.cache import cache_folder, cache_path, is_valid_flo, write_params
+    from flowgru.flow.cache import cache_folder, cache_path, read_cached_flo, write_params
 
     if args.workers < 1:
         raise ConfigError(f"--workers must be at least 1, got {args.workers}")
@@ -75,11 +77,13 @@ def run(args: argparse.Namespace) -> int:
     for s in sequences:
         for frame in s.frames[1:]:
             out = cache_path(cache_dir, backend, s, frame)
-            if is_valid_flo(out, *s.size):
+            if read_cached_flo(out, *s.size) is not None:
                 skipped += 1
             else:
                 tasks.append((s, frame, str(out)))
     write_params(cache_dir, backend)
+    # temporary files of a killed run; an hour's margin spares those of a run still going
+    remove_orphans(cache_folder(cache_dir, backend), min_age_s=3600)
     t0 = time.perf_counter()
     bar = tqdm(
         total=len(tasks),

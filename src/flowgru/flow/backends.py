@@ -31,6 +31,7 @@ DIS_PRESETS = {
     "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
     "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM,
 }
+DIS_MIN_SIZE = 12  # pixels on each side; smaller frames make OpenCV's DIS fail or crash
 FARNEBACK_DEFAULTS: dict[str, Any] = {
     "pyr_scale": 0.5,
     "levels": 5,
@@ -72,10 +73,22 @@ class FlowBackend:
         """Flow of ``frame`` of ``sequence`` (into the previous frame) from the two images."""
         if prev_rgb is None or rgb is None:
             raise ValueError(f"backend {self.name} needs both frames")
-        return self(prev_rgb, rgb)
+        try:
+            return self(prev_rgb, rgb)
+        except DataError as exc:  # say which frame
+            raise DataError(f"{sequence.image_path(frame)}: {exc}") from None
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.params})"
+
+
+def check_dis_size(height: int, width: int, what: str = "frames") -> None:
+    """DataError when frames are smaller than DIS accepts (``DIS_MIN_SIZE`` on each side)."""
+    if min(height, width) < DIS_MIN_SIZE:
+        raise DataError(
+            f"{what} of {width}x{height} are smaller than the {DIS_MIN_SIZE}x{DIS_MIN_SIZE} "
+            "that DIS flow accepts; use larger frames or the farneback flow"
+        )
 
 
 class DISBackend(FlowBackend):
@@ -88,6 +101,7 @@ class DISBackend(FlowBackend):
         self._dis: Any = None
 
     def _compute(self, prev_gray: np.ndarray, gray: np.ndarray) -> np.ndarray:
+        check_dis_size(*gray.shape[:2])  # OpenCV fails, or crashes the process, below that
         if self._dis is None:
             self._dis = cv2.DISOpticalFlow_create(DIS_PRESETS[self.params["preset"]])
         # calc(I0, I1) gives f with I0(p) ≈ I1(p + f(p)): current → previous is backward flow.
@@ -150,7 +164,7 @@ class FileBackend(FlowBackend):
         self, sequence: Sequence, frame: int, prev_rgb: np.ndarray | None, rgb: np.ndarray | None
     ) -> np.ndarray:
         path = self.path(sequence, frame)
-        flow = read_flo(path)
+        flow = read_flo(path)  # NaN or inf values are a DataError naming the file
         if flow.shape[:2] != sequence.size:
             raise DataError(
                 f"{path}: flow is {flow.shape[1]}x{flow.shape[0]}, frames of {sequence.key} are "

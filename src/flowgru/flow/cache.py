@@ -11,7 +11,8 @@ roots and ``CACHE/dis-.../SPLIT/CITY/CITY_SEQ_FRAME.flo`` for Cityscapes (the pr
 SHA-1 of the canonical JSON of ``{"backend", "params", "version"}``: another backend, preset or
 parameter gets another folder, never a stale file. File N holds the backward flow of frame N
 (into frame N−1); the first frame of a sequence has no file. Files are written atomically, so
-every file present is complete; a file whose header or size does not fit the frames is
+every file present is complete; a file whose header or size does not fit the frames, or that
+holds NaN, infinite or implausibly large values (a corrupt file with a valid header), is
 recomputed.
 
 The ``file`` backend is not cached (it reads files already). Synthetic drives carry ground
@@ -30,8 +31,9 @@ import numpy as np
 
 from flowgru.atomic import write_text
 from flowgru.data.sequence import Sequence
+from flowgru.errors import DataError
 from flowgru.flow.backends import FlowBackend
-from flowgru.flow.flo import FLO_MAGIC, read_flo, write_flo
+from flowgru.flow.flo import FLO_MAGIC, check_plausible, read_flo, write_flo
 
 CACHE_VERSION = 1
 
@@ -69,6 +71,19 @@ def is_valid_flo(path: Path, height: int, width: int) -> bool:
     magic = np.frombuffer(head, "<f4", 1)[0]
     w, h = (int(v) for v in np.frombuffer(head, "<i4", 2, 4))
     return magic == FLO_MAGIC and (h, w) == (height, width)
+
+
+def read_cached_flo(path: Path, height: int, width: int) -> np.ndarray | None:
+    """The cached flow at ``path`` when it is complete, of H×W, finite and of plausible
+    magnitude (``flo.check_plausible``); None when it must be (re)computed."""
+    if not is_valid_flo(path, height, width):
+        return None
+    try:
+        flow = read_flo(path)
+        check_plausible(flow, path)
+    except DataError:
+        return None
+    return flow
 
 
 def write_params(cache_dir: str | os.PathLike, backend: FlowBackend) -> None:
@@ -130,8 +145,9 @@ class FlowProvider:
         if not self.cached:
             return compute_flow(self.backend, sequence, frame)
         path = self.path(sequence, frame)
-        if is_valid_flo(path, *sequence.size):
-            return read_flo(path)
+        cached = read_cached_flo(path, *sequence.size)
+        if cached is not None:
+            return cached
         flow = compute_flow(self.backend, sequence, frame)
         self.computed += 1
         write_params(self.cache_dir, self.backend)

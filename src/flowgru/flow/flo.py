@@ -17,13 +17,16 @@ from flowgru.errors import DataError
 FLO_MAGIC = np.float32(202021.25)
 
 
-def read_flo(path: str | os.PathLike) -> np.ndarray:
-    """Read a ``.flo`` file as an H×W×2 float32 array; a clear DataError if it is malformed."""
+def read_flo(path: str | os.PathLike, finite: bool = True) -> np.ndarray:
+    """Read a ``.flo`` file as an H×W×2 float32 array; a clear DataError if it is malformed
+    or (``finite``) holds NaN or infinite values."""
     path = Path(path)
     try:
         data = path.read_bytes()
     except FileNotFoundError:
         raise DataError(f"{path}: flow file not found") from None
+    except OSError as exc:
+        raise DataError(f"{path}: flow file unreadable ({exc.strerror or exc})") from None
     if len(data) < 12:
         raise DataError(f"{path}: too short for a .flo header ({len(data)} bytes)")
     magic = np.frombuffer(data, dtype="<f4", count=1)[0]
@@ -38,7 +41,38 @@ def read_flo(path: str | os.PathLike) -> np.ndarray:
             f"{path}: .flo of {width}x{height} needs {expected} bytes, file has {len(data)}"
         )
     flow = np.frombuffer(data, dtype="<f4", offset=12).reshape(height, width, 2)
-    return flow.astype(np.float32, copy=True)
+    flow = flow.astype(np.float32, copy=True)
+    if finite:
+        check_finite(flow, path)
+    return flow
+
+
+def check_finite(flow: np.ndarray, path: str | os.PathLike) -> None:
+    """DataError naming ``path`` when ``flow`` holds NaN or infinite values."""
+    bad = ~np.isfinite(flow)
+    if bad.any():
+        y, x, _ = np.argwhere(bad)[0]
+        raise DataError(
+            f"{path}: flow holds {int(bad.any(axis=2).sum())} pixel(s) with NaN or infinite "
+            f"values (first at x={x}, y={y})"
+        )
+
+
+def max_plausible_flow(height: int, width: int) -> float:
+    """The largest flow component a frame of H×W can sensibly hold: twice its larger side."""
+    return 2.0 * max(height, width)
+
+
+def check_plausible(flow: np.ndarray, path: str | os.PathLike) -> None:
+    """DataError when ``flow`` is not finite or a vector is far larger than the frame."""
+    check_finite(flow, path)
+    limit = max_plausible_flow(*flow.shape[:2])
+    peak = float(np.abs(flow).max()) if flow.size else 0.0
+    if peak > limit:
+        raise DataError(
+            f"{path}: flow of {peak:.3g} pixels is implausible for a "
+            f"{flow.shape[1]}x{flow.shape[0]} frame (at most {limit:.0f})"
+        )
 
 
 def encode_flo(flow: np.ndarray) -> bytes:
