@@ -113,7 +113,12 @@ def _sequence_job(sequence, fps: float | None):
         rel_path=lambda i: Path(sequence.relative_path(frames[i], ".png")),
         count=len(frames),
         fps=fps,
-        info={"kind": sequence.kind, "first_frame": frames[0]},
+        info={
+            "kind": sequence.kind,
+            "first_frame": frames[0],
+            "files": [sequence.images[f] for f in frames],
+            "size": sequence.size,
+        },
     )
 
 
@@ -126,7 +131,11 @@ def _source_job(source, fps: float | None = None):
         rel_path=lambda i: Path("depth", f"{i:010d}.png"),
         count=source.frame_count,
         fps=fps or source.fps,
-        info={"kind": "video" if source.path.is_file() else "folder"},
+        info={
+            "kind": "video" if source.path.is_file() else "folder",
+            "files": list(getattr(source, "files", None) or [source.path]),
+            "size": source.size,
+        },
     )
 
 
@@ -208,6 +217,68 @@ def discover_jobs(
     return kind, [_sequence_job(s, fps or default_fps) for s in sequences]
 
 
+# -- safety ----------------------------------------------------------------------------------
+def _check_out_folder(out: Path) -> None:
+    """DataError when ``--out`` (or a folder above it) is a file, or cannot be written."""
+    if out.exists() and not out.is_dir():
+        raise DataError(f"{out}: --out exists and is not a folder")
+    for parent in out.absolute().parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise DataError(f"{out}: --out lies under {parent}, which is a file")
+            target = out if out.exists() else parent
+            if not os.access(target, os.W_OK | os.X_OK):
+                raise DataError(f"{target}: not writable (read-only or no permission)")
+            break
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    return path == folder or folder in path.parents
+
+
+def check_output_safe(out: Path, input_path: Path, jobs: list) -> None:
+    """Refuse an --out that would write over or among the inputs.
+
+    ``--out`` may not equal or lie inside the input (a folder), and no output file of any job
+    may be one of its input files (depth maps would replace the frames they come from).
+    """
+    out_r = out.resolve()
+    in_r = input_path.resolve()
+    if input_path.is_dir() and _inside(out_r, in_r):
+        raise DataError(
+            f"{out}: --out is {'the input folder' if out_r == in_r else 'inside the input'} "
+            f"{input_path}; predictions would be written among (or over) the frames: choose "
+            "another folder"
+        )
+    for job in jobs:
+        parents: dict[Path, Path] = {}  # resolve each input folder once, not every file
+        inputs = set()
+        for p in job.info.get("files", []):
+            if p.parent not in parents:
+                parents[p.parent] = p.parent.resolve()
+            inputs.add(parents[p.parent] / p.name)
+        if not any(_inside(p, out_r) for p in inputs):
+            continue  # no input file under --out: nothing there can be overwritten
+        outputs = [out_r / job.rel_path(i) for i in range(job.count or 0)]
+        outputs += [p.with_suffix(".npy") for p in outputs]
+        outputs += [out_r / "summary.json", out_r / "depth.mp4"]
+        hit = next((p for p in outputs if p in inputs), None)
+        if hit is not None:
+            raise DataError(
+                f"{out}: --out would overwrite the input file {hit}; choose another folder"
+            )
+
+
+def _check_dis_sizes(jobs: list, input_path: Path) -> None:
+    """DataError naming the input when its frames are too small for DIS flow."""
+    from flowgru.flow.backends import check_dis_size
+
+    for job in jobs:
+        h, w = job.info["size"]
+        files = job.info.get("files") or [input_path]
+        check_dis_size(h, w, what=f"{files[0]}: frames")
+
+
 # -- resumption ------------------------------------------------------------------------------
 def _file_digest(path: Path) -> str:
     h = hashlib.sha256()
@@ -215,6 +286,32 @@ def _file_digest(path: Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()[:16]
+
+
+def _content_digest(path: Path, limit: int = 1 << 20) -> str:
+    """SHA-256 of the first and last ``limit`` bytes of a file (all of a small one)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        h.update(f.read(limit))
+        size = f.seek(0, os.SEEK_END)
+        if size > limit:
+            f.seek(max(limit, size - limit))
+            h.update(f.read(limit))
+    return h.hexdigest()
+
+
+def input_identity(files: list[Path]) -> str:
+    """Digest of a job's input: every file's name, size and mtime, and the content of the
+    first and last file. Another input under the same name and frame count gets another
+    digest, so a re-run recomputes instead of trusting outputs made from something else."""
+    h = hashlib.sha256()
+    for path in files:
+        st = path.stat()
+        h.update(f"{path.resolve()}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    if files:
+        for path in (files[0], files[-1]):
+            h.update(_content_digest(path).encode())
+    return h.hexdigest()[:32]
 
 
 def _marker(out: Path, key: str) -> Path:
@@ -240,6 +337,8 @@ def _completed_frames(out: Path, job, settings: dict, npy: bool, video: Path | N
         return None
     if data.get("settings") != settings or not isinstance(data.get("frames"), int):
         return None
+    if data.get("input") != input_identity(job.info["files"]):
+        return None
     exact_count = job.count is not None and job.info.get("kind") != "video"
     if exact_count and data["frames"] != job.count:
         return None
@@ -261,7 +360,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
     from tqdm import tqdm
 
-    from flowgru.atomic import write_text
+    from flowgru.atomic import remove_orphans, write_text
     from flowgru.infer.sinks import DepthPngSink, NpySink, VideoSink, write_summary
     from flowgru.infer.stream import DepthStreamer, StageTimes, parse_size, resolve_device, stream
     from flowgru.model.checkpoint import load_model, resolve_checkpoint
@@ -270,10 +369,12 @@ def run(args: argparse.Namespace) -> int:
     size = parse_size(args.size)
     cameras = _parse_cameras(args.cameras)
     device = resolve_device(args.device)
-    if out.exists() and not out.is_dir():
-        raise DataError(f"{out}: --out exists and is not a folder")
+    _check_out_folder(out)
 
     kind, jobs = discover_jobs(args.input, cameras, args.fps)
+    check_output_safe(out, Path(args.input), jobs)
+    if args.flow == "dis":
+        _check_dis_sizes(jobs, Path(args.input))
     checkpoint = resolve_checkpoint(args.checkpoint)
     model = load_model(args.checkpoint, map_location=device)
     channels_last = {"auto": None, "on": True, "off": False}[args.channels_last]
@@ -299,6 +400,7 @@ def run(args: argparse.Namespace) -> int:
         "min_depth": args.min_depth,
     }
 
+    remove_orphans(out)  # temporary files (.NAME.XXXXXXXX.part) of a killed run
     sinks: list[Any] = [DepthPngSink(out)]
     if args.npy:
         sinks.append(NpySink(out))
@@ -329,10 +431,12 @@ def run(args: argparse.Namespace) -> int:
             bar.set_postfix_str(job.key, refresh=False)
             seq_times = stream(streamer, job, sinks, progress=bar)
             times.add(seq_times)
-            write_text(
-                _marker(out, job.key),
-                json.dumps({"frames": seq_times.frames, "settings": settings}, indent=1),
-            )
+            marker = {
+                "frames": seq_times.frames,
+                "settings": settings,
+                "input": input_identity(job.info["files"]),
+            }
+            write_text(_marker(out, job.key), json.dumps(marker, indent=1))
             records.append({"key": job.key, "frames": seq_times.frames, "skipped": False})
     finally:
         bar.close()

@@ -1,0 +1,100 @@
+"""``flowgru predict`` never writes over its input, and resumes only the same input."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+from reliability_helpers import snapshot, write_frames
+
+from flowgru.cli import main
+
+
+def _predict(*argv) -> int:
+    return main(["predict", *map(str, argv), "--quiet", "--device", "cpu", "--no-video"])
+
+
+def test_out_equal_to_input_is_refused(tmp_path, frames, tiny_checkpoint, capsys):
+    before = snapshot(tmp_path)
+    assert _predict(frames, "--out", frames, "--checkpoint", tiny_checkpoint) == 1
+    err = capsys.readouterr().err
+    assert str(frames) in err and "input folder" in err and err.count("\n") == 1
+    assert snapshot(tmp_path) == before
+
+
+def test_out_inside_input_is_refused(tmp_path, frames, tiny_checkpoint, capsys):
+    before = snapshot(tmp_path)
+    assert _predict(frames, "--out", frames / "pred", "--checkpoint", tiny_checkpoint) == 1
+    assert "inside the input" in capsys.readouterr().err
+    assert snapshot(tmp_path) == before
+
+
+def test_resume_recomputes_for_another_input_with_the_same_names(tmp_path, frames, tiny_checkpoint):
+    out = tmp_path / "out"
+    assert _predict(frames, "--out", out, "--checkpoint", tiny_checkpoint) == 0
+    first = snapshot(out / "depth")
+    assert _predict(frames, "--out", out, "--checkpoint", tiny_checkpoint) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames_skipped"] == 3  # same input: trusted
+    write_frames(frames, seed=1)  # other pictures, same names and count
+    assert _predict(frames, "--out", out, "--checkpoint", tiny_checkpoint) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames_skipped"] == 0 and summary["frames"] == 3
+    assert snapshot(out / "depth") != first
+
+
+def test_orphaned_part_files_are_removed(tmp_path, frames, tiny_checkpoint):
+    out = tmp_path / "out"
+    (out / "depth").mkdir(parents=True)
+    orphans = [out / ".depth.mp4.k2j4h5g6.part.mp4", out / "depth" / ".0.png.abcdefgh.part"]
+    for path in orphans:
+        path.write_bytes(b"")
+    keep = out / "depth" / "notes.part"  # not a temporary name: left alone
+    keep.write_text("mine")
+    assert _predict(frames, "--out", out, "--checkpoint", tiny_checkpoint) == 0
+    assert not any(p.exists() for p in orphans) and keep.read_text() == "mine"
+
+
+def test_frames_too_small_for_dis(tmp_path, tiny_checkpoint, capsys):
+    small = write_frames(tmp_path / "small", size=(10, 40))
+    out = tmp_path / "out"
+    assert _predict(small, "--out", out, "--checkpoint", tiny_checkpoint) == 1
+    err = capsys.readouterr().err
+    assert str(small / "0.png") in err and "smaller than the 12x12" in err
+    assert not out.exists()
+    # farneback has no such limit
+    assert (
+        _predict(small, "--out", out, "--checkpoint", tiny_checkpoint, "--flow", "farneback") == 0
+    )
+
+
+def test_out_under_a_file_is_one_line(tmp_path, frames, tiny_checkpoint, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert _predict(frames, "--out", blocker / "out", "--checkpoint", tiny_checkpoint) == 1
+    err = capsys.readouterr().err
+    assert str(blocker) in err and "is a file" in err and blocker.read_text() == "x"
+
+
+def test_image_folder_order_reaches_the_outputs(tmp_path, tiny_checkpoint):
+    """12 frames 0..11: output i is made from frame i (natural order end to end)."""
+    folder = tmp_path / "twelve"
+    folder.mkdir()
+    for i in range(12):
+        cv2.imwrite(str(folder / f"{i}.png"), np.full((24, 24, 3), 20 * i, np.uint8))
+    out = tmp_path / "out"
+    assert (
+        _predict(folder, "--out", out, "--checkpoint", tiny_checkpoint, "--flow", "farneback") == 0
+    )
+    # the same frames named with zero padding sort the same in any order: the outputs must
+    # match, which string order (0, 1, 10, 11, 2, ...) of the first folder would break
+    padded = tmp_path / "padded"
+    padded.mkdir()
+    for i in range(12):
+        (padded / f"{i:02d}.png").write_bytes((folder / f"{i}.png").read_bytes())
+    out2 = tmp_path / "out2"
+    assert (
+        _predict(padded, "--out", out2, "--checkpoint", tiny_checkpoint, "--flow", "farneback") == 0
+    )
+    assert snapshot(out / "depth") == snapshot(out2 / "depth")
