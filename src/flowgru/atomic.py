@@ -95,3 +95,25 @@ def remove_orphans(
             continue
         removed.append(path)
     return removed
+
+
+def check_output_file(path: str | os.PathLike | None, what: str = "output") -> None:
+    """Before any work: an OSError-free check that ``path`` can be written as a file.
+
+    Raises :class:`~flowgru.errors.ConfigError` naming ``path`` when it is a folder, when a
+    folder above it is a file, or when the nearest existing folder is not writable.
+    """
+    from flowgru.errors import ConfigError
+
+    if path is None:
+        return
+    path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"{path}: {what} is a folder, expected a file name")
+    for parent in path.absolute().parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ConfigError(f"{path}: {what} lies under {parent}, which is a file")
+            if not os.access(parent, os.W_OK | os.X_OK):
+                raise ConfigError(f"{parent}: not writable (read-only or no permission)")
+            return

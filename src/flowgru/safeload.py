@@ -74,7 +74,7 @@ def load_torch_file(path: str | os.PathLike) -> Any:
             return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         detail = str(exc)
-        if "Unsupported global" in detail or "Weights only load failed" in detail:
+        if "Unsupported global" in detail:
             raise CheckpointError(
                 f"{path}: refused to load: the file asks to run code or build objects other "
                 f"than tensors ({_global_name(detail)}); only weights are loaded"

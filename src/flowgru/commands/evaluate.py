@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from flowgru.atomic import check_output_file
 from flowgru.commands import add_command
 
 EPILOG = """\
@@ -75,11 +76,33 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     return p
 
 
+def _report_skipped(summary: dict) -> None:
+    """With --allow-missing, say on stderr how much was scored and how much was skipped."""
+    settings = summary.get("settings", {})
+    missing = settings.get("missing_predictions", 0)
+    absent = settings.get("absent_split_entries", 0)
+    if missing or absent:
+        print(
+            f"flowgru evaluate: scored {summary.get('frames', 0)} frame(s) "
+            f"({summary.get('tdt_frames', 0)} for TDT); skipped {missing} frame(s) without "
+            f"a prediction and {absent} split entr{'y' if absent == 1 else 'ies'} absent "
+            "from the data",
+            file=sys.stderr,
+        )
+
+
 def run(args: argparse.Namespace) -> int:
     from flowgru.atomic import write_text
     from flowgru.evaluate import report
     from flowgru.evaluate.runner import evaluate_detailed
 
+    for flag, path in (
+        ("--out", args.out),
+        ("--per-frame", args.per_frame),
+        ("--plot", args.plot),
+        ("--table", args.table),
+    ):
+        check_output_file(path, flag)
     result = evaluate_detailed(
         args.pred,
         args.data,
@@ -97,6 +120,7 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.quiet and sys.stderr.isatty(),
     )
     summary = result.summary
+    _report_skipped(summary)
     if args.out:
         report.write_json(args.out, summary)
     if args.per_frame:

@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
 
     from flowgru.atomic import remove_orphans
     from flowgru.data.groundtruth import list_sequences
-    from flowgru.flow.backends import get_backend
+    from flowgru.flow.backends import check_dis_size, get_backend
     from flowgru.flow.cache import cache_folder, cache_path, read_cached_flo, write_params
 
     if args.workers < 1:
@@ -73,6 +73,9 @@ def run(args: argparse.Namespace) -> int:
     backend = get_backend(args.method, **params)
     cache_dir = args.cache if args.cache is not None else args.data / "flow_cache"
     sequences = list_sequences(args.data, gt="none")
+    if args.method == "dis":  # before anything is written
+        for s in sequences:
+            check_dis_size(*s.size, what=f"{s.image_path(s.frames[0])}: frames")
     tasks, skipped = [], 0
     for s in sequences:
         for frame in s.frames[1:]:

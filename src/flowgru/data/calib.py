@@ -1,13 +1,14 @@
 """KITTI calibration files: ``calib_cam_to_cam.txt`` and ``calib_velo_to_cam.txt``.
 
-Both are ``KEY: numbers`` text files. Lines whose value is not all numbers (``calib_time:
-09-Jan-2012 13:57:47``) are kept as text and never returned as matrices.
+Both are ``KEY: numbers`` text files. Lines whose value is not all (finite) numbers
+(``calib_time: 09-Jan-2012 13:57:47``) are kept as text and never returned as matrices; asking
+for such a key as numbers says it is unparseable (not missing).
 """
 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -21,9 +22,15 @@ class CalibFile:
 
     path: Path
     values: dict[str, np.ndarray]
+    text: dict[str, str] = field(default_factory=dict)  # keys whose value is not all numbers
 
     def get(self, key: str, size: int | None = None) -> np.ndarray:
         """The numbers stored under ``key`` (float64), optionally checked to hold ``size``."""
+        if key not in self.values and key in self.text:
+            raise DataError(
+                f"{self.path}: calibration key {key!r} is unparseable: {self.text[key][:60]!r} "
+                "is not a list of numbers"
+            )
         if key not in self.values:
             raise DataError(f"{self.path}: calibration key {key!r} is missing")
         value = self.values[key]
@@ -47,6 +54,7 @@ def read_calib_file(path: str | os.PathLike) -> CalibFile:
     except OSError as exc:
         raise DataError(f"{path}: calibration file unreadable ({exc})") from None
     values: dict[str, np.ndarray] = {}
+    text_values: dict[str, str] = {}
     for number, line in enumerate(text.splitlines(), 1):
         line = line.strip()
         if not line:
@@ -55,10 +63,15 @@ def read_calib_file(path: str | os.PathLike) -> CalibFile:
         if not sep:
             raise DataError(f"{path}: line {number} is not 'KEY: values': {line[:60]!r}")
         try:
-            values[key.strip()] = np.array([float(v) for v in rest.split()], dtype=np.float64)
+            numbers = np.array([float(v) for v in rest.split()], dtype=np.float64)
         except ValueError:
-            continue  # a text entry such as calib_time
-    return CalibFile(path, values)
+            text_values[key.strip()] = rest.strip()  # a text entry such as calib_time
+            continue
+        if not np.isfinite(numbers).all():
+            text_values[key.strip()] = rest.strip()  # nan / inf: not a usable number
+            continue
+        values[key.strip()] = numbers
+    return CalibFile(path, values, text_values)
 
 
 @dataclass(frozen=True)

@@ -30,12 +30,21 @@ def read_velodyne(path: str | os.PathLike) -> np.ndarray:
         raise DataError(f"{path}: Velodyne sweep not found") from None
     except OSError as exc:
         raise DataError(f"{path}: Velodyne sweep unreadable ({exc})") from None
+    if not data:
+        raise DataError(f"{path}: Velodyne sweep is empty (0 bytes); the file is truncated")
     if len(data) % 16:
         raise DataError(
             f"{path}: Velodyne .bin size {len(data)} bytes is not a multiple of 16 "
             "(4 float32 per point); the file is truncated or not a sweep"
         )
-    return np.frombuffer(data, dtype="<f4").reshape(-1, 4).astype(np.float32)
+    points = np.frombuffer(data, dtype="<f4").reshape(-1, 4).astype(np.float32)
+    bad = ~np.isfinite(points[:, :3]).all(axis=1)
+    if bad.any():
+        raise DataError(
+            f"{path}: {int(bad.sum())} of {len(points)} Velodyne points hold NaN or infinite "
+            "coordinates; the file is corrupt"
+        )
+    return points
 
 
 def project_velodyne(

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from flowgru.data.naming import natural_sorted
-from flowgru.data.sequence import image_size, read_rgb
+from flowgru.data.sequence import image_size, png_size, read_rgb
 from flowgru.errors import DataError
 
 VIDEO_EXTENSIONS = (".mp4", ".avi", ".mkv", ".mov", ".webm", ".m4v")
@@ -115,7 +115,21 @@ def open_folder(path: str | os.PathLike) -> ImageFolder:
     )
     if not files:
         raise DataError(f"{path}: folder holds no images ({', '.join(IMAGE_EXTENSIONS)})")
-    return ImageFolder(path=path, size=image_size(files[0]), frame_count=len(files), files=files)
+    size = image_size(files[0])
+    _check_png_sizes(files, size)
+    return ImageFolder(path=path, size=size, frame_count=len(files), files=files)
+
+
+def _check_png_sizes(files: list[Path], size: tuple[int, int]) -> None:
+    """DataError before any work when a PNG frame's header gives another size than the first
+    frame's (other formats are checked as they are decoded)."""
+    for path in files[1:]:
+        other = png_size(path) if path.suffix.lower() == ".png" else None
+        if other is not None and other != size:
+            raise DataError(
+                f"{path}: frame is {other[1]}x{other[0]}, the first frame {files[0]} is "
+                f"{size[1]}x{size[0]}"
+            )
 
 
 def open_frames(path: str | os.PathLike) -> FrameSource:

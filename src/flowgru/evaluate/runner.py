@@ -282,6 +282,56 @@ def _plan(sequences, pred_dir: Path, selector):
     return plan, missing, found
 
 
+def _absent_split_entries(split: str | os.PathLike | None, sequences) -> list[str]:
+    """Split entries that name a drive, camera or frame the data does not have."""
+    if split is None:
+        return []
+    from flowgru.data.splits import read_split
+
+    frames: dict[tuple[str, str], dict[str, set[int]]] = {}
+    for seq in sequences:
+        parts = str(seq.key).strip("/").split("/")
+        if len(parts) >= 3:
+            frames.setdefault((parts[-3], parts[-2]), {})[parts[-1]] = set(seq.frames)
+    absent = []
+    for e in read_split(split).entries:
+        cams = frames.get((e.date, e.drive), {})
+        chosen = [f for c, f in cams.items() if e.camera in (None, c)]
+        if not chosen or (e.frame is not None and not any(e.frame in f for f in chosen)):
+            where = "/".join(str(v) for v in (e.date, e.drive, e.camera, e.frame) if v is not None)
+            absent.append(where)
+    return absent
+
+
+def check_aspect(pred: np.ndarray, gt: np.ndarray, path: Path, tolerance: float = 0.01) -> None:
+    """DataError when a prediction's aspect ratio differs from the ground truth's by more
+    than ``tolerance`` (resizing it would then distort it, not just rescale it)."""
+    (ph, pw), (gh, gw) = pred.shape[:2], gt.shape[:2]
+    ratio, expected = pw / ph, gw / gh
+    if abs(ratio - expected) > tolerance * expected:
+        raise DataError(
+            f"{path}: prediction is {pw}x{ph} (aspect {ratio:.3f}), the ground truth is "
+            f"{gw}x{gh} (aspect {expected:.3f}); predict at the frames' aspect ratio"
+        )
+
+
+def _check_scored(records: list[dict], with_gt: int, pred_dir: Path, data_root: Path) -> None:
+    """DataError when the evaluation scored no frame, or ground truth was all invalid."""
+    accuracy = sum(r.get("abs_rel") is not None for r in records)
+    tdt = sum(r.get("tdt") is not None for r in records)
+    if with_gt and not accuracy:
+        raise DataError(
+            f"{data_root}: the ground truth of all {with_gt} frame(s) with a prediction in "
+            f"{pred_dir} has no valid pixel in the crop (depth range or crop wrong?); no frame "
+            "was scored"
+        )
+    if not accuracy and not tdt:
+        raise DataError(
+            f"{pred_dir}: no frame was scored (no ground truth for the predicted frames of "
+            f"{data_root}, and no consecutive pair for TDT)"
+        )
+
+
 def evaluate_detailed(
     pred_dir: str | os.PathLike,
     data_root: str | os.PathLike,
@@ -304,6 +354,13 @@ def evaluate_detailed(
     plan, missing, found = _plan(sequences, pred_dir, selector)
     if not plan:
         raise DataError(f"{s.split}: the split selects no frame of {data_root}")
+    absent = _absent_split_entries(s.split, sequences)
+    if absent and not s.allow_missing:
+        what = "entry names a frame" if len(absent) == 1 else "entries name frames"
+        raise DataError(
+            f"{s.split}: {len(absent)} {what} that {data_root} does not have (first: "
+            f"{absent[0]}); pass --allow-missing to score the rest"
+        )
     if found == 0:
         seq, frames, _ = plan[0]
         raise DataError(
@@ -311,11 +368,11 @@ def evaluate_detailed(
             f"{pred_dir / seq.relative_path(frames[0], '.png')})"
         )
     if missing and not s.allow_missing:
-        shown = "\n  ".join(str(p) for p in missing[:_MISSING_SHOWN])
-        more = f"\n  ... and {len(missing) - _MISSING_SHOWN} more" if len(missing) > 5 else ""
+        shown = ", ".join(str(p) for p in missing[:_MISSING_SHOWN])
+        more = f", ... and {len(missing) - _MISSING_SHOWN} more" if len(missing) > 5 else ""
         raise DataError(
             f"{len(missing)} frame(s) with ground truth have no prediction under {pred_dir} "
-            f"(pass --allow-missing to skip them):\n  {shown}{more}"
+            f"(pass --allow-missing to skip them): {shown}{more}"
         )
     backend = _flow_backend(s.tdt_flow) if s.tdt else None
 
@@ -333,6 +390,8 @@ def evaluate_detailed(
                 path = pred_dir / seq.relative_path(frame, ".png")
                 pred = read_depth_png(path)
                 gt = seq.ground_truth(frame) if seq.has_ground_truth(frame) else None
+                if gt is not None:
+                    check_aspect(pred, gt, path)
                 metrics, ratio = score_frame(
                     pred,
                     gt,
@@ -383,6 +442,10 @@ def evaluate_detailed(
                 bar.update(1)
     finally:
         bar.close()
+    with_gt = sum(
+        1 for seq, frames, ex in plan for f in frames if ex[f] and seq.has_ground_truth(f)
+    )
+    _check_scored(records, with_gt, pred_dir, data_root)
     if no_valid:
         log.warning(
             "%d frame(s) with ground truth have no valid pixel in the crop and were skipped "
@@ -395,6 +458,7 @@ def evaluate_detailed(
         settings_out["tdt_flow_params"] = dict(backend.params)
     summary = result_dict(aggregate(records), settings_out)
     summary["settings"]["missing_predictions"] = len(missing)
+    summary["settings"]["absent_split_entries"] = len(absent)
     return Evaluation(summary=summary, records=records)
 
 

@@ -1,0 +1,538 @@
+"""A catalogue of bad inputs and faults, each run through the CLI in-process.
+
+Every case asserts: the exit code is non-zero, stderr is one line (no traceback) that names
+the file (or option) and the problem, and nothing under the test folder was written, changed
+or lost. A positive control shows the same setup succeeds when nothing is wrong.
+"""
+
+from __future__ import annotations
+
+import errno
+import pickle
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+import yaml
+
+sys.path.insert(0, str(Path(__file__).parent / "reliability"))
+from reliability_helpers import (  # noqa: E402
+    DATE,
+    DRIVE,
+    SEQ,
+    kitti_root,
+    snapshot,
+    write_frames,
+    write_predictions,
+)
+
+from flowgru.cli import main  # noqa: E402
+from flowgru.flow.flo import encode_flo  # noqa: E402
+from flowgru.model import FlowGRU, ModelConfig  # noqa: E402
+from flowgru.model.checkpoint import save_weights  # noqa: E402
+
+TINY_TRAIN = {
+    "model": {"width": 0.125},
+    "data": {"kind": "toy", "crop": [32, 64], "clip_length": 2, "chunk_size": 2, "samples": 4},
+    "train": {"epochs": 1, "batch_size": 4, "max_steps": 1, "progress": False},
+}
+
+
+@dataclass
+class Case:
+    """``setup(tmp) -> (argv, expected)``: ``expected`` are substrings of the one-line error
+    (the file or option named, and the problem); ``{tmp}`` in them is the test folder."""
+
+    name: str
+    setup: Callable[[Path], tuple[list[str], list[str]]]
+    code: int = 1
+
+
+def _ckpt(tmp: Path) -> Path:
+    path = tmp / "model.safetensors"
+    torch.manual_seed(0)
+    save_weights(path, FlowGRU(ModelConfig(width=0.125)))
+    return path
+
+
+def _predict(tmp: Path, *extra: str, frames: Path | None = None, ckpt: Path | None = None):
+    frames = frames if frames is not None else write_frames(tmp / "frames")
+    ckpt = ckpt if ckpt is not None else _ckpt(tmp)
+    argv = ["predict", str(frames), "--checkpoint", str(ckpt), "--quiet", "--no-video"]
+    return argv + ["--device", "cpu", *extra]
+
+
+def _evaluate(tmp: Path, *extra: str, root: Path | None = None, pred: Path | None = None):
+    root = root if root is not None else kitti_root(tmp / "data")
+    pred = pred if pred is not None else write_predictions(tmp / "pred")
+    return ["evaluate", "--pred", str(pred), "--data", str(root), "--quiet", *extra]
+
+
+def _train(tmp: Path, cfg: dict | str | None = None, *extra: str):
+    path = tmp / "cfg.yaml"
+    if isinstance(cfg, str):
+        path.write_text(cfg, encoding="utf-8")
+    else:
+        path.write_text(yaml.safe_dump(cfg if cfg is not None else TINY_TRAIN))
+    return ["train", "--config", str(path), "--out", str(tmp / "run"), *extra]
+
+
+class _Exploit:
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.touch, (self.marker,))
+
+
+# ------------------------------------------------------------------------------ predict
+def p_missing_input(t):
+    return _predict(t, frames=t / "nope") + ["--out", str(t / "o")], [f"{t}/nope", "not found"]
+
+
+def p_out_is_input(t):
+    f = write_frames(t / "frames")
+    return _predict(t, "--out", str(f), frames=f), [f"{t}/frames", "input folder"]
+
+
+def p_out_inside_input(t):
+    f = write_frames(t / "frames")
+    return _predict(t, "--out", str(f / "d"), frames=f), [f"{t}/frames", "inside the input"]
+
+
+def p_out_is_file(t):
+    (t / "o").write_text("keep")
+    return _predict(t, "--out", str(t / "o")), [f"{t}/o", "not a folder"]
+
+
+def p_out_under_file(t):
+    (t / "o").write_text("keep")
+    return _predict(t, "--out", str(t / "o" / "x")), [f"{t}/o", "is a file"]
+
+
+def p_ckpt_missing(t):
+    return _predict(t, "--out", str(t / "o"), ckpt=t / "none.pt"), [f"{t}/none.pt", "no such"]
+
+
+def p_ckpt_pickle_exploit(t):
+    path = t / "evil.pt"
+    path.write_bytes(pickle.dumps({"model": _Exploit(t / "PWNED")}, protocol=2))
+    return _predict(t, "--out", str(t / "o"), ckpt=path), [str(path), "refused to load"]
+
+
+def p_ckpt_empty(t):
+    (t / "e.pt").write_bytes(b"")
+    return _predict(t, "--out", str(t / "o"), ckpt=t / "e.pt"), [f"{t}/e.pt", "empty (0 bytes)"]
+
+
+def p_ckpt_safetensors_renamed(t):
+    (t / "m.pt").write_bytes(_ckpt(t).read_bytes())
+    (t / "model.safetensors").unlink()
+    argv = _predict(t, "--out", str(t / "o"), ckpt=t / "m.pt")
+    return argv, [f"{t}/m.pt", "without the .safetensors extension"]
+
+
+def p_ckpt_truncated_safetensors(t):
+    path = _ckpt(t)
+    path.write_bytes(path.read_bytes()[:100])
+    return _predict(t, "--out", str(t / "o"), ckpt=path), [str(path), "not a readable"]
+
+
+def p_ckpt_other_file(t):
+    (t / "c.pt").write_bytes(b"\x00" * 64)
+    return _predict(t, "--out", str(t / "o"), ckpt=t / "c.pt"), [f"{t}/c.pt", "not a readable"]
+
+
+def p_folder_without_images(t):
+    (t / "empty").mkdir()
+    argv = _predict(t, "--out", str(t / "o"), frames=t / "empty")
+    return argv, [f"{t}/empty", "not a video, an image folder"]
+
+
+def p_corrupt_first_frame(t):
+    f = write_frames(t / "frames")
+    (f / "0.png").write_bytes((f / "0.png").read_bytes()[:60])
+    return _predict(t, "--out", str(t / "o"), frames=f), [f"{t}/frames/0.png", "not a readable"]
+
+
+def p_frames_of_two_sizes(t):
+    f = write_frames(t / "frames")
+    cv2.imwrite(str(f / "0.png"), np.zeros((40, 40, 3), np.uint8))
+    return _predict(t, "--out", str(t / "o"), frames=f), [f"{t}/frames/1.png", "the first frame"]
+
+
+def p_frames_too_small_for_dis(t):
+    f = write_frames(t / "frames", size=(8, 40))
+    return _predict(t, "--out", str(t / "o"), frames=f), [f"{t}/frames/0.png", "12x12"]
+
+
+def p_not_a_video(t):
+    (t / "clip.mp4").write_bytes(b"definitely not a video" * 10)
+    argv = _predict(t, "--out", str(t / "o"), frames=t / "clip.mp4")
+    return argv, [f"{t}/clip.mp4", "not a readable video"]
+
+
+def p_unknown_extension(t):
+    (t / "notes.txt").write_text("hello")
+    argv = _predict(t, "--out", str(t / "o"), frames=t / "notes.txt")
+    return argv, [f"{t}/notes.txt", "not a video"]
+
+
+def p_bad_cameras(t):
+    return _predict(t, "--out", str(t / "o"), "--cameras", "two"), ["--cameras", "numbers"]
+
+
+# ------------------------------------------------------------------------------ train
+def t_existing_run(t):
+    (t / "run").mkdir()
+    (t / "run" / "config.yaml").write_text("old: run\n")
+    return _train(t), [f"{t}/run", "--resume", "--force"]
+
+
+def t_out_is_file(t):
+    (t / "run").write_text("keep")
+    return _train(t), [f"{t}/run", "not a folder"]
+
+
+def t_config_missing(t):
+    return ["train", "--config", str(t / "no.yaml"), "--out", str(t / "r")], [
+        f"{t}/no.yaml",
+        "no such config",
+    ]
+
+
+def t_invalid_yaml(t):
+    return _train(t, "model: [1\n"), [f"{t}/cfg.yaml", "not valid YAML", "line 2"]
+
+
+def t_yaml_not_mapping(t):
+    return _train(t, "- 1\n- 2\n"), [f"{t}/cfg.yaml", "mapping"]
+
+
+def t_yaml_not_utf8(t):
+    (t / "cfg.yaml").write_bytes(b"\xff\xfe\x00model: 1")
+    return ["train", "--config", str(t / "cfg.yaml"), "--out", str(t / "r")], [
+        f"{t}/cfg.yaml",
+        "UTF-8",
+    ]
+
+
+def t_unknown_key(t):
+    return _train(t, {"train": {"epochz": 3}}), [f"{t}/cfg.yaml", "train.epochz"]
+
+
+def t_wrong_type(t):
+    return _train(t, {"train": {"epochs": "many"}}), [f"{t}/cfg.yaml", "train.epochs", "integer"]
+
+
+def t_lr_nan(t):
+    return _train(t, None, "--set", "optim.lr=.nan"), ["optim.lr", "finite"]
+
+
+def t_lr_inf(t):
+    return _train(t, None, "--set", "optim.lr=.inf"), ["optim.lr", "finite"]
+
+
+def t_lr_text_nan(t):
+    return _train(t, None, "--set", "optim.lr=nan"), ["optim.lr", "must be a number"]
+
+
+def t_set_without_equals(t):
+    return _train(t, None, "--set", "optim.lr"), ["--set", "key.sub=value"]
+
+
+def t_resume_and_force(t):
+    return _train(t, None, "--resume", "--force"), ["--resume", "--force", "exclude"]
+
+
+def t_resume_other_width(t):
+    run = t / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    cfg = {"model": {"width": 0.25}}
+    torch.save(
+        {"model": {}, "optimizer": {}, "position": {}, "config": cfg},
+        run / "checkpoints" / "ckpt_00000001.pt",
+    )
+    return _train(t, None, "--resume"), ["ckpt_00000001.pt", "cannot resume", "model.width=0.25"]
+
+
+# ------------------------------------------------------------------------------ evaluate
+def e_pred_missing(t):
+    return _evaluate(t, pred=t / "nopred"), [f"{t}/nopred", "not found"]
+
+
+def e_data_missing(t):
+    return _evaluate(t, root=t / "nodata"), [f"{t}/nodata", "not found"]
+
+
+def e_split_missing(t):
+    return _evaluate(t, "--split", str(t / "s.txt")), [f"{t}/s.txt", "not found"]
+
+
+def e_split_empty(t):
+    (t / "s.txt").write_text("\n\n")
+    return _evaluate(t, "--split", str(t / "s.txt")), [f"{t}/s.txt", "empty"]
+
+
+def e_split_bad_line(t):
+    (t / "s.txt").write_text(f"{DATE}/{DRIVE} 1 l\nnot a split line\n")
+    return _evaluate(t, "--split", str(t / "s.txt")), [f"{t}/s.txt", "line 2"]
+
+
+def e_split_names_absent_frames(t):
+    (t / "s.txt").write_text(f"{DATE}/{DRIVE} 1 l\n{DATE}/{DRIVE} 7 l\n{DATE}/{DRIVE} 9 l\n")
+    return _evaluate(t, "--split", str(t / "s.txt")), [f"{t}/s.txt", "2 entries", "--allow-missing"]
+
+
+def e_gt_all_invalid(t):
+    return _evaluate(t, "--min-depth", "30", "--cap", "40"), [f"{t}/data", "no valid pixel"]
+
+
+def e_no_gt_no_pairs(t):
+    root = kitti_root(t / "data", velodyne=False)
+    pred = write_predictions(t / "pred", frames=1)
+    argv = _evaluate(t, "--allow-missing", root=root, pred=pred)
+    return argv, [f"{t}/pred", "no frame was scored"]
+
+
+def e_aspect_ratio(t):
+    root = kitti_root(t / "data")
+    pred = write_predictions(t / "pred", size=(32, 32))
+    return _evaluate(t, root=root, pred=pred), [f"{t}/pred/{SEQ}/0000000000.png", "aspect"]
+
+
+def e_nan_flow(t):
+    flows = t / "flows" / SEQ
+    flows.mkdir(parents=True)
+    for f in range(1, 4):
+        flow = np.zeros((32, 48, 2), np.float32)
+        if f == 2:
+            flow[3, 4, 0] = np.nan
+        (flows / f"{f:010d}.flo").write_bytes(encode_flo(flow))
+    argv = _evaluate(t, "--tdt-flow", str(t / "flows"))
+    return argv, [f"{t}/flows/{SEQ}/0000000002.flo", "NaN"]
+
+
+def e_truncated_flow(t):
+    flows = t / "flows" / SEQ
+    flows.mkdir(parents=True)
+    for f in range(1, 4):
+        data = encode_flo(np.zeros((32, 48, 2), np.float32))
+        (flows / f"{f:010d}.flo").write_bytes(data[:-8] if f == 1 else data)
+    argv = _evaluate(t, "--tdt-flow", str(t / "flows"))
+    return argv, [f"{t}/flows/{SEQ}/0000000001.flo", "needs"]
+
+
+def e_empty_velodyne(t):
+    root = kitti_root(t / "data")
+    (root / DATE / DRIVE / "velodyne_points" / "data" / "0000000001.bin").write_bytes(b"")
+    return _evaluate(t, root=root), ["0000000001.bin", "empty (0 bytes)"]
+
+
+def e_truncated_velodyne(t):
+    root = kitti_root(t / "data")
+    velo = root / DATE / DRIVE / "velodyne_points" / "data" / "0000000002.bin"
+    velo.write_bytes(velo.read_bytes()[:-3])
+    return _evaluate(t, root=root), ["0000000002.bin", "not a multiple of 16"]
+
+
+def e_calib_unparseable(t):
+    root = kitti_root(t / "data")
+    calib = root / DATE / "calib_cam_to_cam.txt"
+    calib.write_text(calib.read_text().replace("P_rect_02: 50 0 24", "P_rect_02: 50 O 24"))
+    return _evaluate(t, root=root), [f"{calib}", "'P_rect_02'", "unparseable"]
+
+
+def e_calib_missing_key(t):
+    root = kitti_root(t / "data")
+    calib = root / DATE / "calib_velo_to_cam.txt"
+    calib.write_text("R: 0 -1 0 0 0 -1 1 0 0\n")
+    return _evaluate(t, root=root), [f"{calib}", "'T'", "missing"]
+
+
+def e_calib_file_missing(t):
+    root = kitti_root(t / "data")
+    (root / DATE / "calib_cam_to_cam.txt").unlink()
+    return _evaluate(t, root=root), ["calib_cam_to_cam.txt", "not found"]
+
+
+def e_out_is_folder(t):
+    (t / "m.json").mkdir()
+    return _evaluate(t, "--out", str(t / "m.json")), [f"{t}/m.json", "is a folder"]
+
+
+def e_out_under_file(t):
+    (t / "f").write_text("keep")
+    return _evaluate(t, "--plot", str(t / "f" / "p.png")), [f"{t}/f", "is a file"]
+
+
+def e_corrupt_prediction(t):
+    pred = write_predictions(t / "pred")
+    path = pred / SEQ / "0000000001.png"
+    path.write_bytes(path.read_bytes()[:50])
+    return _evaluate(t, pred=pred), [str(path), "not a readable PNG"]
+
+
+def e_rgb_prediction(t):
+    pred = write_predictions(t / "pred")
+    path = pred / SEQ / "0000000002.png"
+    cv2.imwrite(str(path), np.full((32, 48, 3), 9, np.uint8))
+    return _evaluate(t, pred=pred), [str(path), "uint16"]
+
+
+def e_missing_prediction(t):
+    pred = write_predictions(t / "pred")
+    (pred / SEQ / "0000000003.png").unlink()
+    return _evaluate(t, pred=pred), [f"{SEQ}/0000000003.png", "no prediction"]
+
+
+def e_cap_below_min(t):
+    return _evaluate(t, "--cap", "1", "--min-depth", "5"), ["cap > min_depth"]
+
+
+# ------------------------------------------------------------------------------ flow
+def f_workers_zero(t):
+    root = kitti_root(t / "data", velodyne=False)
+    return ["flow", "--data", str(root), "--workers", "0", "--no-progress"], ["--workers"]
+
+
+def f_root_missing(t):
+    return ["flow", "--data", str(t / "none"), "--no-progress"], [f"{t}/none", "not found"]
+
+
+def f_tiny_frames(t):
+    root = kitti_root(t / "data", size=(10, 48), velodyne=False)
+    cache = t / "cache"
+    argv = ["flow", "--data", str(root), "--workers", "1", "--cache", str(cache), "--no-progress"]
+    return argv, ["0000000000.png", "12x12"]
+
+
+CASES = [
+    Case(n.__name__, n)
+    for n in (
+        p_missing_input,
+        p_out_is_input,
+        p_out_inside_input,
+        p_out_is_file,
+        p_out_under_file,
+        p_ckpt_missing,
+        p_ckpt_pickle_exploit,
+        p_ckpt_empty,
+        p_ckpt_safetensors_renamed,
+        p_ckpt_truncated_safetensors,
+        p_ckpt_other_file,
+        p_folder_without_images,
+        p_corrupt_first_frame,
+        p_frames_of_two_sizes,
+        p_frames_too_small_for_dis,
+        p_not_a_video,
+        p_unknown_extension,
+        p_bad_cameras,
+        t_existing_run,
+        t_out_is_file,
+        t_config_missing,
+        t_invalid_yaml,
+        t_yaml_not_mapping,
+        t_yaml_not_utf8,
+        t_unknown_key,
+        t_wrong_type,
+        t_lr_nan,
+        t_lr_inf,
+        t_lr_text_nan,
+        t_set_without_equals,
+        t_resume_and_force,
+        t_resume_other_width,
+        e_pred_missing,
+        e_data_missing,
+        e_split_missing,
+        e_split_empty,
+        e_split_bad_line,
+        e_split_names_absent_frames,
+        e_gt_all_invalid,
+        e_no_gt_no_pairs,
+        e_aspect_ratio,
+        e_nan_flow,
+        e_truncated_flow,
+        e_empty_velodyne,
+        e_truncated_velodyne,
+        e_calib_unparseable,
+        e_calib_missing_key,
+        e_calib_file_missing,
+        e_out_is_folder,
+        e_out_under_file,
+        e_corrupt_prediction,
+        e_rgb_prediction,
+        e_missing_prediction,
+        e_cap_below_min,
+        f_workers_zero,
+        f_root_missing,
+        f_tiny_frames,
+    )
+]
+
+
+def test_catalogue_has_at_least_40_cases():
+    assert len(CASES) >= 40
+    assert len({c.name for c in CASES}) == len(CASES)
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
+def test_bad_input(case, tmp_path, capsys):
+    argv, expected = case.setup(tmp_path)
+    before = snapshot(tmp_path)
+    capsys.readouterr()
+    rc = main(argv)
+    err = capsys.readouterr().err
+    assert rc == case.code, err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert lines[0].startswith(f"flowgru {argv[0]}: error: "), err
+    for text in expected:
+        assert text in lines[0], (text, lines[0])
+    assert snapshot(tmp_path) == before  # nothing written, changed or lost
+    assert not (tmp_path / "PWNED").exists()
+
+
+# ------------------------------------------------------------------------------ controls
+def test_positive_control_evaluate(tmp_path, capsys):
+    """The evaluate cases' setup is sound: unchanged, it scores every frame."""
+    assert main(_evaluate(tmp_path, "--out", str(tmp_path / "m.json"))) == 0
+    assert '"frames": 4' in (tmp_path / "m.json").read_text()
+
+
+def test_positive_control_predict(tmp_path):
+    assert main(_predict(tmp_path, "--out", str(tmp_path / "o"))) == 0
+    assert len(list((tmp_path / "o" / "depth").glob("*.png"))) == 3
+
+
+def test_allow_missing_reports_what_was_scored(tmp_path, capsys):
+    (tmp_path / "s.txt").write_text(f"{DATE}/{DRIVE} 1 l\n{DATE}/{DRIVE} 2 l\n{DATE}/{DRIVE} 9 l\n")
+    argv = _evaluate(tmp_path, "--split", str(tmp_path / "s.txt"), "--allow-missing")
+    assert main(argv + ["--out", str(tmp_path / "m.json")]) == 0
+    err = capsys.readouterr().err
+    assert "scored 2 frame(s)" in err and "1 split entry absent" in err
+    assert '"absent_split_entries": 1' in (tmp_path / "m.json").read_text()
+
+
+@pytest.mark.parametrize("code,hint", [(errno.ENOSPC, "disk is full"), (errno.EROFS, "read-only")])
+def test_full_or_read_only_disk_is_one_line_and_leaves_no_part_file(
+    tmp_path, capsys, monkeypatch, code, hint
+):
+    argv = _evaluate(tmp_path, "--out", str(tmp_path / "m.json"))
+    before = snapshot(tmp_path)
+    import flowgru.atomic
+
+    def fail(fd):
+        raise OSError(code, "simulated", None)
+
+    monkeypatch.setattr(flowgru.atomic.os, "fsync", fail)
+    capsys.readouterr()
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and hint in err and "Traceback" not in err
+    assert snapshot(tmp_path) == before  # no metrics.json, no .part left
