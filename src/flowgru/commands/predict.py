@@ -28,7 +28,8 @@ outputs (DIR):
 Depth PNGs are uint16, metres x 256, at each input frame's size. The model runs at --size
 (default: each frame's own size; the authors' test protocol is --size 960x320: frames and flow
 area-resized, the prediction resized back). Every sequence starts from a zero state.
-A re-run skips sequences already completed with the same settings (--force recomputes).
+A re-run skips sequences already completed with the same settings, model and input files
+(--force recomputes). --out may not be, or lie inside, the input.
 """
 
 PROGRESS_DIR = ".flowgru_progress"

@@ -94,6 +94,10 @@ def read_split(path: str | os.PathLike) -> Split:
         lines = path.read_text(encoding="utf-8").splitlines()
     except FileNotFoundError:
         raise DataError(f"{path}: split file not found") from None
+    except UnicodeDecodeError as exc:
+        raise DataError(f"{path}: split file is not UTF-8 text ({exc.reason})") from None
+    except OSError as exc:
+        raise DataError(f"{path}: split file unreadable ({exc.strerror or exc})") from None
     rows = [(n, line.strip()) for n, line in enumerate(lines, 1) if line.strip()]
     if not rows:
         raise DataError(f"{path}: split file is empty")
