@@ -27,6 +27,7 @@ from flowgru.atomic import atomic_path
 from flowgru.errors import CheckpointError
 from flowgru.model.config import ModelConfig
 from flowgru.model.network import FlowGRU
+from flowgru.safeload import load_torch_file
 
 CONFIG_KEY = "flowgru_config"
 # what configs stored before these settings existed were trained with
@@ -121,10 +122,7 @@ def _read(path: Path) -> tuple[ModelConfig, dict[str, torch.Tensor]]:
             raise CheckpointError(f"{path}: no '{CONFIG_KEY}' in its metadata")
         config = stored_config(json.loads(metadata[CONFIG_KEY]))
         return config, load_file(str(path))
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # torch raises many types for corrupt files
-        raise CheckpointError(f"{path}: not a readable checkpoint ({exc})") from None
+    data = load_torch_file(path)  # weights_only=True: no code in the file can run
     if not isinstance(data, dict) or "model" not in data or "config" not in data:
         raise CheckpointError(f"{path}: expected a dict with 'model' and 'config' keys")
     model_cfg = data["config"].get("model", data["config"])
