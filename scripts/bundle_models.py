@@ -19,7 +19,7 @@ def main() -> None:
         extra = {
             "size": [416, 128],
             "trained_on": "flowgru synth --drives 12 --frames 60 --seed 0 --size 416x128",
-            "config": "configs/synthetic_cpu_small.yaml",
+            "config": "src/flowgru/configs/synthetic_cpu_small.yaml",
             "flow": "dis",
         }
         save_weights(ASSETS / f"{asset}.safetensors", model, extra=extra)

@@ -61,7 +61,7 @@ def scale_invariant_loss(
     count = valid.sum(dim=dims)
     has = count > 0
     n = count.clamp_min(1)
-    per_sample = (s**2).sum(dim=dims) / n - alpha * s.sum(dim=dims) ** 2 / n**2
+    per_sample = (s**2).sum(dim=dims) / n - alpha * s.sum(dim=dims) ** 2 / n**2  # eq. 8
     if not bool(has.any()):
         return per_sample.sum() * 0
     return per_sample[has].mean()
@@ -121,7 +121,7 @@ def edge_aware_smoothness(
 def photometric_loss(image: torch.Tensor, warped: torch.Tensor, beta: float = 0.85) -> torch.Tensor:
     """Eq. 11: β · clip((1 − SSIM)/2, 0, 1) + (1 − β) · |I − Ī|, each averaged over pixels."""
     dssim = ((1 - ssim(image, warped)) / 2).clamp(0, 1)
-    return beta * dssim.mean() + (1 - beta) * (image - warped).abs().mean()
+    return beta * dssim.mean() + (1 - beta) * (image - warped).abs().mean()  # eq. 11
 
 
 def flowgru_loss(
@@ -152,7 +152,6 @@ def flowgru_loss(
         terms[f"photo_{i}"] = photo
         terms[f"flow_smooth_{i}"] = smooth
         flow_total = flow_total + photo + weights.flow_smoothness * smooth  # eq. 13
-    terms["total"] = (
-        terms["si"] + weights.depth_smoothness * terms["depth_smooth"] + weights.flow * flow_total
-    )
+    depth_loss = terms["si"] + weights.depth_smoothness * terms["depth_smooth"]  # eq. 10
+    terms["total"] = depth_loss + weights.flow * flow_total  # eq. 7
     return terms

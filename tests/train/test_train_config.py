@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import filecmp
 import subprocess
 import sys
 
@@ -13,7 +12,7 @@ from train_helpers import env, tiny_config, write_config
 from flowgru.errors import ConfigError
 from flowgru.train.config import (
     PACKAGE_CONFIGS,
-    REPO_CONFIGS,
+    available_configs,
     config_from_dict,
     load_config,
     resolve_config,
@@ -127,12 +126,9 @@ def test_release_schedule_at_epoch_boundaries():
 
 
 @pytest.mark.parametrize("name", SHIPPED)
-def test_shipped_configs_load_and_package_copies_are_identical(name):
+def test_shipped_configs_load_from_the_package(name):
     cfg = load_config(name)
-    assert resolve_config(name) == REPO_CONFIGS / f"{name}.yaml"
-    assert filecmp.cmp(
-        REPO_CONFIGS / f"{name}.yaml", PACKAGE_CONFIGS / f"{name}.yaml", shallow=False
-    )
+    assert resolve_config(name) == PACKAGE_CONFIGS / f"{name}.yaml"
     if name == "kitti_paper":
         assert (cfg.data.crop, cfg.data.clip_length, cfg.data.chunk_size) == ([320, 960], 20, 50)
         assert (cfg.train.batch_size, cfg.train.bptt, cfg.train.epochs) == (16, 1, 200)
@@ -142,7 +138,6 @@ def test_shipped_configs_load_and_package_copies_are_identical(name):
         assert cfg.train.init_from and cfg.train.epochs == 100
 
 
-def test_shipped_config_sets_match():
-    repo = sorted(p.name for p in REPO_CONFIGS.glob("*.yaml"))
-    package = sorted(p.name for p in PACKAGE_CONFIGS.glob("*.yaml"))
-    assert repo == package and set(SHIPPED) <= {n.removesuffix(".yaml") for n in repo}
+def test_every_shipped_config_is_listed():
+    package = sorted(p.stem for p in PACKAGE_CONFIGS.glob("*.yaml"))
+    assert available_configs() == package and set(SHIPPED) <= set(package)

@@ -16,7 +16,7 @@ from flowgru.data.kitti import is_kitti_root, list_kitti_sequences
 from flowgru.data.sequence import Sequence
 from flowgru.errors import DataError
 
-__all__ = ["Sequence", "list_sequences", "detect_layout", "find_sequence"]
+__all__ = ["Sequence", "list_sequences", "detect_layout"]
 
 
 def detect_layout(root: str | os.PathLike) -> str:
@@ -45,14 +45,3 @@ def list_sequences(
     if detect_layout(root) == "cityscapes":
         return list_cityscapes_sequences(root)
     return list_kitti_sequences(root, gt_root=gt_root, gt=gt)
-
-
-def find_sequence(sequences: list[Sequence], key: str) -> Sequence:
-    """The sequence with ``key``; DataError listing a few keys when absent."""
-    for sequence in sequences:
-        if sequence.key == key.strip("/"):
-            return sequence
-    known = ", ".join(s.key for s in sequences[:5])
-    raise DataError(
-        f"no sequence {key!r} in the data (have {known}{', ...' if len(sequences) > 5 else ''})"
-    )

@@ -8,10 +8,11 @@ pointing into frame t-1, in pixels):
     E(p) = C^t(p) · |D^t(p) - D̄^t(p)|
 
 ``protocol="paper"``: d is the L1 norm over the RGB channels (a sum) and TDT = ΣE / N with N the
-number of pixels (eq. 15); maps at another size than the frames are resized to the frames'
-size (bilinear; flow vectors rescaled). ``protocol="official"`` follows the authors' script: d
-is the channel mean, TDT = ΣE / ΣC, and the depth maps, both frames and the flow are resized to
-1242×376 with ``cv2.INTER_AREA`` first, the flow vectors *not* rescaled (as the script does).
+number of pixels (eq. 14; C is eq. 15); maps at another size than the frames are resized to the
+frames' size (bilinear; flow vectors rescaled). ``protocol="official"`` follows the authors'
+script: d is the channel mean, TDT = ΣE / ΣC, and the depth maps, both frames and the flow are
+resized to 1242×376 with ``cv2.INTER_AREA`` first, the flow vectors *not* rescaled (as the
+script does).
 In both, TDT<k is the fraction of *all* pixels with E < k (k = 1, 2, 3; non-confident pixels
 have E = 0 and so count as below k).
 
@@ -77,7 +78,7 @@ def confidence_mask(
 
     With the defaults a pixel is confident when d < ln(20) / 0.5 ≈ 5.99 grey levels.
     """
-    return torch.exp(-eps * photometric_distance(image, warped, protocol)) > th
+    return torch.exp(-eps * photometric_distance(image, warped, protocol)) > th  # eq. 15
 
 
 def official_tdt_ratio(pred: np.ndarray, gt: np.ndarray) -> float | None:
@@ -166,7 +167,7 @@ def tdt_from_error_map(
     err = np.asarray(err, dtype=np.float64)
     total = float(err.sum())
     if protocol == "paper":
-        tdt = total / err.size
+        tdt = total / err.size  # eq. 14
     else:
         n_conf = int(np.count_nonzero(conf))
         tdt = total / n_conf if n_conf else float("nan")

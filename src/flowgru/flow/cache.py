@@ -136,9 +136,6 @@ class FlowProvider:
     def path(self, sequence: Sequence, frame: int) -> Path:
         return cache_path(self.cache_dir, self.backend, sequence, frame)
 
-    def has_flow(self, sequence: Sequence, frame: int) -> bool:
-        return sequence.previous(frame) is not None
-
     def flow(self, sequence: Sequence, frame: int) -> np.ndarray:
         if sequence.previous(frame) is None:
             return np.zeros((*sequence.size, 2), dtype=np.float32)

@@ -24,7 +24,7 @@ import torch
 from safetensors.torch import load_file, safe_open, save_file
 
 from flowgru.atomic import atomic_path
-from flowgru.errors import CheckpointError
+from flowgru.errors import CheckpointError, ConfigError
 from flowgru.model.config import ModelConfig
 from flowgru.model.network import FlowGRU
 from flowgru.safeload import load_torch_file
@@ -102,12 +102,18 @@ def read_metadata(path: str | os.PathLike) -> dict[str, str]:
         raise CheckpointError(f"{path}: not a readable safetensors file ({exc})") from None
 
 
-def stored_config(data: dict[str, Any]) -> ModelConfig:
-    """A model config as a checkpoint stores it (older ones lack the settings)."""
+def stored_config(data: dict[str, Any], source: str | os.PathLike = "checkpoint") -> ModelConfig:
+    """A model config as a checkpoint stores it (older ones lack the settings); a bad one is a
+    CheckpointError naming ``source``."""
+    if not isinstance(data, dict):
+        raise CheckpointError(f"{source}: the stored model config is not a mapping")
     data = dict(data)
     for key, value in LEGACY_SETTINGS.items():
         data.setdefault(key, value)
-    return ModelConfig.from_dict(data)
+    try:
+        return ModelConfig.from_dict(data)
+    except (ConfigError, TypeError) as exc:
+        raise CheckpointError(f"{source}: bad stored model config: {exc}") from None
 
 
 def _read(path: Path) -> tuple[ModelConfig, dict[str, torch.Tensor]]:
@@ -120,13 +126,17 @@ def _read(path: Path) -> tuple[ModelConfig, dict[str, torch.Tensor]]:
         metadata = read_metadata(path)
         if CONFIG_KEY not in metadata:
             raise CheckpointError(f"{path}: no '{CONFIG_KEY}' in its metadata")
-        config = stored_config(json.loads(metadata[CONFIG_KEY]))
-        return config, load_file(str(path))
+        try:
+            stored = json.loads(metadata[CONFIG_KEY])
+        except json.JSONDecodeError as exc:
+            raise CheckpointError(f"{path}: '{CONFIG_KEY}' is not JSON ({exc})") from None
+        return stored_config(stored, path), load_file(str(path))
     data = load_torch_file(path)  # weights_only=True: no code in the file can run
     if not isinstance(data, dict) or "model" not in data or "config" not in data:
         raise CheckpointError(f"{path}: expected a dict with 'model' and 'config' keys")
-    model_cfg = data["config"].get("model", data["config"])
-    return stored_config(dict(model_cfg)), data["model"]
+    config = data["config"]
+    model_cfg = config.get("model", config) if isinstance(config, dict) else config
+    return stored_config(model_cfg, path), data["model"]
 
 
 def load_state(model: FlowGRU, state: dict[str, torch.Tensor], source: str, config) -> None:

@@ -26,7 +26,7 @@ def matching_confidence(
     """Eq. 6: exp(−ε · |I − W(I_prev)|) reduced over channels (``"mean"`` or ``"sum"``)."""
     diff = (frame - warped_prev).abs()
     dist = diff.mean(dim=1, keepdim=True) if reduce == "mean" else diff.sum(dim=1, keepdim=True)
-    return torch.exp(-epsilon * dist)
+    return torch.exp(-epsilon * dist)  # eq. 6
 
 
 class FlowGuidedMemory(nn.Module):
@@ -87,7 +87,7 @@ class FlowGuidedMemory(nn.Module):
         confidence = matching_confidence(
             frame, backward_warp(prev_frame, flow), self.epsilon, self.reduce
         )
-        return confidence * warped, confidence
+        return confidence * warped, confidence  # eq. 1
 
     def gates(self, x: torch.Tensor, aligned: torch.Tensor) -> torch.Tensor:
         """Eqs. 2-5 given x^t and h̄^t."""

@@ -22,6 +22,7 @@ from flowgru.model.encoder import TwoStreamEncoder
 from flowgru.model.layers import Conv, UpConv
 from flowgru.model.memory import FlowGuidedMemory
 from flowgru.model.refine import FlowRefineNet
+from flowgru.ops.pyramid import halve
 
 
 def standardise(frame: torch.Tensor, value_range: float = 255.0, eps: float = 1e-4) -> torch.Tensor:
@@ -64,7 +65,13 @@ class FlowGRU(nn.Module):
         same = config.padding == "tf_same"
         self.encoder = TwoStreamEncoder(config.width, same)
         self.refine = (
-            FlowRefineNet(config.width, same, config.refine_difference, config.rescale_refined)
+            FlowRefineNet(
+                config.width,
+                same,
+                config.refine_difference,
+                config.rescale_refined,
+                config.downsample,
+            )
             if config.refine
             else None
         )
@@ -115,12 +122,8 @@ class FlowGRU(nn.Module):
 
     # -- helpers ---------------------------------------------------------------------------
     def downsample(self, x: torch.Tensor) -> torch.Tensor:
-        """Halve a map: every 2nd pixel from the top-left (``subsample``: TF 1.4's bilinear
-        resize, which samples dst · in/out without a half-pixel offset) or bilinear with
-        half-pixel centres, which at exactly 1/2 is the 2×2 mean (``average``)."""
-        if self.config.downsample == "subsample":
-            return x[..., ::2, ::2]
-        return F.avg_pool2d(x, 2)
+        """Halve a map the way ``config.downsample`` says (``flowgru.ops.pyramid.halve``)."""
+        return halve(x, self.config.downsample)
 
     def state_shape(self, batch: int, height: int, width: int) -> tuple[int, int, int, int]:
         return (batch, self.memory.hidden_channels, -(-height // 4), -(-width // 4))
@@ -221,7 +224,7 @@ class FlowGRU(nn.Module):
             images.append(self.downsample(images[-1]))
             prev_images.append(self.downsample(prev_images[-1]))
         if self.refine is not None:
-            flows = self.refine(std, prev_std, flows, self.downsample)
+            flows = self.refine(std, prev_std, flows)
 
         x, skips = self.encoder(std, flow)
         std_quarter = self.downsample(self.downsample(std))

@@ -12,6 +12,7 @@ import torch
 import torch.nn as nn
 
 from flowgru.model.layers import Conv, channels
+from flowgru.ops.pyramid import halve
 
 
 class FlowRefineNet(nn.Module):
@@ -24,6 +25,7 @@ class FlowRefineNet(nn.Module):
             ``False`` is Table I's 8 channels.
         rescale_refined: multiply down(R1), down(R2) by 1/2 before the next scale's head (the
             paper's convention for flow vectors); the release feeds them unrescaled.
+        downsample: how down(·) halves a map (``flowgru.ops.pyramid.halve``).
     """
 
     def __init__(
@@ -32,12 +34,14 @@ class FlowRefineNet(nn.Module):
         same_padding: bool = True,
         with_difference: bool = True,
         rescale_refined: bool = False,
+        downsample: str = "subsample",
     ) -> None:
         super().__init__()
         c = channels(32, width)
         same = same_padding
         self.with_difference = with_difference
         self.rescale_refined = rescale_refined
+        self.downsample_mode = downsample
         in_channels = 2 + 3 + 3 + (3 if self.with_difference else 0)
         self.feat1 = Conv(in_channels, c, 3)  # Fconv1a
         self.feat2 = Conv(c, c, 3, stride=2, same_padding=same)  # Fconv2a
@@ -67,12 +71,11 @@ class FlowRefineNet(nn.Module):
         frame: torch.Tensor,
         prev_frame: torch.Tensor,
         flows: list[torch.Tensor],
-        downsample,
     ) -> list[torch.Tensor]:
         """Refine the input flow pyramid ``flows = [O, D(O)/2, D(D(O))/4]``.
 
-        ``frame``/``prev_frame`` are the standardised frames at full resolution and
-        ``downsample`` halves a map the way the variant does. Returns [R1, R2, R3].
+        ``frame``/``prev_frame`` are the standardised frames at full resolution. Returns
+        [R1, R2, R3].
         """
         inputs = [flows[0], frame, prev_frame]
         if self.with_difference:
@@ -83,8 +86,8 @@ class FlowRefineNet(nn.Module):
         scale = 0.5 if self.rescale_refined else 1.0
 
         r1 = self.out1(torch.cat([self.residual1(f1), flows[0]], dim=1))
-        res2 = self.residual2(torch.cat([f2, downsample(r1) * scale], dim=1))
+        res2 = self.residual2(torch.cat([f2, halve(r1, self.downsample_mode) * scale], dim=1))
         r2 = self.out2(torch.cat([res2, flows[1]], dim=1))
-        res3 = self.residual3(torch.cat([f3, downsample(r2) * scale], dim=1))
+        res3 = self.residual3(torch.cat([f3, halve(r2, self.downsample_mode) * scale], dim=1))
         r3 = self.out3(torch.cat([res3, flows[2]], dim=1))
         return [r1, r2, r3]

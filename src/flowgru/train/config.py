@@ -6,9 +6,9 @@ differs. An unknown or mistyped key is a :class:`~flowgru.errors.ConfigError` na
 and listing the valid ones. ``--set section.key=value`` overrides are parsed with YAML typing
 (``--set train.bptt=3``, ``--set optim.milestones=[10,20]``, ``--set val.root=null``).
 
-Config names resolve to ``configs/NAME.yaml`` in a source checkout, else to the copy shipped
-inside the package (``flowgru/configs/NAME.yaml``), so ``flowgru train --config
-synthetic_cpu_small`` works both from the repository and after ``pip install``.
+Config names resolve to the configs shipped inside the package (``flowgru/configs/NAME.yaml``,
+the one copy), so ``flowgru train --config synthetic_cpu_small`` works from the repository and
+after ``pip install`` alike.
 """
 
 from __future__ import annotations
@@ -28,7 +28,6 @@ from flowgru.errors import ConfigError
 from flowgru.losses import LossWeights
 from flowgru.model.config import ModelConfig
 
-REPO_CONFIGS = Path(__file__).resolve().parents[3] / "configs"
 PACKAGE_CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 DATA_KINDS = ("kitti", "cityscapes", "synthetic", "toy")
@@ -337,8 +336,7 @@ def apply_overrides(data: dict[str, Any], overrides: list[str] | None) -> dict[s
 
 
 def available_configs() -> list[str]:
-    names = {p.stem for folder in (REPO_CONFIGS, PACKAGE_CONFIGS) for p in folder.glob("*.yaml")}
-    return sorted(names)
+    return sorted(p.stem for p in PACKAGE_CONFIGS.glob("*.yaml"))
 
 
 def resolve_config(name_or_path: str | os.PathLike) -> Path:
@@ -348,10 +346,9 @@ def resolve_config(name_or_path: str | os.PathLike) -> Path:
         return path
     stem = path.name.removesuffix(".yaml").removesuffix(".yml")
     if path.parent == Path("."):
-        for folder in (REPO_CONFIGS, PACKAGE_CONFIGS):
-            candidate = folder / f"{stem}.yaml"
-            if candidate.is_file():
-                return candidate
+        candidate = PACKAGE_CONFIGS / f"{stem}.yaml"
+        if candidate.is_file():
+            return candidate
     raise ConfigError(
         f"{name_or_path}: no such config file or shipped config (shipped: "
         f"{', '.join(available_configs()) or 'none'})"

@@ -19,16 +19,13 @@ line: ``event`` = ``start`` | ``train`` | ``val`` | ``checkpoint`` | ``end``), `
 
 from __future__ import annotations
 
-import json
 import math
 import os
-import random
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 import torch.nn as nn
 from torch.utils.data import DataLoader, DistributedSampler
@@ -41,7 +38,8 @@ from flowgru.train import checkpoint as ckpt
 from flowgru.train import distributed as dist_utils
 from flowgru.train.config import Config, dump_config
 from flowgru.train.data import build_dataset
-from flowgru.train.schedule import StepSchedule
+from flowgru.train.log import Meter, RunLog
+from flowgru.train.state import TrainState, seed_everything
 
 
 # ---------------------------------------------------------------------------- window runner
@@ -110,84 +108,12 @@ def _prepare_batch(batch: dict, device: torch.device) -> dict:
 
 
 # ------------------------------------------------------------------------------- helpers
-def seed_everything(seed: int, deterministic: bool = True) -> None:
-    random.seed(seed)
-    np.random.seed(seed % 2**32)
-    torch.manual_seed(seed)
-    if deterministic:
-        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
-        torch.use_deterministic_algorithms(True, warn_only=True)
-        torch.backends.cudnn.benchmark = False
-
-
 def epoch_batches(sampler: DistributedSampler, epoch: int, per_rank: int) -> list[list[int]]:
     """This rank's batches of dataset indices for 1-based ``epoch`` (incomplete ones dropped)."""
     sampler.set_epoch(epoch)
     indices = list(sampler)
     count = len(indices) // per_rank
     return [indices[i * per_rank : (i + 1) * per_rank] for i in range(count)]
-
-
-def depth_image(depth: torch.Tensor) -> np.ndarray:
-    """H×W depth → H×W×3 uint8 (inverse depth, normalised, a blue-to-yellow ramp)."""
-    inv = 1.0 / depth.float().clamp_min(1e-3)
-    lo, hi = torch.quantile(inv.flatten(), 0.02), torch.quantile(inv.flatten(), 0.98)
-    x = ((inv - lo) / (hi - lo).clamp_min(1e-6)).clamp(0, 1).cpu().numpy()
-    rgb = np.stack([x, x**0.5 * 0.9, (1 - x) * 0.8 + 0.2 * x], axis=-1)
-    return (rgb * 255).astype(np.uint8)
-
-
-def flow_image(flow: torch.Tensor) -> np.ndarray:
-    """2×H×W flow → H×W×3 uint8: hue = direction, saturation = magnitude (max-normalised)."""
-    u, v = flow[0].float().cpu().numpy(), flow[1].float().cpu().numpy()
-    mag = np.hypot(u, v)
-    hue = (np.arctan2(-v, -u) / (2 * np.pi) + 0.5) * 6.0
-    sat = np.clip(mag / max(float(mag.max()), 1e-6), 0, 1)
-    i = np.floor(hue).astype(int) % 6
-    f = hue - np.floor(hue)
-    p, q, t = 1 - sat, 1 - sat * f, 1 - sat * (1 - f)
-    one = np.ones_like(sat)
-    table = [(one, t, p), (q, one, p), (p, one, t), (p, q, one), (t, p, one), (one, p, q)]
-    rgb = np.zeros((*sat.shape, 3))
-    for k, (r, g, b) in enumerate(table):
-        m = i == k
-        rgb[m] = np.stack([r[m], g[m], b[m]], axis=-1)
-    return (rgb * 255).astype(np.uint8)
-
-
-class _Log:
-    """JSON lines (rank 0) and TensorBoard scalars and images."""
-
-    def __init__(self, out_dir: Path, enabled: bool, tensorboard: bool) -> None:
-        self.enabled = enabled
-        self.file = open(out_dir / "log.jsonl", "a", encoding="utf-8") if enabled else None
-        self.tb = None
-        if enabled and tensorboard:
-            from torch.utils.tensorboard import SummaryWriter
-
-            self.tb = SummaryWriter(str(out_dir / "tb"))
-
-    def event(self, event: str, **fields: Any) -> None:
-        if self.file is None:
-            return
-        record = {"event": event, "time": round(time.time(), 3), **fields}
-        self.file.write(json.dumps(record) + "\n")
-        self.file.flush()
-
-    def scalars(self, prefix: str, values: dict[str, float], step: int) -> None:
-        if self.tb is not None:
-            for k, v in values.items():
-                self.tb.add_scalar(f"{prefix}/{k}", v, step)
-
-    def image(self, tag: str, image: np.ndarray, step: int) -> None:
-        if self.tb is not None:
-            self.tb.add_image(tag, image, step, dataformats="HWC")
-
-    def close(self) -> None:
-        if self.file is not None:
-            self.file.close()
-        if self.tb is not None:
-            self.tb.close()
 
 
 def _init_weights(model: FlowGRU, path: str) -> None:
@@ -219,21 +145,11 @@ def _train(cfg: Config, out_dir: Path, resume: bool, info: dist_utils.DistInfo) 
             f"train.batch_size {t.batch_size} must be divisible by the {info.world_size} processes"
         )
     per_rank = t.batch_size // info.world_size
-    ckpt_dir = out_dir / "checkpoints"
     if info.is_main:
         out_dir.mkdir(parents=True, exist_ok=True)
     dist_utils.barrier(info)
 
-    seed_everything(t.seed, t.deterministic)  # the same initial weights on every rank
-    net = FlowGRU(cfg.model).to(device)
-    optimizer = torch.optim.Adam(
-        net.parameters(),
-        lr=cfg.optim.lr,
-        betas=tuple(cfg.optim.betas),
-        eps=cfg.optim.eps,
-        weight_decay=cfg.optim.weight_decay,
-    )
-    schedule = StepSchedule(optimizer, cfg.optim.lr, cfg.optim.milestones, cfg.optim.gamma)
+    run = TrainState.build(cfg, device)
     dataset = build_dataset(cfg.data, t.seed)
     sampler = DistributedSampler(
         dataset,
@@ -251,196 +167,194 @@ def _train(cfg: Config, out_dir: Path, resume: bool, info: dist_utils.DistInfo) 
     total_steps = batches_per_epoch * t.epochs
     if t.max_steps is not None:
         total_steps = min(total_steps, t.max_steps)
+    resumed_from = _start(run, cfg, out_dir, resume, info, batches_per_epoch)
 
-    epoch, batch_in_epoch, step, updates = 1, 0, 0, 0
-    latest = dist_utils.broadcast_object(
-        str(ckpt.latest_checkpoint(ckpt_dir) or "") if resume and info.is_main else "", info
-    )
-    resumed_from = None
-    if latest:
-        state = ckpt.load_checkpoint(latest)
-        ckpt.check_resume_config(state, cfg.model.to_dict(), Path(latest))
-        net.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        schedule.load_state_dict(state["schedule"])
-        pos = state["position"]
-        epoch, batch_in_epoch, step, updates = (
-            pos["epoch"],
-            pos["batch"],
-            pos["step"],
-            pos["updates"],
-        )
-        if batch_in_epoch >= batches_per_epoch:
-            epoch, batch_in_epoch = epoch + 1, 0
-        rngs = state.get("rng") or []
-        if state.get("world_size") == info.world_size and info.rank < len(rngs):
-            ckpt.set_rng_state(rngs[info.rank])
-        else:
-            seed_everything(t.seed + 7919 * step + info.rank, t.deterministic)
-        resumed_from = latest
-    else:
-        if t.init_from:
-            _init_weights(net, t.init_from)
-        seed_everything(t.seed + info.rank, t.deterministic)
-
-    if info.is_main:  # after the resume checks: a refused resume leaves the run as it was
-        write_text(out_dir / "config.yaml", dump_config(cfg))
-
-    runner = WindowRunner(net, cfg.loss_weights(), t.precision)
+    runner = WindowRunner(run.net, cfg.loss_weights(), t.precision)
     if info.distributed:
         ids = [device.index] if device.type == "cuda" else None
         runner = nn.parallel.DistributedDataParallel(runner, device_ids=ids)
-
-    log = _Log(out_dir, info.is_main, t.tensorboard)
+    log = RunLog(out_dir, info.is_main, t.tensorboard)
     log.event(
         "start",
-        step=step,
-        epoch=epoch,
+        step=run.step,
+        epoch=run.epoch,
         world_size=info.world_size,
         device=str(device),
         resumed_from=resumed_from,
         batches_per_epoch=batches_per_epoch,
         total_steps=total_steps,
     )
-
-    def save(epoch_: int, batch_: int) -> None:
-        rngs = dist_utils.all_gather_object(ckpt.rng_state(), info)
-        if not info.is_main:
-            return
-        payload = {
-            "model": net.state_dict(),
-            "optimizer": optimizer.state_dict(),
-            "schedule": schedule.state_dict(),
-            "rng": rngs,
-            "position": {"epoch": epoch_, "batch": batch_, "step": step, "updates": updates},
-            "config": cfg.to_dict(),
-            "world_size": info.world_size,
-        }
-        path = ckpt.save_checkpoint(ckpt_dir / ckpt.checkpoint_name(step), payload)
-        ckpt.prune(ckpt_dir, t.keep_last)
-        log.event("checkpoint", step=step, epoch=epoch_, path=str(path))
-
-    bar = None
-    if info.is_main and t.progress:
-        from tqdm import tqdm
-
-        bar = tqdm(
-            total=total_steps,
-            initial=step,
-            unit="step",
-            dynamic_ncols=True,
-            file=sys.stderr,
-            desc="train",
-        )
-
-    clip_length = cfg.data.clip_length
-    window = max(1, min(t.bptt, clip_length))
-    meter: dict[str, float] = {}
-    meter_n, meter_frames, meter_time = 0, 0, 0.0
-    last_terms: dict[str, float] = {}
-    val_metrics: dict[str, float] = {}
-    net.train()
-    stop = step >= total_steps
-    while not stop and epoch <= t.epochs:
-        lr = schedule.set_epoch(epoch)
-        if hasattr(dataset, "set_epoch"):
-            dataset.set_epoch(epoch)
-        batches = epoch_batches(sampler, epoch, per_rank)[batch_in_epoch:]
-        loader = DataLoader(
-            dataset,
-            batch_sampler=batches,
-            num_workers=cfg.data.workers,
-            pin_memory=device.type == "cuda",
-        )
-        for batch in loader:
-            tic = time.perf_counter()
-            batch = _prepare_batch(batch, device)
-            state, outputs = None, []
-            for start in range(0, clip_length, window):
-                loss, terms, state, outs = runner(
-                    batch, start, min(start + window, clip_length), state
-                )
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                if cfg.optim.grad_clip:
-                    nn.utils.clip_grad_norm_(net.parameters(), cfg.optim.grad_clip)
-                optimizer.step()
-                updates += 1
-                outputs = outs
-                for k, v in terms.items():
-                    meter[k] = meter.get(k, 0.0) + float(v)
-                meter_n += 1
-            step += 1
-            batch_in_epoch += 1
-            meter_frames += clip_length * t.batch_size
-            meter_time += time.perf_counter() - tic
-            if bar is not None:
-                bar.update(1)
-            if step % t.log_every == 0 or step == total_steps:
-                means = dist_utils.all_reduce_dict(
-                    {k: v / max(meter_n, 1) for k, v in meter.items()}, info
-                )
-                fps = meter_frames / max(meter_time, 1e-9)
-                last_terms = means
-                log.event(
-                    "train",
-                    step=step,
-                    epoch=epoch,
-                    updates=updates,
-                    lr=lr,
-                    frames_per_s=round(fps, 3),
-                    **{k: round(v, 6) for k, v in means.items()},
-                )
-                log.scalars("loss", means, step)
-                log.scalars("train", {"lr": lr, "frames_per_s": fps, "epoch": epoch}, step)
-                if bar is not None:
-                    bar.set_postfix(
-                        loss=f"{means.get('total', math.nan):.4f}", lr=f"{lr:.2e}", fps=f"{fps:.1f}"
-                    )
-                meter, meter_n, meter_frames, meter_time = {}, 0, 0, 0.0
-            if info.is_main and log.tb is not None and step % t.image_every == 0 and outputs:
-                depth, flow = outputs[-1]
-                log.image("sample/depth", depth_image(depth[0, 0]), step)
-                log.image("sample/refined_flow", flow_image(flow[0]), step)
-                log.image(
-                    "sample/frame",
-                    (batch["frames"][0, -1].permute(1, 2, 0).cpu().numpy() * 255).astype(np.uint8),
-                    step,
-                )
-            if step % t.ckpt_every == 0:
-                save(epoch, batch_in_epoch)
-            if step >= total_steps:
-                stop = True
-                break
-        if batch_in_epoch >= batches_per_epoch:  # epoch complete
-            if cfg.val.root and epoch % cfg.val.every == 0:
-                val_metrics = _run_validation(net, cfg, info, log, step, epoch)
-            if step % t.ckpt_every != 0:
-                save(epoch, batch_in_epoch)
-            epoch, batch_in_epoch = epoch + 1, 0
-    if bar is not None:
-        bar.close()
-    if step % t.ckpt_every != 0 and not (batch_in_epoch == 0 and epoch > 1):
-        save(epoch, batch_in_epoch)
+    loop = _Loop(cfg, info, run, runner, log, out_dir / "checkpoints", total_steps)
+    loop.run(dataset, sampler, per_rank, batches_per_epoch)
     if info.is_main:
         from flowgru.model.checkpoint import save_weights
 
-        save_weights(out_dir / "model.safetensors", net, {"step": step})
-    log.event("end", step=step, updates=updates, **{k: round(v, 6) for k, v in last_terms.items()})
+        save_weights(out_dir / "model.safetensors", run.net, {"step": run.step})
+    log.event(
+        "end", step=run.step, updates=run.updates, **{k: round(v, 6) for k, v in loop.last.items()}
+    )
     log.close()
     dist_utils.barrier(info)
     return {
-        "step": step,
-        "updates": updates,
-        "epoch": epoch,
-        "loss": last_terms,
+        "step": run.step,
+        "updates": run.updates,
+        "epoch": run.epoch,
+        "loss": loop.last,
         "rank": info.rank,
-        "val": val_metrics,
+        "val": loop.val_metrics,
         "out_dir": str(out_dir),
     }
 
 
-def _run_validation(net, cfg: Config, info, log: _Log, step: int, epoch: int) -> dict:
+def _start(
+    run: TrainState,
+    cfg: Config,
+    out_dir: Path,
+    resume: bool,
+    info: dist_utils.DistInfo,
+    batches_per_epoch: int,
+) -> str | None:
+    """Resume from the latest checkpoint (``resume``) or start fresh; returns its path."""
+    t = cfg.train
+    latest = dist_utils.broadcast_object(
+        str(ckpt.latest_checkpoint(out_dir / "checkpoints") or "")
+        if resume and info.is_main
+        else "",
+        info,
+    )
+    if latest:
+        run.restore(Path(latest), cfg, info, batches_per_epoch)
+    else:
+        if t.init_from:
+            _init_weights(run.net, t.init_from)
+        seed_everything(t.seed + info.rank, t.deterministic)
+    if info.is_main:  # after the resume checks: a refused resume leaves the run as it was
+        write_text(out_dir / "config.yaml", dump_config(cfg))
+    return latest or None
+
+
+class _Loop:
+    """The epochs of a run: batches, truncated-BPTT windows, logging, checkpoints."""
+
+    def __init__(self, cfg, info, run: TrainState, runner, log: RunLog, ckpt_dir, total_steps):
+        self.cfg, self.info, self.run_state, self.runner = cfg, info, run, runner
+        self.log, self.ckpt_dir, self.total_steps = log, ckpt_dir, total_steps
+        self.meter = Meter()
+        self.last: dict[str, float] = {}
+        self.val_metrics: dict[str, float] = {}
+        self.bar = None
+        if info.is_main and cfg.train.progress:
+            from tqdm import tqdm
+
+            self.bar = tqdm(
+                total=total_steps,
+                initial=run.step,
+                unit="step",
+                dynamic_ncols=True,
+                file=sys.stderr,
+                desc="train",
+            )
+
+    def save(self) -> None:
+        path = self.run_state.save(self.ckpt_dir, self.cfg, self.info)
+        if path is not None:
+            self.log.event(
+                "checkpoint", step=self.run_state.step, epoch=self.run_state.epoch, path=str(path)
+            )
+
+    def run(self, dataset, sampler, per_rank: int, batches_per_epoch: int) -> None:
+        run, t = self.run_state, self.cfg.train
+        run.net.train()
+        stop = run.step >= self.total_steps
+        while not stop and run.epoch <= t.epochs:
+            stop = self.epoch(dataset, sampler, per_rank)
+            if run.batch >= batches_per_epoch:  # epoch complete
+                if self.cfg.val.root and run.epoch % self.cfg.val.every == 0:
+                    self.val_metrics = _run_validation(
+                        run.net, self.cfg, self.info, self.log, run.step, run.epoch
+                    )
+                if run.step % t.ckpt_every != 0:
+                    self.save()
+                run.epoch, run.batch = run.epoch + 1, 0
+        if self.bar is not None:
+            self.bar.close()
+        if run.step % t.ckpt_every != 0 and not (run.batch == 0 and run.epoch > 1):
+            self.save()
+
+    def epoch(self, dataset, sampler, per_rank: int) -> bool:
+        """The remaining batches of this epoch; True when the run's last step is done."""
+        run, t = self.run_state, self.cfg.train
+        lr = run.schedule.set_epoch(run.epoch)
+        if hasattr(dataset, "set_epoch"):
+            dataset.set_epoch(run.epoch)
+        loader = DataLoader(
+            dataset,
+            batch_sampler=epoch_batches(sampler, run.epoch, per_rank)[run.batch :],
+            num_workers=self.cfg.data.workers,
+            pin_memory=self.info.device.type == "cuda",
+        )
+        for batch in loader:
+            tic = time.perf_counter()
+            batch = _prepare_batch(batch, self.info.device)
+            outputs = self.batch(batch)
+            run.step += 1
+            run.batch += 1
+            self.meter.frames += self.cfg.data.clip_length * t.batch_size
+            self.meter.seconds += time.perf_counter() - tic
+            if self.bar is not None:
+                self.bar.update(1)
+            if run.step % t.log_every == 0 or run.step == self.total_steps:
+                self.report(lr)
+            if self.info.is_main and run.step % t.image_every == 0:
+                self.log.samples(outputs, batch["frames"], run.step)
+            if run.step % t.ckpt_every == 0:
+                self.save()
+            if run.step >= self.total_steps:
+                return True
+        return False
+
+    def batch(self, batch: dict) -> list:
+        """One batch of clips: an optimiser update per window of ``bptt`` frames."""
+        run, clip_length = self.run_state, self.cfg.data.clip_length
+        window = max(1, min(self.cfg.train.bptt, clip_length))
+        state, outputs = None, []
+        for start in range(0, clip_length, window):
+            loss, terms, state, outputs = self.runner(
+                batch, start, min(start + window, clip_length), state
+            )
+            run.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if self.cfg.optim.grad_clip:
+                nn.utils.clip_grad_norm_(run.net.parameters(), self.cfg.optim.grad_clip)
+            run.optimizer.step()
+            run.updates += 1
+            self.meter.add_terms(terms)
+        return outputs
+
+    def report(self, lr: float) -> None:
+        run = self.run_state
+        means = dist_utils.all_reduce_dict(self.meter.means(), self.info)
+        fps = self.meter.frames_per_second()
+        self.last = means
+        self.log.event(
+            "train",
+            step=run.step,
+            epoch=run.epoch,
+            updates=run.updates,
+            lr=lr,
+            frames_per_s=round(fps, 3),
+            **{k: round(v, 6) for k, v in means.items()},
+        )
+        self.log.scalars("loss", means, run.step)
+        self.log.scalars("train", {"lr": lr, "frames_per_s": fps, "epoch": run.epoch}, run.step)
+        if self.bar is not None:
+            self.bar.set_postfix(
+                loss=f"{means.get('total', math.nan):.4f}", lr=f"{lr:.2e}", fps=f"{fps:.1f}"
+            )
+        self.meter.reset()
+
+
+def _run_validation(net, cfg: Config, info, log: RunLog, step: int, epoch: int) -> dict:
     metrics: dict[str, float] = {}
     if info.is_main:
         from flowgru.train.validate import validate
