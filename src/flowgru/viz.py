@@ -2,8 +2,26 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import torch
+
+
+def colour_inverse(
+    inverse: np.ndarray, lo: float, hi: float, colormap: int = cv2.COLORMAP_MAGMA
+) -> np.ndarray:
+    """Inverse depth between ``lo`` and ``hi`` through a colour map (magma: near is bright)."""
+    scaled = (inverse - lo) * (255.0 / max(hi - lo, 1e-6))
+    index = np.clip(scaled, 0, 255).astype(np.uint8)
+    return cv2.cvtColor(cv2.applyColorMap(index, colormap), cv2.COLOR_BGR2RGB)
+
+
+def colour_depth(depth: np.ndarray, near: float, far: float) -> np.ndarray:
+    """Depth in metres on a fixed range [near, far] (one range for a whole video, so colours
+    do not flicker), as inverse depth through magma; pixels without depth (0) are black."""
+    depth = np.asarray(depth, dtype=np.float32)
+    rgb = colour_inverse(1.0 / np.maximum(depth, 1e-3), 1.0 / far, 1.0 / near)
+    return np.where((depth > 0)[..., None], rgb, 0).astype(np.uint8)
 
 
 def depth_image(depth: torch.Tensor) -> np.ndarray:
@@ -31,3 +49,43 @@ def flow_image(flow: torch.Tensor) -> np.ndarray:
         m = i == k
         rgb[m] = np.stack([r[m], g[m], b[m]], axis=-1)
     return (rgb * 255).astype(np.uint8)
+
+
+class DepthColouriser:
+    """Depth → H×W×3 uint8 RGB through a perceptual colour map (magma: near is bright).
+
+    The map shows inverse depth normalised between robust percentiles (``low``, ``high``) of
+    the frame; the range follows the frames slowly (exponential moving average with weight
+    ``momentum`` on the old range) so that colours do not flicker from frame to frame.
+    """
+
+    def __init__(
+        self,
+        low: float = 2.0,
+        high: float = 98.0,
+        momentum: float = 0.9,
+        colormap: int = cv2.COLORMAP_MAGMA,
+        sample_stride: int = 4,
+    ) -> None:
+        self.low, self.high, self.momentum = low, high, momentum
+        self.colormap = colormap
+        self.stride = max(1, sample_stride)
+        self.reset()
+
+    def reset(self) -> None:
+        self.range: tuple[float, float] | None = None
+
+    def update(self, inverse: np.ndarray) -> tuple[float, float]:
+        sample = inverse[:: self.stride, :: self.stride]
+        lo, hi = (float(v) for v in np.percentile(sample, (self.low, self.high)))
+        if self.range is not None:
+            m = self.momentum
+            lo = m * self.range[0] + (1 - m) * lo
+            hi = m * self.range[1] + (1 - m) * hi
+        self.range = (lo, hi)
+        return self.range
+
+    def __call__(self, depth: np.ndarray) -> np.ndarray:
+        inverse = 1.0 / np.maximum(np.asarray(depth, dtype=np.float32), 1e-3)
+        lo, hi = self.update(inverse)
+        return colour_inverse(inverse, lo, hi, self.colormap)

@@ -16,7 +16,6 @@ from flowgru.cli import main
 from flowgru.depth_io import read_depth_png
 from flowgru.errors import CheckpointError, DataError
 from flowgru.flow.backends import get_backend
-from flowgru.infer.sinks import DepthColouriser
 from flowgru.infer.stream import (
     DepthStreamer,
     StreamJob,
@@ -26,6 +25,7 @@ from flowgru.infer.stream import (
 )
 from flowgru.model import FlowGRU, ModelConfig
 from flowgru.model.checkpoint import load_model, save_weights
+from flowgru.viz import DepthColouriser
 
 SNIPPET_DRIVE = "2011_09_26/2011_09_26_drive_snippet_sync"
 

@@ -14,13 +14,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from flowgru.atomic import atomic_path, write_bytes, write_text
 from flowgru.depth_io import DEPTH_SCALE, write_depth_png
 from flowgru.errors import DataError
 from flowgru.infer.stream import FrameResult, StreamJob
+from flowgru.viz import DepthColouriser
 
 # the smallest positive depth a PNG holds: a prediction is never written as 0 (= "no depth")
 MIN_PNG_DEPTH = 1.0 / DEPTH_SCALE
@@ -61,48 +61,6 @@ class NpySink:
 
     def end(self, job: StreamJob, completed: bool) -> None:
         pass
-
-
-class DepthColouriser:
-    """Depth → H×W×3 uint8 RGB through a perceptual colour map (magma: near is bright).
-
-    The map shows inverse depth normalised between robust percentiles (``low``, ``high``) of
-    the frame; the range follows the frames slowly (exponential moving average with weight
-    ``momentum`` on the old range) so that colours do not flicker from frame to frame.
-    """
-
-    def __init__(
-        self,
-        low: float = 2.0,
-        high: float = 98.0,
-        momentum: float = 0.9,
-        colormap: int = cv2.COLORMAP_MAGMA,
-        sample_stride: int = 4,
-    ) -> None:
-        self.low, self.high, self.momentum = low, high, momentum
-        self.colormap = colormap
-        self.stride = max(1, sample_stride)
-        self.reset()
-
-    def reset(self) -> None:
-        self.range: tuple[float, float] | None = None
-
-    def update(self, inverse: np.ndarray) -> tuple[float, float]:
-        sample = inverse[:: self.stride, :: self.stride]
-        lo, hi = (float(v) for v in np.percentile(sample, (self.low, self.high)))
-        if self.range is not None:
-            m = self.momentum
-            lo = m * self.range[0] + (1 - m) * lo
-            hi = m * self.range[1] + (1 - m) * hi
-        self.range = (lo, hi)
-        return self.range
-
-    def __call__(self, depth: np.ndarray) -> np.ndarray:
-        inverse = 1.0 / np.maximum(np.asarray(depth, dtype=np.float32), 1e-3)
-        lo, hi = self.update(inverse)
-        scaled = (inverse - lo) * (255.0 / max(hi - lo, 1e-6))
-        index = np.clip(scaled, 0, 255).astype(np.uint8)
-        return cv2.cvtColor(cv2.applyColorMap(index, self.colormap), cv2.COLOR_BGR2RGB)
 
 
 def pad_even(frame: np.ndarray) -> np.ndarray:

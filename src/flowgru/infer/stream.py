@@ -208,7 +208,9 @@ class DepthStreamer:
     Args:
         model: a FlowGRU (moved to ``device`` and put in eval mode; with ``channels_last``
             its weights are converted to the channels-last memory format in place).
-        flow: a flow backend name (``dis``, ``farneback``) or a ``FlowBackend`` instance.
+        flow: a flow backend name (``dis``, ``farneback``), a ``FlowBackend`` instance, or
+            ``None`` when every frame comes with its backward flow (``prepare(rgb, flow)``;
+            a job's frames are then ``(rgb, flow)`` pairs, flow ``None`` for the first).
         flow_params: parameters of a named backend (``{"preset": "fast"}``).
         size: (width, height) the model runs at; ``None`` = each frame's own size.
         precision: ``fp32``, ``bf16`` (autocast; the state stays float32) or ``auto``
@@ -223,7 +225,7 @@ class DepthStreamer:
     def __init__(
         self,
         model: torch.nn.Module,
-        flow: str | FlowBackend = "dis",
+        flow: str | FlowBackend | None = "dis",
         flow_params: dict[str, Any] | None = None,
         size: tuple[int, int] | None = None,
         precision: str = "fp32",
@@ -243,7 +245,7 @@ class DepthStreamer:
         self.size = size
         self.min_depth = float(min_depth)
         self.backend = get_backend(flow, **(flow_params or {})) if isinstance(flow, str) else flow
-        if not getattr(self.backend, "needs_images", True):
+        if self.backend is not None and not getattr(self.backend, "needs_images", True):
             raise ConfigError(
                 f"flow backend {self.backend.name!r} reads files; streaming needs a backend that "
                 "computes flow from the frames (dis, farneback)"
@@ -336,9 +338,10 @@ class DepthStreamer:
         return graph
 
     # -- one frame, in two stages -----------------------------------------------------------
-    def prepare(self, rgb: np.ndarray) -> Prepared:
-        """Stage 1: validate the frame, backward flow into the previous one, resize both to
-        the model size. Carries only the previous frame as read."""
+    def prepare(self, rgb: np.ndarray, flow: np.ndarray | None = None) -> Prepared:
+        """Stage 1: validate the frame, backward flow into the previous one (``flow`` when
+        given: H×W×2 at the frame's size), resize both to the model size. Carries only the
+        previous frame as read."""
         rgb = np.asarray(rgb)
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             raise DataError(f"frames must be H×W×3 uint8 RGB, got {rgb.dtype} {rgb.shape}")
@@ -348,7 +351,14 @@ class DepthStreamer:
             raise DataError(f"frame size changed within a sequence: {pw}x{ph} then {w}x{h}")
         mw, mh = self.model_size((h, w))
         t0 = time.perf_counter()
-        flow = None if self._prev_rgb is None else self.backend(self._prev_rgb, rgb)
+        if self._prev_rgb is None:
+            flow = None
+        elif flow is None:
+            if self.backend is None:
+                raise DataError(f"frame {w}x{h}: no flow given and no flow backend to compute it")
+            flow = self.backend(self._prev_rgb, rgb)
+        elif np.shape(flow) != (h, w, 2):
+            raise DataError(f"flow of shape {np.shape(flow)} for a {w}x{h} frame")
         small, flow = to_model_size(rgb, flow, mw, mh)
         self.times.flow_s += time.perf_counter() - t0
         self._prev_rgb = rgb
@@ -394,9 +404,9 @@ class DepthStreamer:
         self.times.network_s += time.perf_counter() - t1
         return out
 
-    def step(self, rgb: np.ndarray) -> np.ndarray:
+    def step(self, rgb: np.ndarray, flow: np.ndarray | None = None) -> np.ndarray:
         """Depth (H×W float32 metres, ≥ ``min_depth``) of the next frame (H×W×3 uint8 RGB)."""
-        return self.infer(self.prepare(rgb))
+        return self.infer(self.prepare(rgb, flow))
 
     __call__ = step
 
@@ -406,7 +416,8 @@ class DepthStreamer:
 class StreamJob:
     """One sequence to stream: frames (lazy) and where each frame's outputs go.
 
-    ``frames`` is a callable returning a fresh iterator of H×W×3 uint8 RGB frames;
+    ``frames`` is a callable returning a fresh iterator of H×W×3 uint8 RGB frames, or of
+    ``(rgb, flow)`` pairs when the flow comes with them (a streamer built with ``flow=None``);
     ``rel_path(i)`` is the output path of frame ``i`` (0-based) relative to the output root,
     with ``.png`` (sinks swap the suffix); ``count`` the number of frames where known.
     """
@@ -558,6 +569,13 @@ def stream(
     return times
 
 
+def _frame_and_flow(item: Any) -> tuple[np.ndarray, np.ndarray | None]:
+    """A job's frame item: an RGB frame, or an ``(rgb, flow)`` pair."""
+    if isinstance(item, tuple):
+        return item[0], item[1]
+    return item, None
+
+
 def _write(result: FrameResult, sinks, times: StageTimes, progress, on_frame) -> None:
     t0 = time.perf_counter()
     for sink in sinks:
@@ -580,8 +598,9 @@ def _run_sequential(streamer, job, sinks, times, progress, on_frame, queue_size)
             except StopIteration:
                 break
             times.read_s += time.perf_counter() - t0
-            depth = streamer.infer(streamer.prepare(rgb))
-            _write(FrameResult(job, index, rgb, depth), sinks, times, progress, on_frame)
+            prepared = streamer.prepare(*_frame_and_flow(rgb))
+            depth = streamer.infer(prepared)
+            _write(FrameResult(job, index, prepared.rgb, depth), sinks, times, progress, on_frame)
             del depth
             index += 1
     finally:
@@ -604,7 +623,7 @@ def _run_overlapped(streamer, job, sinks, times, progress, on_frame, queue_size)
                 except StopIteration:
                     return
                 times.read_s += time.perf_counter() - t0
-                put(streamer.prepare(rgb))
+                put(streamer.prepare(*_frame_and_flow(rgb)))
         finally:
             _close(frames)
 

@@ -1,14 +1,17 @@
 """Validation during training: Eigen metrics and TDT of the model on a few sequences.
 
-The model runs frame by frame with its state carried (as at test time) over the first
-``val.frames`` frames of up to ``val.sequences`` sequences of ``val.root`` (restricted to
-``val.split`` when set), optionally resized to ``val.size`` (area, flow rescaled; the
-prediction resized back). Each frame is scored with ``flowgru.evaluate`` (median-scaled
-accuracy against its ground truth, TDT against the previous scaled prediction with the same
-flow the model saw) and the frame means are returned under the metric JSON keys.
+The model streams frame by frame with its state carried, through the same engine as
+``flowgru predict`` (``flowgru.infer.stream``: test-time resize to ``val.size`` [h, w] with
+INTER_AREA and rescaled flow, the prediction resized back, depth ≥ 1e-3 m), over the first
+``val.frames`` frames of up to ``val.sequences`` sequences of ``val.root`` (those of
+``val.split`` when set), with the flow ``val.flow`` (default: the training data's) for the
+model and for TDT. Each frame is scored as ``flowgru evaluate`` scores it
+(``flowgru.evaluate.sink.ScoreSink``); the frame means are returned under the metric keys.
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -17,12 +20,11 @@ from flowgru.train.config import Config
 from flowgru.train.data import flow_provider
 
 
-@torch.no_grad()
 def validate(model, cfg: Config, device: torch.device, precision: str = "fp32") -> dict:
-    from flowgru.data.clips import resize_for_model, resize_prediction
     from flowgru.data.groundtruth import list_sequences
-    from flowgru.evaluate.runner import aggregate, score_frame
-    from flowgru.evaluate.temporal import frame_tdt
+    from flowgru.evaluate.runner import aggregate
+    from flowgru.evaluate.sink import ScoreSink
+    from flowgru.infer.stream import DepthStreamer, StreamJob, stream
 
     v = cfg.val
     sequences = list_sequences(v.root)
@@ -31,33 +33,28 @@ def validate(model, cfg: Config, device: torch.device, precision: str = "fp32") 
 
         split = read_split(v.split)
         sequences = [s for s in sequences if s.kind != "kitti" or split.contains(s.key)]
-    sequences = sequences[: v.sequences]
     provider = flow_provider(v.root, v.flow or cfg.data.flow, None)
+    size = None if v.size is None else (int(v.size[1]), int(v.size[0]))
     was_training = model.training
-    model.eval()
-    records = []
-    autocast = torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bf16")
-    for seq in sequences:
-        state, prev_t, prev_depth, prev_rgb = None, None, None, None
-        for frame in seq.frames[: v.frames]:
-            rgb = seq.read_image(frame)
-            flow = provider.flow(seq, frame) if prev_t is not None else None
-            x = torch.from_numpy(rgb).permute(2, 0, 1)[None].float().div(255).to(device)
-            f = None if flow is None else torch.from_numpy(flow).permute(2, 0, 1)[None].to(device)
-            if v.size is not None:
-                x, f = resize_for_model(x, f, v.size[0], v.size[1])
-            with autocast:
-                depth, state, _ = model.step(x, prev_t, f, state)
-            depth = depth.float()
-            if v.size is not None:
-                depth = resize_prediction(depth, seq.height, seq.width)
-            pred = depth[0, 0].clamp_min(1e-3).cpu().numpy()
-            metrics, scaled = score_frame(pred, seq.ground_truth(frame), cap=v.cap, crop=v.crop)
-            record = dict(metrics or {})
-            if prev_depth is not None and flow is not None:
-                record.update(frame_tdt(scaled, prev_depth, rgb, prev_rgb, flow))
-            records.append(record)
-            prev_t, prev_depth, prev_rgb = x, scaled, rgb
-    model.train(was_training)
+    streamer = DepthStreamer(
+        model, flow=None, size=size, precision=precision, device=device, channels_last=False
+    )
+    records: list[dict] = []
+    try:
+        for seq in sequences[: v.sequences]:
+            frames = seq.frames[: v.frames]
+
+            def items(seq=seq, frames=frames):
+                for i, frame in enumerate(frames):
+                    yield seq.read_image(frame), (provider.flow(seq, frame) if i else None)
+
+            sink = ScoreSink(
+                seq, lambda f, _a, _b, seq=seq: provider.flow(seq, f), cap=v.cap, crop=v.crop
+            )
+            job = StreamJob(seq.key, items, lambda i: Path(f"{i}.png"), count=len(frames))
+            stream(streamer, job, [sink], overlap=False)
+            records += sink.records
+    finally:
+        model.train(was_training)
     out = aggregate(records)
     return {k: v for k, v in out.items() if v is not None and np.isfinite(float(v))}
