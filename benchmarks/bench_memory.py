@@ -53,7 +53,7 @@ def write_video(path: Path, frames, size: tuple[int, int], fps: float = 10.0) ->
 def main(argv: list[str] | None = None) -> int:
     import torch
 
-    from flowgru.commands.predict import discover_jobs
+    from flowgru.infer.jobs import discover_jobs
     from flowgru.infer.sinks import DepthPngSink, VideoSink
     from flowgru.infer.stream import DepthStreamer, StreamJob, parse_size, synthetic_frames
     from flowgru.infer.stream import stream as run_stream

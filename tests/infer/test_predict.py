@@ -277,7 +277,7 @@ def test_predict_kitti_root_layout(checkpoint, kitti_root, tmp_path):
 
 def test_predict_kitti_missing_camera(checkpoint, kitti_root, tmp_path):
     with pytest.raises(DataError, match="no sequences for cameras image_03"):
-        from flowgru.commands.predict import discover_jobs
+        from flowgru.infer.jobs import discover_jobs
 
         discover_jobs(kitti_root, ("image_03",))
     assert (

@@ -268,7 +268,7 @@ def time_stream(
     flow_params: dict | None = None,
 ) -> dict[str, Any]:
     """End to end as ``flowgru predict VIDEO --out DIR`` runs it, sequential then overlapped."""
-    from flowgru.commands.predict import discover_jobs
+    from flowgru.infer.jobs import discover_jobs
     from flowgru.infer.sinks import DepthPngSink, VideoSink, h264_writer
     from flowgru.infer.stream import DepthStreamer, stream, synthetic_frames
     from flowgru.model.checkpoint import load_model

@@ -1,0 +1,164 @@
+"""The ``flowgru predict`` pipeline: discover the input's sequences, stream each through one
+``DepthStreamer`` into the PNG / ``.npy`` / video sinks, skip what a previous run completed,
+and write ``summary.json``. Constant memory: frames are read, flowed, run and written one at a
+time (``flowgru.infer.stream``)."""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from flowgru.infer import jobs as job_lib
+from flowgru.infer import resume
+
+
+@dataclass
+class PredictOptions:
+    """Every option of a prediction run (the ``flowgru predict`` flags)."""
+
+    input: str
+    out: str
+    checkpoint: str | None = None
+    recurrence: str | None = None
+    size: str | None = None  # "WxH"
+    precision: str = "auto"
+    channels_last: str = "auto"  # auto | on | off
+    backend: str = "eager"
+    overlap: bool = True
+    flow: str = "dis"
+    dis_preset: str = "medium"
+    cameras: str = "2,3"
+    npy: bool = False
+    video: bool = True
+    fps: float | None = None
+    device: str = "auto"
+    min_depth: float = 1e-3
+    force: bool = False
+    quiet: bool = False
+
+
+def video_path(out: Path, jobs: list, job) -> Path:
+    if len(jobs) == 1:
+        return out / "depth.mp4"
+    return out / "videos" / (job.key.replace("/", "_") + ".mp4")
+
+
+def _streamer(o: PredictOptions):
+    """The model, the streamer and the settings a resumed run must match."""
+    from flowgru.infer.stream import DepthStreamer, parse_size, resolve_device
+    from flowgru.model.checkpoint import checkpoint_digest, load_model, resolve_checkpoint
+
+    size = parse_size(o.size)
+    device = resolve_device(o.device)
+    checkpoint = resolve_checkpoint(o.checkpoint)
+    model = load_model(o.checkpoint, map_location=device, recurrence=o.recurrence)
+    flow_params = {"preset": o.dis_preset} if o.flow == "dis" else {}
+    streamer = DepthStreamer(
+        model,
+        flow=o.flow,
+        flow_params=flow_params,
+        size=size,
+        precision=o.precision,
+        device=device,
+        channels_last={"auto": None, "on": True, "off": False}[o.channels_last],
+        min_depth=o.min_depth,
+        backend=o.backend,
+    )
+    settings = {
+        "checkpoint": checkpoint_digest(checkpoint),
+        "config": model.config.to_dict(),
+        "size": list(size) if size else None,
+        "precision": streamer.precision,
+        "channels_last": streamer.channels_last,
+        "flow": o.flow,
+        "flow_params": flow_params,
+        "min_depth": o.min_depth,
+    }
+    return streamer, settings, checkpoint
+
+
+def predict(o: PredictOptions) -> dict[str, Any]:
+    """Run a prediction; returns the summary (also written to ``OUT/summary.json``)."""
+    from tqdm import tqdm
+
+    from flowgru.atomic import remove_orphans
+    from flowgru.infer.sinks import DepthPngSink, NpySink, VideoSink, write_summary
+    from flowgru.infer.stream import StageTimes, stream
+
+    out = Path(o.out)
+    job_lib.check_out_folder(out)
+    kind, jobs = job_lib.discover_jobs(o.input, job_lib.parse_cameras(o.cameras), o.fps)
+    job_lib.check_output_safe(out, Path(o.input), jobs)
+    if o.flow == "dis":
+        job_lib.check_dis_sizes(jobs, Path(o.input))
+    streamer, settings, checkpoint = _streamer(o)
+    remove_orphans(out)  # temporary files (.NAME.XXXXXXXX.part) of a killed run
+    sinks: list[Any] = [DepthPngSink(out)] + ([NpySink(out)] if o.npy else [])
+    if o.video:
+        sinks.append(VideoSink(lambda job: video_path(out, jobs, job), fps=o.fps or 10.0))
+    total = None if any(j.count is None for j in jobs) else sum(j.count for j in jobs)
+    bar = tqdm(total=total, unit="frame", desc="predict", disable=o.quiet, file=sys.stderr)
+    times, records, start = StageTimes(), [], time.perf_counter()
+    try:
+        for job in jobs:
+            video = video_path(out, jobs, job) if o.video else None
+            done = None if o.force else resume.completed_frames(out, job, settings, o.npy, video)
+            if done is not None:
+                bar.update(done)
+                records.append({"key": job.key, "frames": done, "skipped": True})
+                continue
+            resume.marker_path(out, job.key).unlink(missing_ok=True)
+            bar.set_postfix_str(job.key, refresh=False)
+            seq_times = stream(streamer, job, sinks, progress=bar, overlap=o.overlap)
+            times.add(seq_times)
+            resume.write_marker(out, job, seq_times.frames, settings)
+            records.append({"key": job.key, "frames": seq_times.frames, "skipped": False})
+    finally:
+        bar.close()
+    run = {"kind": kind, "jobs": jobs, "records": records, "times": times}
+    summary = _summary(o, streamer, settings, checkpoint, run, time.perf_counter() - start)
+    write_summary(out / "summary.json", summary)
+    return summary
+
+
+def _summary(o, streamer, settings, checkpoint, run, seconds: float) -> dict[str, Any]:
+    import torch
+
+    times, records, out = run["times"], run["records"], Path(o.out)
+
+    def ms(stage: str) -> float | None:
+        value = times.ms_per_frame(stage)
+        return None if value is None else round(value, 3)
+
+    device = streamer.device
+    videos = [str(video_path(out, run["jobs"], j).relative_to(out)) for j in run["jobs"]]
+    return {
+        "input": str(o.input),
+        "input_kind": run["kind"],
+        "sequences": records,
+        "frames": times.frames,
+        "frames_skipped": sum(r["frames"] for r in records if r["skipped"]),
+        "seconds": round(seconds, 3),
+        "frames_per_second": round(times.frames / seconds, 3) if times.frames else None,
+        **{f"ms_per_frame_{s}": ms(s) for s in ("read", "flow", "network", "write")},
+        "precision": streamer.precision,
+        "channels_last": streamer.channels_last,
+        "backend": o.backend,
+        "overlap": o.overlap,
+        "device": str(device),
+        "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
+        "torch_threads": torch.get_num_threads(),
+        "model": {
+            "name": o.checkpoint or "flowgru",
+            "path": str(checkpoint),
+            "sha256_16": settings["checkpoint"],
+            "config": settings["config"],
+        },
+        "size": settings["size"] or "input",
+        "flow": {"method": o.flow, **settings["flow_params"]},
+        "min_depth": o.min_depth,
+        "outputs": {"depth_png": True, "npy": bool(o.npy), "video": videos if o.video else None},
+    }

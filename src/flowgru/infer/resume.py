@@ -1,0 +1,81 @@
+"""Resuming ``flowgru predict``: a per-sequence progress marker records the frames written, the
+settings and model, and a digest of the input; a re-run skips a sequence only when all of them
+match and every output exists (``--force`` recomputes)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+from flowgru.atomic import write_text
+
+PROGRESS_DIR = ".flowgru_progress"
+
+
+def _content_digest(path: Path, limit: int = 1 << 20) -> str:
+    """SHA-256 of the first and last ``limit`` bytes of a file (all of a small one)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        h.update(f.read(limit))
+        size = f.seek(0, os.SEEK_END)
+        if size > limit:
+            f.seek(max(limit, size - limit))
+            h.update(f.read(limit))
+    return h.hexdigest()
+
+
+def input_identity(files: list[Path]) -> str:
+    """Digest of a job's input: every file's name, size and mtime, and the content of the
+    first and last file. Another input under the same name and frame count gets another
+    digest, so a re-run recomputes instead of trusting outputs made from something else."""
+    h = hashlib.sha256()
+    for path in files:
+        st = path.stat()
+        h.update(f"{path.resolve()}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    if files:
+        for path in (files[0], files[-1]):
+            h.update(_content_digest(path).encode())
+    return h.hexdigest()[:32]
+
+
+def marker_path(out: Path, key: str) -> Path:
+    return out / PROGRESS_DIR / (key.replace("/", "__") + ".json")
+
+
+def _outputs(out: Path, job, count: int, npy: bool) -> list[Path]:
+    paths = []
+    for i in range(count):
+        rel = job.rel_path(i)
+        paths.append(out / rel)
+        if npy:
+            paths.append((out / rel).with_suffix(".npy"))
+    return paths
+
+
+def completed_frames(out: Path, job, settings: dict, npy: bool, video: Path | None) -> int | None:
+    """Frames of ``job`` already completed with these ``settings`` (None: recompute it)."""
+    marker = marker_path(out, job.key)
+    try:
+        data = json.loads(marker.read_text())
+    except (OSError, ValueError):
+        return None
+    if data.get("settings") != settings or not isinstance(data.get("frames"), int):
+        return None
+    if data.get("input") != input_identity(job.info["files"]):
+        return None
+    exact_count = job.count is not None and job.info.get("kind") != "video"
+    if exact_count and data["frames"] != job.count:
+        return None
+    if video is not None and not video.is_file():
+        return None
+    if not all(p.is_file() for p in _outputs(out, job, data["frames"], npy)):
+        return None
+    return data["frames"]
+
+
+def write_marker(out: Path, job, frames: int, settings: dict) -> None:
+    """Record that ``job`` completed ``frames`` frames with ``settings`` (atomically)."""
+    marker = {"frames": frames, "settings": settings, "input": input_identity(job.info["files"])}
+    write_text(marker_path(out, job.key), json.dumps(marker, indent=1))
