@@ -35,9 +35,9 @@ def encode_depth_png(depth: np.ndarray) -> bytes:
     """Encode an H×W depth map in metres as uint16 PNG bytes (clipped to the PNG range)."""
     depth = np.asarray(depth, dtype=np.float64)
     if depth.ndim != 2:
-        raise ValueError(f"depth map must be H×W, got shape {depth.shape}")
+        raise DataError(f"depth map must be H×W, got shape {depth.shape}")
     if not np.all(np.isfinite(depth)):
-        raise ValueError("depth map contains NaN or Inf")
+        raise DataError("depth map contains NaN or Inf")
     raw = np.clip(np.round(depth * DEPTH_SCALE), 0, 65535).astype(np.uint16)
     ok, buf = cv2.imencode(".png", raw)
     if not ok:

@@ -30,6 +30,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+from flowgru.choices import DIS_PRESETS, FLOW_METHODS
+from flowgru.model.config import VARIANTS
+
 
 def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     p = subparsers.add_parser(name, help=help_text, description=__doc__.splitlines()[0])
@@ -40,7 +43,7 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
         metavar="W[,W...]",
         help="channel multipliers to time (default 1,0.5,0.25; 1 = the full official model)",
     )
-    p.add_argument("--variant", choices=("official", "paper"), default="official")
+    p.add_argument("--variant", choices=VARIANTS, default="official")
     p.add_argument("--frames", type=int, default=5, help="timed frames per setting and round (5)")
     p.add_argument("--rounds", type=int, default=2, help="interleaved rounds (2)")
     p.add_argument("--warmup", type=int, default=2, help="untimed frames first (2)")
@@ -63,8 +66,8 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
         help="also time onnxruntime (default: when onnxruntime is installed)",
     )
     p.add_argument("--int8", action="store_true", help="also time onnxruntime int8 (dynamic)")
-    p.add_argument("--flow", choices=("dis", "farneback"), default="dis")
-    p.add_argument("--dis-preset", choices=("ultrafast", "fast", "medium"), default="medium")
+    p.add_argument("--flow", choices=FLOW_METHODS, default="dis")
+    p.add_argument("--dis-preset", choices=DIS_PRESETS, default="medium")
     p.add_argument(
         "--flow-size",
         default="960x320,1242x375",

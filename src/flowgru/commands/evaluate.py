@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from flowgru.atomic import check_output_file
+from flowgru.choices import CROPS, PROTOCOLS
 from flowgru.commands import add_command
 
 EPILOG = """\
@@ -33,9 +34,7 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     )
     p.add_argument("--cap", type=float, default=80.0, help="maximum depth in metres (80)")
     p.add_argument("--min-depth", type=float, default=1e-3, help="minimum depth in metres (1e-3)")
-    p.add_argument(
-        "--crop", choices=("garg", "eigen", "none"), default="garg", help="evaluation crop"
-    )
+    p.add_argument("--crop", choices=CROPS, default="garg", help="evaluation crop")
     p.add_argument(
         "--no-median-scaling",
         action="store_true",
@@ -43,7 +42,7 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--protocol",
-        choices=("paper", "official"),
+        choices=PROTOCOLS,
         default="paper",
         help="TDT as in the paper (eqs. 14-15) or as in the authors' script",
     )

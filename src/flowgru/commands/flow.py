@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from flowgru.choices import DIS_PRESETS, FLOW_METHODS
 from flowgru.errors import ConfigError
 
 _WORKER: dict[str, Any] = {}
@@ -27,10 +28,8 @@ def register(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentPar
     p.add_argument(
         "--data", required=True, type=Path, help="KITTI raw, synthetic or Cityscapes root"
     )
-    p.add_argument("--method", default="dis", choices=("dis", "farneback"), help="flow backend")
-    p.add_argument(
-        "--preset", default="medium", choices=("ultrafast", "fast", "medium"), help="DIS preset"
-    )
+    p.add_argument("--method", default="dis", choices=FLOW_METHODS, help="flow backend")
+    p.add_argument("--preset", default="medium", choices=DIS_PRESETS, help="DIS preset")
     p.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 1) // 2))
     p.add_argument(
         "--cache", type=Path, default=None, help="cache folder (default ROOT/flow_cache)"

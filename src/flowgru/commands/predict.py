@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from flowgru.choices import BACKENDS, DIS_PRESETS, FLOW_METHODS, PRECISION_CHOICES
 from flowgru.commands import add_command
 from flowgru.model.config import RECURRENCES
 
@@ -55,7 +56,7 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--precision",
-        choices=("auto", "fp32", "bf16"),
+        choices=PRECISION_CHOICES,
         default="auto",
         help="auto (default): bf16 where the CPU has AMX or AVX512-BF16 (or on a CUDA GPU "
         "with bf16), else fp32",
@@ -68,7 +69,7 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--backend",
-        choices=("eager", "jit", "compile"),
+        choices=BACKENDS,
         default="eager",
         help="network backend: eager, jit (traced + frozen, oneDNN conv+ReLU fusion) or "
         "compile (torch.compile with freezing; slow first frame); see docs/performance.md",
@@ -78,10 +79,10 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
         action="store_true",
         help="run read+flow, network and writes one after another (default: overlapped)",
     )
-    p.add_argument("--flow", choices=("dis", "farneback"), default="dis", help="flow method")
+    p.add_argument("--flow", choices=FLOW_METHODS, default="dis", help="flow method")
     p.add_argument(
         "--dis-preset",
-        choices=("ultrafast", "fast", "medium"),
+        choices=DIS_PRESETS,
         default="medium",
         help="DIS preset (medium, as the authors)",
     )

@@ -3,27 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import re
 from pathlib import Path
 
-from flowgru.errors import FlowGRUError
-
-
-class SynthArgumentError(FlowGRUError, ValueError):
-    """A ``flowgru synth`` option has an unusable value."""
-
-
-def parse_size(text: str) -> tuple[int, int]:
-    """``"WxH"`` → (W, H); both at least 16 pixels."""
-    m = re.fullmatch(r"\s*(\d+)\s*[xX×]\s*(\d+)\s*", text)
-    if not m:
-        raise SynthArgumentError(
-            f"--size must look like WIDTHxHEIGHT (e.g. 1242x375), got {text!r}"
-        )
-    w, h = int(m.group(1)), int(m.group(2))
-    if w < 16 or h < 16 or w > 8192 or h > 8192:
-        raise SynthArgumentError(f"--size {w}x{h}: width and height must be 16..8192 pixels")
-    return w, h
+from flowgru.errors import ConfigError
+from flowgru.size import parse_size
 
 
 def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
@@ -40,13 +23,16 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    width, height = parse_size(args.size)
+    size = parse_size(args.size, minimum=16, maximum=8192, what="--size")
+    if size is None:
+        raise ConfigError("--size must be WIDTHxHEIGHT (e.g. 1242x375)")
+    width, height = size
     if args.drives < 1:
-        raise SynthArgumentError(f"--drives must be at least 1, got {args.drives}")
+        raise ConfigError(f"--drives must be at least 1, got {args.drives}")
     if args.frames < 1:
-        raise SynthArgumentError(f"--frames must be at least 1, got {args.frames}")
+        raise ConfigError(f"--frames must be at least 1, got {args.frames}")
     if args.seed < 0:
-        raise SynthArgumentError(f"--seed must be non-negative, got {args.seed}")
+        raise ConfigError(f"--seed must be non-negative, got {args.seed}")
     from tqdm import tqdm
 
     from flowgru.data.synthetic import writer

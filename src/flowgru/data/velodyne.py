@@ -53,7 +53,7 @@ def project_velodyne(
     """Pixel columns, rows (0-based ints, not yet bounds-checked) and depths of kept points."""
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] < 3:
-        raise ValueError(f"points must be N×3 or N×4, got {points.shape}")
+        raise DataError(f"points must be N×3 or N×4, got {points.shape}")
     points = points[points[:, 0] >= 0]
     homo = np.concatenate([points[:, :3], np.ones((len(points), 1))], axis=1)
     proj = homo @ calib.velo_to_image(camera).T

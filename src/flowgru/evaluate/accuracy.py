@@ -30,11 +30,11 @@ from collections.abc import Iterable, Mapping
 import cv2
 import numpy as np
 
+from flowgru.choices import CROPS
 from flowgru.errors import DataError
 
 ACCURACY_KEYS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 OFFICIAL_CLAMP = (1e-3, 80.0)  # the authors' script clamps the scaled prediction to this
-CROPS = ("garg", "eigen", "none")
 
 # Fractions of (height, height, width, width): first row, end row, first column, end column.
 # Rows/columns are chosen as ``int(fraction * size)`` (truncation), end exclusive, as in the
@@ -57,7 +57,7 @@ def crop_bounds(height: int, width: int, crop: str = "garg") -> tuple[int, int, 
     if crop == "none":
         return 0, int(height), 0, int(width)
     if crop not in _CROP_FRACTIONS:
-        raise ValueError(f"unknown crop {crop!r}; expected one of {', '.join(CROPS)}")
+        raise DataError(f"unknown crop {crop!r}; expected one of {', '.join(CROPS)}")
     ft, fb, fl, fr = _CROP_FRACTIONS[crop]
     return (int(ft * height), int(fb * height), int(fl * width), int(fr * width))
 

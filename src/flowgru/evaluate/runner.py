@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from flowgru.choices import TDT_FLOWS
 from flowgru.depth_io import read_depth_png
 from flowgru.errors import ConfigError, DataError
 from flowgru.evaluate.accuracy import (
@@ -75,7 +76,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-FLOW_METHODS = ("farneback", "dis", "gt")
+FLOW_METHODS = TDT_FLOWS
 _MISSING_SHOWN = 5
 
 

@@ -29,9 +29,10 @@ import cv2
 import numpy as np
 import torch
 
+from flowgru.choices import PROTOCOLS
+from flowgru.errors import DataError
 from flowgru.ops.warp import backward_warp, resize_flow, resize_image
 
-PROTOCOLS = ("paper", "official")
 TDT_KEYS = ("tdt", "tdt_lt1", "tdt_lt2", "tdt_lt3")
 TDT_EPS = 0.5
 TDT_THRESHOLD = 0.05
@@ -41,7 +42,7 @@ OFFICIAL_SIZE = (376, 1242)  # (height, width) the authors' TDT script works at
 
 def _check_protocol(protocol: str) -> None:
     if protocol not in PROTOCOLS:
-        raise ValueError(f"unknown TDT protocol {protocol!r}; expected one of {PROTOCOLS}")
+        raise DataError(f"unknown TDT protocol {protocol!r}; expected one of {PROTOCOLS}")
 
 
 def _as_nchw(x: np.ndarray | torch.Tensor, channels_last: bool) -> torch.Tensor:
@@ -54,7 +55,7 @@ def _as_nchw(x: np.ndarray | torch.Tensor, channels_last: bool) -> torch.Tensor:
         return (t.permute(2, 0, 1) if channels_last else t)[None]
     if t.dim() == 4:
         return t
-    raise ValueError(f"expected a 2-D or 3-D map, got shape {tuple(t.shape)}")
+    raise DataError(f"expected a 2-D or 3-D map, got shape {tuple(t.shape)}")
 
 
 def photometric_distance(
@@ -110,9 +111,9 @@ def _prepare(depth, prev_depth, image, prev_image, flow, protocol):
     i_prev = _as_nchw(prev_image, channels_last=True)
     f = _as_nchw(flow, channels_last=True)
     if f.shape[1] != 2:
-        raise ValueError(f"flow must be H×W×2, got shape {tuple(np.shape(flow))}")
+        raise DataError(f"flow must be H×W×2, got shape {tuple(np.shape(flow))}")
     if i_t.shape != i_prev.shape:
-        raise ValueError(f"images differ in shape: {tuple(i_t.shape)} vs {tuple(i_prev.shape)}")
+        raise DataError(f"images differ in shape: {tuple(i_t.shape)} vs {tuple(i_prev.shape)}")
     if protocol == "official":
         height, width = OFFICIAL_SIZE
         return tuple(_area_resize(x, height, width) for x in (d_t, d_prev, i_t, i_prev, f))

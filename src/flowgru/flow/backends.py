@@ -45,7 +45,7 @@ FARNEBACK_DEFAULTS: dict[str, Any] = {
 def _gray(rgb: np.ndarray, what: str) -> np.ndarray:
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
-        raise ValueError(f"{what} must be H×W×3 uint8 RGB, got {rgb.dtype} {rgb.shape}")
+        raise DataError(f"{what} must be H×W×3 uint8 RGB, got {rgb.dtype} {rgb.shape}")
     return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
 
 
@@ -61,7 +61,7 @@ class FlowBackend:
     def __call__(self, prev_rgb: np.ndarray, rgb: np.ndarray) -> np.ndarray:
         prev, cur = _gray(prev_rgb, "prev_rgb"), _gray(rgb, "rgb")
         if prev.shape != cur.shape:
-            raise ValueError(f"frames differ in size: {prev.shape} and {cur.shape}")
+            raise DataError(f"frames differ in size: {prev.shape} and {cur.shape}")
         return np.ascontiguousarray(self._compute(prev, cur), dtype=np.float32)
 
     def _compute(self, prev_gray: np.ndarray, gray: np.ndarray) -> np.ndarray:
@@ -72,7 +72,7 @@ class FlowBackend:
     ) -> np.ndarray:
         """Flow of ``frame`` of ``sequence`` (into the previous frame) from the two images."""
         if prev_rgb is None or rgb is None:
-            raise ValueError(f"backend {self.name} needs both frames")
+            raise DataError(f"backend {self.name} needs both frames")
         try:
             return self(prev_rgb, rgb)
         except DataError as exc:  # say which frame

@@ -78,7 +78,7 @@ def check_plausible(flow: np.ndarray, path: str | os.PathLike) -> None:
 def encode_flo(flow: np.ndarray) -> bytes:
     flow = np.asarray(flow)
     if flow.ndim != 3 or flow.shape[2] != 2:
-        raise ValueError(f"flow must be H×W×2, got shape {flow.shape}")
+        raise DataError(f"flow must be H×W×2, got shape {flow.shape}")
     h, w = flow.shape[:2]
     header = np.array([FLO_MAGIC], "<f4").tobytes() + np.array([w, h], "<i4").tobytes()
     return header + np.ascontiguousarray(flow, dtype="<f4").tobytes()

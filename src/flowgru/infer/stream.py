@@ -49,27 +49,11 @@ import cv2
 import numpy as np
 import torch
 
+from flowgru.choices import BACKENDS, PRECISION_CHOICES
 from flowgru.data.clips import resize_for_model, resize_prediction
 from flowgru.errors import ConfigError, DataError
 from flowgru.flow.backends import FlowBackend, get_backend
-
-PRECISIONS = ("fp32", "bf16")
-PRECISION_CHOICES = ("auto", *PRECISIONS)
-BACKENDS = ("eager", "jit", "compile")
-
-
-def parse_size(text: str | None) -> tuple[int, int] | None:
-    """``"960x320"`` → (960, 320) (width, height); ``None``/``""``/``"input"`` → None."""
-    if text is None or str(text).strip().lower() in ("", "input", "native", "none"):
-        return None
-    parts = str(text).lower().replace("×", "x").split("x")
-    try:
-        width, height = (int(p) for p in parts)
-    except ValueError:
-        raise ConfigError(f"size must be WIDTHxHEIGHT (e.g. 960x320), got {text!r}") from None
-    if width < 4 or height < 4:
-        raise ConfigError(f"size must be at least 4x4, got {text!r}")
-    return width, height
+from flowgru.size import parse_size  # noqa: F401  (re-exported: the commands use it)
 
 
 def resolve_device(name: str | None) -> torch.device:

@@ -24,6 +24,7 @@ from typing import Any, Union
 
 import yaml
 
+from flowgru.choices import PRECISIONS
 from flowgru.errors import ConfigError
 from flowgru.losses import LossWeights
 from flowgru.model.config import ModelConfig
@@ -32,7 +33,6 @@ PACKAGE_CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 DATA_KINDS = ("kitti", "cityscapes", "synthetic", "toy")
 FLOW_SOURCES = ("dis", "farneback", "gt")
-PRECISIONS = ("fp32", "bf16")
 DEVICES = ("auto", "cpu", "cuda")
 
 

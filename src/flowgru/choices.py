@@ -1,0 +1,15 @@
+"""The allowed values of options that several modules and commands share, in one place.
+
+Plain tuples, no heavy imports, so that command-line parsers can use them at start-up.
+"""
+
+from __future__ import annotations
+
+PRECISIONS = ("fp32", "bf16")  # what a run uses
+PRECISION_CHOICES = ("auto", *PRECISIONS)  # what a user may ask for (auto: bf16 on AMX CPUs)
+BACKENDS = ("eager", "jit", "compile")  # how the network runs when streaming
+FLOW_METHODS = ("dis", "farneback")  # flow computed from the frames
+DIS_PRESETS = ("ultrafast", "fast", "medium")
+TDT_FLOWS = ("farneback", "dis", "gt")  # flow for TDT (or a folder of .flo files)
+PROTOCOLS = ("paper", "official")  # evaluation: eqs. 14-15 as printed, or the authors' scripts
+CROPS = ("garg", "eigen", "none")
