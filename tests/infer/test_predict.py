@@ -16,7 +16,6 @@ from flowgru.cli import main
 from flowgru.depth_io import read_depth_png
 from flowgru.errors import CheckpointError, DataError
 from flowgru.flow.backends import get_backend
-from flowgru.infer.sinks import DepthColouriser
 from flowgru.infer.stream import (
     DepthStreamer,
     StreamJob,
@@ -26,6 +25,7 @@ from flowgru.infer.stream import (
 )
 from flowgru.model import FlowGRU, ModelConfig
 from flowgru.model.checkpoint import load_model, save_weights
+from flowgru.viz import DepthColouriser
 
 SNIPPET_DRIVE = "2011_09_26/2011_09_26_drive_snippet_sync"
 
@@ -277,7 +277,7 @@ def test_predict_kitti_root_layout(checkpoint, kitti_root, tmp_path):
 
 def test_predict_kitti_missing_camera(checkpoint, kitti_root, tmp_path):
     with pytest.raises(DataError, match="no sequences for cameras image_03"):
-        from flowgru.commands.predict import discover_jobs
+        from flowgru.infer.jobs import discover_jobs
 
         discover_jobs(kitti_root, ("image_03",))
     assert (

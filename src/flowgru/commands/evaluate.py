@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from flowgru.atomic import check_output_file
+from flowgru.choices import CROPS, PROTOCOLS
 from flowgru.commands import add_command
 
 EPILOG = """\
@@ -32,9 +34,7 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     )
     p.add_argument("--cap", type=float, default=80.0, help="maximum depth in metres (80)")
     p.add_argument("--min-depth", type=float, default=1e-3, help="minimum depth in metres (1e-3)")
-    p.add_argument(
-        "--crop", choices=("garg", "eigen", "none"), default="garg", help="evaluation crop"
-    )
+    p.add_argument("--crop", choices=CROPS, default="garg", help="evaluation crop")
     p.add_argument(
         "--no-median-scaling",
         action="store_true",
@@ -42,7 +42,7 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--protocol",
-        choices=("paper", "official"),
+        choices=PROTOCOLS,
         default="paper",
         help="TDT as in the paper (eqs. 14-15) or as in the authors' script",
     )
@@ -75,11 +75,33 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     return p
 
 
+def _report_skipped(summary: dict) -> None:
+    """With --allow-missing, say on stderr how much was scored and how much was skipped."""
+    settings = summary.get("settings", {})
+    missing = settings.get("missing_predictions", 0)
+    absent = settings.get("absent_split_entries", 0)
+    if missing or absent:
+        print(
+            f"flowgru evaluate: scored {summary.get('frames', 0)} frame(s) "
+            f"({summary.get('tdt_frames', 0)} for TDT); skipped {missing} frame(s) without "
+            f"a prediction and {absent} split entr{'y' if absent == 1 else 'ies'} absent "
+            "from the data",
+            file=sys.stderr,
+        )
+
+
 def run(args: argparse.Namespace) -> int:
     from flowgru.atomic import write_text
     from flowgru.evaluate import report
     from flowgru.evaluate.runner import evaluate_detailed
 
+    for flag, path in (
+        ("--out", args.out),
+        ("--per-frame", args.per_frame),
+        ("--plot", args.plot),
+        ("--table", args.table),
+    ):
+        check_output_file(path, flag)
     result = evaluate_detailed(
         args.pred,
         args.data,
@@ -97,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.quiet and sys.stderr.isatty(),
     )
     summary = result.summary
+    _report_skipped(summary)
     if args.out:
         report.write_json(args.out, summary)
     if args.per_frame:

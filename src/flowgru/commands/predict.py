@@ -7,16 +7,11 @@ grow with the number of frames (``flowgru.infer.stream``).
 from __future__ import annotations
 
 import argparse
-import hashlib
-import json
-import os
 import sys
-import time
-from pathlib import Path
-from typing import Any
 
+from flowgru.choices import BACKENDS, DIS_PRESETS, FLOW_METHODS, PRECISION_CHOICES
 from flowgru.commands import add_command
-from flowgru.errors import ConfigError, DataError
+from flowgru.model.config import RECURRENCES
 
 EPILOG = """\
 outputs (DIR):
@@ -28,10 +23,9 @@ outputs (DIR):
 Depth PNGs are uint16, metres x 256, at each input frame's size. The model runs at --size
 (default: each frame's own size; the authors' test protocol is --size 960x320: frames and flow
 area-resized, the prediction resized back). Every sequence starts from a zero state.
-A re-run skips sequences already completed with the same settings (--force recomputes).
+A re-run skips sequences already completed with the same settings, model and input files
+(--force recomputes). --out may not be, or lie inside, the input.
 """
-
-PROGRESS_DIR = ".flowgru_progress"
 
 
 def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
@@ -44,7 +38,15 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
         "--checkpoint",
         default=None,
         metavar="C",
-        help="weights file (.safetensors / .pt) or bundled model name (default: flowgru)",
+        help="weights file (.safetensors / .pt), a TensorFlow checkpoint of the authors' "
+        "release (converted on the fly), or a bundled model name (default: flowgru)",
+    )
+    p.add_argument(
+        "--recurrence",
+        choices=RECURRENCES,
+        default=None,
+        help="how steps pair their inputs (default: what the checkpoint records; imports of "
+        "the release: release_test, the pairing of the published numbers; see docs/model.md)",
     )
     p.add_argument(
         "--size",
@@ -54,7 +56,7 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--precision",
-        choices=("auto", "fp32", "bf16"),
+        choices=PRECISION_CHOICES,
         default="auto",
         help="auto (default): bf16 where the CPU has AMX or AVX512-BF16 (or on a CUDA GPU "
         "with bf16), else fp32",
@@ -67,7 +69,7 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--backend",
-        choices=("eager", "jit", "compile"),
+        choices=BACKENDS,
         default="eager",
         help="network backend: eager, jit (traced + frozen, oneDNN conv+ReLU fusion) or "
         "compile (torch.compile with freezing; slow first frame); see docs/performance.md",
@@ -77,10 +79,10 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
         action="store_true",
         help="run read+flow, network and writes one after another (default: overlapped)",
     )
-    p.add_argument("--flow", choices=("dis", "farneback"), default="dis", help="flow method")
+    p.add_argument("--flow", choices=FLOW_METHODS, default="dis", help="flow method")
     p.add_argument(
         "--dis-preset",
-        choices=("ultrafast", "fast", "medium"),
+        choices=DIS_PRESETS,
         default="medium",
         help="DIS preset (medium, as the authors)",
     )
@@ -105,312 +107,45 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     return p
 
 
-# -- inputs ----------------------------------------------------------------------------------
-def _parse_cameras(text: str) -> tuple[str, ...]:
-    try:
-        numbers = [int(t) for t in str(text).replace(" ", "").split(",") if t]
-    except ValueError:
-        raise ConfigError(f"--cameras must be numbers like 2,3, got {text!r}") from None
-    if not numbers:
-        raise ConfigError("--cameras is empty")
-    return tuple(f"image_{n:02d}" for n in numbers)
-
-
-def _sequence_job(sequence, fps: float | None):
-    from flowgru.infer.stream import StreamJob
-
-    frames = list(sequence.frames)
-
-    def read():
-        for frame in frames:
-            yield sequence.read_image(frame)
-
-    return StreamJob(
-        key=sequence.key,
-        frames=read,
-        rel_path=lambda i: Path(sequence.relative_path(frames[i], ".png")),
-        count=len(frames),
-        fps=fps,
-        info={"kind": sequence.kind, "first_frame": frames[0]},
-    )
-
-
-def _source_job(source, fps: float | None = None):
-    from flowgru.infer.stream import StreamJob
-
-    return StreamJob(
-        key=source.name,
-        frames=lambda: iter(source),
-        rel_path=lambda i: Path("depth", f"{i:010d}.png"),
-        count=source.frame_count,
-        fps=fps or source.fps,
-        info={"kind": "video" if source.path.is_file() else "folder"},
-    )
-
-
-def _kitti_ancestor(path: Path) -> tuple[Path, str] | None:
-    """(root, key prefix) when ``path`` is a date, drive or camera folder inside a KITTI root."""
-    from flowgru.data.kitti import is_kitti_root
-
-    parts: list[str] = []
-    current = path
-    for _ in range(3):
-        parts.insert(0, current.name)
-        current = current.parent
-        if current == current.parent:
-            return None
-        if is_kitti_root(current):
-            prefix = "/".join(parts)
-            if len(parts) == 3 and parts[2] == "data":
-                return None
-            return current, prefix
-    return None
-
-
-def discover_jobs(
-    input_path: str | os.PathLike, cameras: tuple[str, ...], fps: float | None = None
-) -> tuple[str, list]:
-    """(input kind, jobs) for a video, an image folder, a data root or part of a KITTI root."""
-    from flowgru.data.groundtruth import detect_layout, list_sequences
-    from flowgru.data.video import IMAGE_EXTENSIONS, open_frames
-
-    path = Path(input_path)
-    if not path.exists():
-        raise DataError(f"{path}: input not found")
-    if path.is_file():
-        return "video", [_source_job(open_frames(path), fps)]
-    if not os.access(path, os.R_OK | os.X_OK):
-        raise DataError(f"{path}: folder is not readable")
-
-    sequences = None
-    kind = None
-    try:
-        layout = detect_layout(path)
-    except DataError:
-        layout = None
-    if layout is not None:
-        sequences = list_sequences(path, gt="none") if layout == "kitti" else list_sequences(path)
-        kind = f"{layout} root"
-    else:
-        has_images = any(
-            p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file() for p in path.iterdir()
-        )
-        found = None if has_images else _kitti_ancestor(path.resolve())
-        if found is not None:
-            root, prefix = found
-            sequences = [
-                s
-                for s in list_sequences(root, gt="none")
-                if s.key == prefix or s.key.startswith(prefix + "/")
-            ]
-            kind = "kitti " + ("date", "drive", "camera")[prefix.count("/")]
-        elif has_images:
-            return "folder", [_source_job(open_frames(path), fps)]
-        else:
-            raise DataError(
-                f"{path}: not a video, an image folder, a KITTI raw / synthetic / Cityscapes "
-                "root, or a date, drive or camera folder of a KITTI root"
-            )
-    if kind.startswith("kitti"):
-        all_sequences = sequences
-        sequences = [s for s in sequences if s.key.rsplit("/", 1)[-1] in cameras]
-        if not sequences:
-            found_cams = sorted({s.key.rsplit("/", 1)[-1] for s in all_sequences}) or ["none"]
-            raise DataError(
-                f"{path}: no sequences for cameras {', '.join(cameras)} "
-                f"(found: {', '.join(found_cams)})"
-            )
-    if not sequences:
-        raise DataError(f"{path}: holds no sequences")
-    default_fps = 17.0 if kind.startswith("cityscapes") else 10.0
-    return kind, [_sequence_job(s, fps or default_fps) for s in sequences]
-
-
-# -- resumption ------------------------------------------------------------------------------
-def _file_digest(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()[:16]
-
-
-def _marker(out: Path, key: str) -> Path:
-    return out / PROGRESS_DIR / (key.replace("/", "__") + ".json")
-
-
-def _outputs(out: Path, job, count: int, npy: bool) -> list[Path]:
-    paths = []
-    for i in range(count):
-        rel = job.rel_path(i)
-        paths.append(out / rel)
-        if npy:
-            paths.append((out / rel).with_suffix(".npy"))
-    return paths
-
-
-def _completed_frames(out: Path, job, settings: dict, npy: bool, video: Path | None) -> int | None:
-    """Frames of ``job`` already completed with these ``settings`` (None: recompute it)."""
-    marker = _marker(out, job.key)
-    try:
-        data = json.loads(marker.read_text())
-    except (OSError, ValueError):
-        return None
-    if data.get("settings") != settings or not isinstance(data.get("frames"), int):
-        return None
-    exact_count = job.count is not None and job.info.get("kind") != "video"
-    if exact_count and data["frames"] != job.count:
-        return None
-    if video is not None and not video.is_file():
-        return None
-    if not all(p.is_file() for p in _outputs(out, job, data["frames"], npy)):
-        return None
-    return data["frames"]
-
-
-# -- run -------------------------------------------------------------------------------------
-def _video_path(out: Path, jobs: list, job) -> Path:
-    if len(jobs) == 1:
-        return out / "depth.mp4"
-    return out / "videos" / (job.key.replace("/", "_") + ".mp4")
-
-
 def run(args: argparse.Namespace) -> int:
     from flowgru.infer.omp import prefer_passive_wait
 
     prefer_passive_wait()  # before torch loads: no spinning OpenMP workers on shared cores
-    import torch
-    from tqdm import tqdm
+    from flowgru.infer.predict import PredictOptions, predict
 
-    from flowgru.atomic import write_text
-    from flowgru.infer.sinks import DepthPngSink, NpySink, VideoSink, write_summary
-    from flowgru.infer.stream import DepthStreamer, StageTimes, parse_size, resolve_device, stream
-    from flowgru.model.checkpoint import load_model, resolve_checkpoint
-
-    out = Path(args.out)
-    size = parse_size(args.size)
-    cameras = _parse_cameras(args.cameras)
-    device = resolve_device(args.device)
-    if out.exists() and not out.is_dir():
-        raise DataError(f"{out}: --out exists and is not a folder")
-
-    kind, jobs = discover_jobs(args.input, cameras, args.fps)
-    checkpoint = resolve_checkpoint(args.checkpoint)
-    model = load_model(args.checkpoint, map_location=device)
-    channels_last = {"auto": None, "on": True, "off": False}[args.channels_last]
-    flow_params = {"preset": args.dis_preset} if args.flow == "dis" else {}
-    streamer = DepthStreamer(
-        model,
-        flow=args.flow,
-        flow_params=flow_params,
-        size=size,
+    options = PredictOptions(
+        input=args.input,
+        out=args.out,
+        checkpoint=args.checkpoint,
+        recurrence=args.recurrence,
+        size=args.size,
         precision=args.precision,
-        device=device,
-        channels_last=channels_last,
-        min_depth=args.min_depth,
+        channels_last=args.channels_last,
         backend=args.backend,
+        overlap=not args.no_overlap,
+        flow=args.flow,
+        dis_preset=args.dis_preset,
+        cameras=args.cameras,
+        npy=args.npy,
+        video=not args.no_video,
+        fps=args.fps,
+        device=args.device,
+        min_depth=args.min_depth,
+        force=args.force,
+        quiet=args.quiet,
     )
-    settings = {
-        "checkpoint": _file_digest(checkpoint),
-        "config": model.config.to_dict(),
-        "size": list(size) if size else None,
-        "precision": streamer.precision,
-        "channels_last": streamer.channels_last,
-        "flow": args.flow,
-        "flow_params": flow_params,
-        "min_depth": args.min_depth,
-    }
-
-    sinks: list[Any] = [DepthPngSink(out)]
-    if args.npy:
-        sinks.append(NpySink(out))
-    if not args.no_video:
-        sinks.append(VideoSink(lambda job: _video_path(out, jobs, job), fps=args.fps or 10.0))
-
-    total = None if any(j.count is None for j in jobs) else sum(j.count for j in jobs)
-    bar = tqdm(
-        total=total,
-        unit="frame",
-        desc="predict",
-        disable=args.quiet,
-        file=sys.stderr,
-        dynamic_ncols=True,
-    )
-    times = StageTimes()
-    records = []
-    start = time.perf_counter()
-    try:
-        for job in jobs:
-            video = None if args.no_video else _video_path(out, jobs, job)
-            done = None if args.force else _completed_frames(out, job, settings, args.npy, video)
-            if done is not None:
-                bar.update(done)
-                records.append({"key": job.key, "frames": done, "skipped": True})
-                continue
-            _marker(out, job.key).unlink(missing_ok=True)
-            bar.set_postfix_str(job.key, refresh=False)
-            seq_times = stream(streamer, job, sinks, progress=bar, overlap=not args.no_overlap)
-            times.add(seq_times)
-            write_text(
-                _marker(out, job.key),
-                json.dumps({"frames": seq_times.frames, "settings": settings}, indent=1),
-            )
-            records.append({"key": job.key, "frames": seq_times.frames, "skipped": False})
-    finally:
-        bar.close()
-    seconds = time.perf_counter() - start
-
-    def ms(stage: str) -> float | None:
-        value = times.ms_per_frame(stage)
-        return None if value is None else round(value, 3)
-
-    summary = {
-        "input": str(args.input),
-        "input_kind": kind,
-        "sequences": records,
-        "frames": times.frames,
-        "frames_skipped": sum(r["frames"] for r in records if r["skipped"]),
-        "seconds": round(seconds, 3),
-        "frames_per_second": round(times.frames / seconds, 3) if times.frames else None,
-        "ms_per_frame_read": ms("read"),
-        "ms_per_frame_flow": ms("flow"),
-        "ms_per_frame_network": ms("network"),
-        "ms_per_frame_write": ms("write"),
-        "precision": streamer.precision,
-        "channels_last": streamer.channels_last,
-        "backend": args.backend,
-        "overlap": not args.no_overlap,
-        "device": str(device),
-        "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
-        "torch_threads": torch.get_num_threads(),
-        "model": {
-            "name": args.checkpoint or "flowgru",
-            "path": str(checkpoint),
-            "sha256_16": settings["checkpoint"],
-            "config": model.config.to_dict(),
-        },
-        "size": list(size) if size else "input",
-        "flow": {"method": args.flow, **flow_params},
-        "min_depth": args.min_depth,
-        "outputs": {
-            "depth_png": True,
-            "npy": bool(args.npy),
-            "video": None
-            if args.no_video
-            else [str(_video_path(out, jobs, j).relative_to(out)) for j in jobs],
-        },
-    }
-    write_summary(out / "summary.json", summary)
+    summary = predict(options)
     if not args.quiet:
-        fps = summary["frames_per_second"]
+        fps, ms = summary["frames_per_second"], summary
+        speed = (
+            f" ({fps:.2f} frames/s; flow {ms['ms_per_frame_flow']} ms, network "
+            f"{ms['ms_per_frame_network']} ms per frame)"
+            if fps
+            else ""
+        )
         print(
-            f"{times.frames} frames in {seconds:.1f} s"
-            + (
-                f" ({fps:.2f} frames/s; flow {ms('flow')} ms, network {ms('network')} ms per frame)"
-                if fps
-                else ""
-            )
-            + f"; outputs in {out}",
+            f"{summary['frames']} frames in {summary['seconds']:.1f} s{speed}; outputs in "
+            f"{args.out}",
             file=sys.stderr,
         )
     return 0

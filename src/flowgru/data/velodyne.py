@@ -30,12 +30,21 @@ def read_velodyne(path: str | os.PathLike) -> np.ndarray:
         raise DataError(f"{path}: Velodyne sweep not found") from None
     except OSError as exc:
         raise DataError(f"{path}: Velodyne sweep unreadable ({exc})") from None
+    if not data:
+        raise DataError(f"{path}: Velodyne sweep is empty (0 bytes); the file is truncated")
     if len(data) % 16:
         raise DataError(
             f"{path}: Velodyne .bin size {len(data)} bytes is not a multiple of 16 "
             "(4 float32 per point); the file is truncated or not a sweep"
         )
-    return np.frombuffer(data, dtype="<f4").reshape(-1, 4).astype(np.float32)
+    points = np.frombuffer(data, dtype="<f4").reshape(-1, 4).astype(np.float32)
+    bad = ~np.isfinite(points[:, :3]).all(axis=1)
+    if bad.any():
+        raise DataError(
+            f"{path}: {int(bad.sum())} of {len(points)} Velodyne points hold NaN or infinite "
+            "coordinates; the file is corrupt"
+        )
+    return points
 
 
 def project_velodyne(
@@ -44,7 +53,7 @@ def project_velodyne(
     """Pixel columns, rows (0-based ints, not yet bounds-checked) and depths of kept points."""
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] < 3:
-        raise ValueError(f"points must be N×3 or N×4, got {points.shape}")
+        raise DataError(f"points must be N×3 or N×4, got {points.shape}")
     points = points[points[:, 0] >= 0]
     homo = np.concatenate([points[:, :3], np.ones((len(points), 1))], axis=1)
     proj = homo @ calib.velo_to_image(camera).T

@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from flowgru.data.sequence import image_size, read_rgb
+from flowgru.data.naming import natural_sorted
+from flowgru.data.sequence import image_size, png_size, read_rgb
 from flowgru.errors import DataError
 
 VIDEO_EXTENSIONS = (".mp4", ".avi", ".mkv", ".mov", ".webm", ".m4v")
@@ -106,14 +107,29 @@ def open_video(path: str | os.PathLike) -> VideoFile:
 
 
 def open_folder(path: str | os.PathLike) -> ImageFolder:
-    """Open a folder of images (sorted by name); a DataError if it holds none."""
+    """Open a folder of images in natural name order (``2.png`` before ``10.png``); a
+    DataError if it holds none."""
     path = Path(path)
-    files = sorted(
+    files = natural_sorted(
         p for p in path.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file()
     )
     if not files:
         raise DataError(f"{path}: folder holds no images ({', '.join(IMAGE_EXTENSIONS)})")
-    return ImageFolder(path=path, size=image_size(files[0]), frame_count=len(files), files=files)
+    size = image_size(files[0])
+    _check_png_sizes(files, size)
+    return ImageFolder(path=path, size=size, frame_count=len(files), files=files)
+
+
+def _check_png_sizes(files: list[Path], size: tuple[int, int]) -> None:
+    """DataError before any work when a PNG frame's header gives another size than the first
+    frame's (other formats are checked as they are decoded)."""
+    for path in files[1:]:
+        other = png_size(path) if path.suffix.lower() == ".png" else None
+        if other is not None and other != size:
+            raise DataError(
+                f"{path}: frame is {other[1]}x{other[0]}, the first frame {files[0]} is "
+                f"{size[1]}x{size[0]}"
+            )
 
 
 def open_frames(path: str | os.PathLike) -> FrameSource:

@@ -17,8 +17,10 @@ Which frames count:
   across two scales (one raw, one scaled: Cityscapes has depth for one frame in 30, the
   KITTI annotation maps skip the first and last 5 frames); with ``tdt_borrow_scale=False``, or
   when neither frame has ground truth, predictions are used raw.
-- The authors' TDT script used frames 2..N-2 of each test drive; restrict frames with a split
-  or with the set of predictions given to reproduce that.
+- ``protocol="official"`` is the authors' scripts: accuracy median-scales over all GT pixels
+  of the frame and clamps to [1e-3, 80] (``accuracy.scale_prediction``); TDT scales each
+  prediction by ``temporal.official_tdt_ratio`` without a clamp, resizes with INTER_AREA to
+  1242×376 and scores only frames 2..N-2 of each sequence (positions in its frame list).
 
 The flow for TDT (``tdt_flow``): ``farneback`` or ``dis`` (computed from the frames with
 ``flowgru.flow.backends``), ``gt`` (a synthetic root's ``flow_gt``), or a folder of ``.flo``
@@ -37,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from flowgru.choices import TDT_FLOWS
 from flowgru.depth_io import read_depth_png
 from flowgru.errors import ConfigError, DataError
 from flowgru.evaluate.accuracy import (
@@ -53,6 +56,7 @@ from flowgru.evaluate.temporal import (
     TDT_KEYS,
     TDT_THRESHOLD,
     frame_tdt,
+    official_tdt_ratio,
     tdt_from_error_map,
 )
 
@@ -72,7 +76,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-FLOW_METHODS = ("farneback", "dis", "gt")
+FLOW_METHODS = TDT_FLOWS
 _MISSING_SHOWN = 5
 
 
@@ -128,12 +132,14 @@ def score_frame(
     crop: str = "garg",
     median_scaling: bool = True,
     name: str = "prediction",
+    protocol: str = "paper",
 ) -> tuple[dict[str, float] | None, float | None]:
     """Accuracy of one frame and the scale to apply to it for TDT.
 
     Returns ``(metrics, ratio)``: ``metrics`` as ``frame_accuracy`` and ``ratio`` the median
     ratio (1.0 with median scaling off), both None without ground truth or without a valid
-    pixel. Raises DataError for a NaN or all-zero prediction.
+    pixel. Raises DataError for a NaN or all-zero prediction. With ``protocol="official"``
+    the TDT ratio is the script's (``official_tdt_ratio``), not the accuracy's.
     """
     pred = check_prediction(pred, name)
     if gt is None:
@@ -146,17 +152,32 @@ def score_frame(
         crop=crop,
         median_scaling=median_scaling,
         name=name,
+        protocol=protocol,
     )
+    if protocol == "official" and median_scaling:
+        return metrics, official_tdt_ratio(pred, gt)
     return (None, None) if metrics is None else (metrics, metrics["scale"])
 
 
 def tdt_depth(
-    pred: np.ndarray, ratio: float | None, *, min_depth: float = 1e-3, cap: float = 80.0
+    pred: np.ndarray,
+    ratio: float | None,
+    *,
+    min_depth: float = 1e-3,
+    cap: float = 80.0,
+    clamp: bool = True,
 ) -> np.ndarray:
-    """The prediction as TDT sees it: ``clip(pred · ratio, min_depth, cap)``, raw if no ratio."""
+    """The prediction as TDT sees it: ``clip(pred · ratio, min_depth, cap)``, raw if no ratio;
+    ``clamp=False`` (the official protocol) scales without the clip."""
     if ratio is None:
         return np.asarray(pred, dtype=np.float32)
-    return np.clip(pred * np.float32(ratio), min_depth, cap).astype(np.float32)
+    scaled = np.asarray(pred, dtype=np.float32) * np.float32(ratio)
+    return np.clip(scaled, min_depth, cap).astype(np.float32) if clamp else scaled
+
+
+def official_tdt_frames(frames: list[int]) -> set[int]:
+    """Frames the authors' TDT script scores: positions 2..N-2 of a sequence's frame list."""
+    return set(frames[2 : len(frames) - 1])
 
 
 def pair_ratios(
@@ -251,8 +272,12 @@ def _settings_dict(s: EvalSettings, pred_dir: Path, data_root: Path) -> dict:
         "channel sum (paper)" if s.protocol == "paper" else "channel mean (official)"
     )
     d["tdt_normalisation"] = "all pixels" if s.protocol == "paper" else "confident pixels"
-    d["tdt_size"] = "frame size" if s.protocol == "paper" else "1242x376"
+    d["tdt_size"] = "frame size" if s.protocol == "paper" else "1242x376 (INTER_AREA)"
     d["resize"] = "bilinear prediction -> ground-truth size"
+    if s.protocol == "official":
+        d["accuracy_scaling"] = "all GT pixels of the frame; clamp [1e-3, 80]"
+        d["tdt_scaling"] = "median(GT valid) / median(all prediction pixels); no clamp"
+        d["tdt_frame_range"] = "2..N-2"
     d["pred"] = str(pred_dir)
     d["data"] = str(data_root)
     d["version"] = _version()
@@ -282,6 +307,56 @@ def _plan(sequences, pred_dir: Path, selector):
     return plan, missing, found
 
 
+def _absent_split_entries(split: str | os.PathLike | None, sequences) -> list[str]:
+    """Split entries that name a drive, camera or frame the data does not have."""
+    if split is None:
+        return []
+    from flowgru.data.splits import read_split
+
+    frames: dict[tuple[str, str], dict[str, set[int]]] = {}
+    for seq in sequences:
+        parts = str(seq.key).strip("/").split("/")
+        if len(parts) >= 3:
+            frames.setdefault((parts[-3], parts[-2]), {})[parts[-1]] = set(seq.frames)
+    absent = []
+    for e in read_split(split).entries:
+        cams = frames.get((e.date, e.drive), {})
+        chosen = [f for c, f in cams.items() if e.camera in (None, c)]
+        if not chosen or (e.frame is not None and not any(e.frame in f for f in chosen)):
+            where = "/".join(str(v) for v in (e.date, e.drive, e.camera, e.frame) if v is not None)
+            absent.append(where)
+    return absent
+
+
+def check_aspect(pred: np.ndarray, gt: np.ndarray, path: Path, tolerance: float = 0.01) -> None:
+    """DataError when a prediction's aspect ratio differs from the ground truth's by more
+    than ``tolerance`` (resizing it would then distort it, not just rescale it)."""
+    (ph, pw), (gh, gw) = pred.shape[:2], gt.shape[:2]
+    ratio, expected = pw / ph, gw / gh
+    if abs(ratio - expected) > tolerance * expected:
+        raise DataError(
+            f"{path}: prediction is {pw}x{ph} (aspect {ratio:.3f}), the ground truth is "
+            f"{gw}x{gh} (aspect {expected:.3f}); predict at the frames' aspect ratio"
+        )
+
+
+def _check_scored(records: list[dict], with_gt: int, pred_dir: Path, data_root: Path) -> None:
+    """DataError when the evaluation scored no frame, or ground truth was all invalid."""
+    accuracy = sum(r.get("abs_rel") is not None for r in records)
+    tdt = sum(r.get("tdt") is not None for r in records)
+    if with_gt and not accuracy:
+        raise DataError(
+            f"{data_root}: the ground truth of all {with_gt} frame(s) with a prediction in "
+            f"{pred_dir} has no valid pixel in the crop (depth range or crop wrong?); no frame "
+            "was scored"
+        )
+    if not accuracy and not tdt:
+        raise DataError(
+            f"{pred_dir}: no frame was scored (no ground truth for the predicted frames of "
+            f"{data_root}, and no consecutive pair for TDT)"
+        )
+
+
 def evaluate_detailed(
     pred_dir: str | os.PathLike,
     data_root: str | os.PathLike,
@@ -304,6 +379,13 @@ def evaluate_detailed(
     plan, missing, found = _plan(sequences, pred_dir, selector)
     if not plan:
         raise DataError(f"{s.split}: the split selects no frame of {data_root}")
+    absent = _absent_split_entries(s.split, sequences)
+    if absent and not s.allow_missing:
+        what = "entry names a frame" if len(absent) == 1 else "entries name frames"
+        raise DataError(
+            f"{s.split}: {len(absent)} {what} that {data_root} does not have (first: "
+            f"{absent[0]}); pass --allow-missing to score the rest"
+        )
     if found == 0:
         seq, frames, _ = plan[0]
         raise DataError(
@@ -311,11 +393,11 @@ def evaluate_detailed(
             f"{pred_dir / seq.relative_path(frames[0], '.png')})"
         )
     if missing and not s.allow_missing:
-        shown = "\n  ".join(str(p) for p in missing[:_MISSING_SHOWN])
-        more = f"\n  ... and {len(missing) - _MISSING_SHOWN} more" if len(missing) > 5 else ""
+        shown = ", ".join(str(p) for p in missing[:_MISSING_SHOWN])
+        more = f", ... and {len(missing) - _MISSING_SHOWN} more" if len(missing) > 5 else ""
         raise DataError(
             f"{len(missing)} frame(s) with ground truth have no prediction under {pred_dir} "
-            f"(pass --allow-missing to skip them):\n  {shown}{more}"
+            f"(pass --allow-missing to skip them): {shown}{more}"
         )
     backend = _flow_backend(s.tdt_flow) if s.tdt else None
 
@@ -333,6 +415,8 @@ def evaluate_detailed(
                 path = pred_dir / seq.relative_path(frame, ".png")
                 pred = read_depth_png(path)
                 gt = seq.ground_truth(frame) if seq.has_ground_truth(frame) else None
+                if gt is not None:
+                    check_aspect(pred, gt, path)
                 metrics, ratio = score_frame(
                     pred,
                     gt,
@@ -341,9 +425,12 @@ def evaluate_detailed(
                     crop=s.crop,
                     median_scaling=s.median_scaling,
                     name=str(path),
+                    protocol=s.protocol,
                 )
                 return pred, metrics, ratio, gt is not None
 
+            official = s.protocol == "official"
+            tdt_frames = official_tdt_frames(seq.frames) if official else None
             for frame in frames:
                 if not exists[frame]:
                     cache.clear()
@@ -361,14 +448,16 @@ def evaluate_detailed(
                         if (pred_dir / seq.relative_path(prev, ".png")).is_file():
                             p_pred, _, p_ratio, _ = load(prev)
                             cache[prev] = (p_pred, p_ratio, seq.read_image(prev))
-                    if prev is not None and prev in cache:
+                    scored = tdt_frames is None or frame in tdt_frames
+                    if prev is not None and prev in cache and scored:
                         prev_pred, prev_ratio, prev_image = cache[prev]
                         r_t, r_prev = pair_ratios(ratio, prev_ratio, s.tdt_borrow_scale)
                         flow = backend.frame_flow(seq, frame, prev_image, image)
+                        limits = dict(min_depth=s.min_depth, cap=s.cap, clamp=not official)
                         record.update(
                             frame_tdt(
-                                tdt_depth(pred, r_t, min_depth=s.min_depth, cap=s.cap),
-                                tdt_depth(prev_pred, r_prev, min_depth=s.min_depth, cap=s.cap),
+                                tdt_depth(pred, r_t, **limits),
+                                tdt_depth(prev_pred, r_prev, **limits),
                                 image,
                                 prev_image,
                                 flow,
@@ -383,6 +472,10 @@ def evaluate_detailed(
                 bar.update(1)
     finally:
         bar.close()
+    with_gt = sum(
+        1 for seq, frames, ex in plan for f in frames if ex[f] and seq.has_ground_truth(f)
+    )
+    _check_scored(records, with_gt, pred_dir, data_root)
     if no_valid:
         log.warning(
             "%d frame(s) with ground truth have no valid pixel in the crop and were skipped "
@@ -395,6 +488,7 @@ def evaluate_detailed(
         settings_out["tdt_flow_params"] = dict(backend.params)
     summary = result_dict(aggregate(records), settings_out)
     summary["settings"]["missing_predictions"] = len(missing)
+    summary["settings"]["absent_split_entries"] = len(absent)
     return Evaluation(summary=summary, records=records)
 
 

@@ -6,14 +6,15 @@ differs. An unknown or mistyped key is a :class:`~flowgru.errors.ConfigError` na
 and listing the valid ones. ``--set section.key=value`` overrides are parsed with YAML typing
 (``--set train.bptt=3``, ``--set optim.milestones=[10,20]``, ``--set val.root=null``).
 
-Config names resolve to ``configs/NAME.yaml`` in a source checkout, else to the copy shipped
-inside the package (``flowgru/configs/NAME.yaml``), so ``flowgru train --config
-synthetic_cpu_small`` works both from the repository and after ``pip install``.
+Config names resolve to the configs shipped inside the package (``flowgru/configs/NAME.yaml``,
+the one copy), so ``flowgru train --config synthetic_cpu_small`` works from the repository and
+after ``pip install`` alike.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import types
 import typing
@@ -23,16 +24,15 @@ from typing import Any, Union
 
 import yaml
 
+from flowgru.choices import PRECISIONS
 from flowgru.errors import ConfigError
 from flowgru.losses import LossWeights
 from flowgru.model.config import ModelConfig
 
-REPO_CONFIGS = Path(__file__).resolve().parents[3] / "configs"
 PACKAGE_CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 DATA_KINDS = ("kitti", "cityscapes", "synthetic", "toy")
 FLOW_SOURCES = ("dis", "farneback", "gt")
-PRECISIONS = ("fp32", "bf16")
 DEVICES = ("auto", "cpu", "cuda")
 
 
@@ -198,6 +198,8 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{key} must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{key} must be a finite number, got {value!r}")
         return float(value)
     if tp is str:
         if not isinstance(value, str):
@@ -293,6 +295,14 @@ def config_from_dict(data: dict[str, Any] | None) -> Config:
 
 
 # --------------------------------------------------------------------------- overrides, files
+def yaml_problem(exc: yaml.YAMLError) -> str:
+    """A YAML error as one line: the problem and where (line, column)."""
+    problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+    mark = getattr(exc, "problem_mark", None)
+    where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    return f"{problem}{where}"
+
+
 def parse_override(text: str) -> tuple[list[str], Any]:
     """``"train.bptt=3"`` → (["train", "bptt"], 3), the value typed as YAML."""
     if "=" not in text:
@@ -304,7 +314,9 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     try:
         value = yaml.safe_load(raw) if raw.strip() else None
     except yaml.YAMLError as exc:
-        raise ConfigError(f"--set {key}: value {raw!r} is not valid YAML ({exc})") from None
+        raise ConfigError(
+            f"--set {key}: value {raw!r} is not valid YAML ({yaml_problem(exc)})"
+        ) from None
     return path, value
 
 
@@ -324,8 +336,7 @@ def apply_overrides(data: dict[str, Any], overrides: list[str] | None) -> dict[s
 
 
 def available_configs() -> list[str]:
-    names = {p.stem for folder in (REPO_CONFIGS, PACKAGE_CONFIGS) for p in folder.glob("*.yaml")}
-    return sorted(names)
+    return sorted(p.stem for p in PACKAGE_CONFIGS.glob("*.yaml"))
 
 
 def resolve_config(name_or_path: str | os.PathLike) -> Path:
@@ -335,10 +346,9 @@ def resolve_config(name_or_path: str | os.PathLike) -> Path:
         return path
     stem = path.name.removesuffix(".yaml").removesuffix(".yml")
     if path.parent == Path("."):
-        for folder in (REPO_CONFIGS, PACKAGE_CONFIGS):
-            candidate = folder / f"{stem}.yaml"
-            if candidate.is_file():
-                return candidate
+        candidate = PACKAGE_CONFIGS / f"{stem}.yaml"
+        if candidate.is_file():
+            return candidate
     raise ConfigError(
         f"{name_or_path}: no such config file or shipped config (shipped: "
         f"{', '.join(available_configs()) or 'none'})"
@@ -355,11 +365,17 @@ def load_config(
         try:
             data = yaml.safe_load(path.read_text(encoding="utf-8"))
         except yaml.YAMLError as exc:
-            raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+            raise ConfigError(f"{path}: not valid YAML ({yaml_problem(exc)})") from None
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"{path}: not a UTF-8 text file ({exc.reason})") from None
         if data is None:
             data = {}
         if not isinstance(data, dict):
             raise ConfigError(f"{path}: a config must be a mapping of sections")
+        try:  # the file alone first, so that its own errors name it
+            config_from_dict(data)
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: {exc}") from None
     return config_from_dict(apply_overrides(data, overrides))
 
 
