@@ -48,3 +48,23 @@ def test_bench_peak_efficiency_stream_and_onnx(tmp_path, capsys):
     assert run["sequential"]["frames"] == run["overlapped"]["frames"] >= 4
     assert set(run["sequential"]["ms_per_frame_stage"]) == {"read", "flow", "network", "write"}
     assert "end to end" in capsys.readouterr().out
+
+
+def test_bench_streams_a_checkpoint_file(tmp_path):
+    """--stream takes a weights file (e.g. an import-tf .safetensors) like a bundled model."""
+    import torch
+
+    from flowgru.model import FlowGRU, ModelConfig
+    from flowgru.model.checkpoint import save_weights
+
+    torch.manual_seed(0)
+    weights = tmp_path / "w@x.safetensors"  # an '@' in the path: the size is after the last
+    save_weights(weights, FlowGRU(ModelConfig(width=0.125, memory="none")))
+    out = tmp_path / "bench.json"
+    argv = ["bench", "--size", "40x24", "--width", "0.125", "--frames", "1", "--warmup", "1"]
+    argv += ["--precision", "fp32", "--rounds", "1", "--flow-size", "40x24"]
+    argv += ["--stream", f"{weights}@48x32", "--stream-frames", "4"]
+    assert main([*argv, "--device", "cpu", "--json", str(out)]) == 0
+    (run,) = json.loads(out.read_text())["stream"]
+    assert run["model"] == str(weights) and run["width"] == 0.125
+    assert main(["bench", "--stream", f"{tmp_path / 'missing.safetensors'}@48x32"]) == 1

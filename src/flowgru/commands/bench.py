@@ -82,8 +82,9 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
         "--stream",
         default="bundled@640x272",
         metavar="M@WxH[,...]",
-        help="end-to-end runs: model (bundled = the default checkpoint, or a width of a "
-        "random official model) at a video size (default bundled@640x272; none: skip)",
+        help="end-to-end runs: model (bundled = the default checkpoint, a checkpoint file or "
+        "name such as an import-tf .safetensors, or a width of a random official model) at a "
+        "video size (default bundled@640x272; none: skip)",
     )
     p.add_argument("--stream-frames", type=int, default=200, help="frames per end-to-end run (200)")
     p.add_argument(
@@ -247,6 +248,13 @@ def time_flow(
     }
 
 
+def _width(model: str) -> float | None:
+    try:
+        return float(model)
+    except ValueError:
+        return None
+
+
 def _parse_stream(text: str) -> list[tuple[str, tuple[int, int]]]:
     from flowgru.errors import ConfigError
     from flowgru.infer.stream import parse_size
@@ -255,17 +263,14 @@ def _parse_stream(text: str) -> list[tuple[str, tuple[int, int]]]:
         return []
     specs = []
     for item in _list(text, str, "--stream"):
-        model, _, size = item.partition("@")
+        model, _, size = item.rpartition("@")
         parsed = parse_size(size)
         if parsed is None or not model:
             raise ConfigError(f"--stream: {item!r} is not MODEL@WxH (e.g. bundled@640x272)")
-        if model != "bundled":
-            try:
-                float(model)
-            except ValueError:
-                raise ConfigError(
-                    f"--stream: model {model!r} is not 'bundled' or a width"
-                ) from None
+        if model != "bundled" and _width(model) is None:
+            from flowgru.model.checkpoint import resolve_checkpoint
+
+            resolve_checkpoint(model)  # a checkpoint file, TF checkpoint or bundled name
         specs.append((model, parsed))
     return specs
 
@@ -288,7 +293,11 @@ def time_stream(
     from flowgru.infer.stream import DepthStreamer, StageTimes, stream, synthetic_frames
     from flowgru.model.checkpoint import load_model
 
-    model = load_model(None) if model_name == "bundled" else _model(float(model_name), variant)
+    width = _width(model_name)
+    if width is not None:
+        model = _model(width, variant)  # a random official model of that width
+    else:  # the default checkpoint, a bundled name, a weights file or a TF checkpoint
+        model = load_model(None if model_name == "bundled" else model_name)
     streamer = DepthStreamer(
         model,
         flow="dis",
