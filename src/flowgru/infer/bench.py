@@ -1,0 +1,489 @@
+"""The measurements behind ``flowgru bench``.
+
+All in one process, interleaved (every round times each setting once, so a change of load on a
+shared machine hits all of them alike):
+
+* ``peak``: a reference TFLOP/s of the model's own largest convolution (the full model at
+  ``--size``), bf16 and fp32, channels-last, timed alone;
+* ``network``: ms per frame of the streamer's network stage (frame to tensor, ``model.step``
+  with the state carried, depth back to NumPy) for each width × precision × backend, on frames
+  already at the model size; ``onnxruntime`` rows run the exported step graph (fp32, and int8
+  with ``--int8``); ``efficiency`` = model FLOPs / time / the peak of the row's precision;
+* ``flow``: the backward-flow backend per frame;
+* ``stream``: end to end, as ``flowgru predict VIDEO`` runs it (H.264 decoding, DIS flow,
+  network, PNG + side-by-side video writing) over ``--stream-frames`` frames of a random-texture
+  pan encoded first, sequential and overlapped in alternating segments; ``fps_end_to_end`` and
+  ms per stage (with overlap the stages run at once: their sum exceeds the wall time).
+
+Warm-up frames are not timed. Memory over long streams: ``benchmarks/bench_memory.py``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import os
+import platform
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+
+def _list(text: str, kind, what: str) -> list:
+    """``"a,b"`` → [kind(a), kind(b)]; a ConfigError naming ``what`` when bad or empty."""
+    from flowgru.errors import ConfigError
+
+    try:
+        values = [kind(t) for t in str(text).replace(" ", "").split(",") if t]
+    except ValueError:
+        raise ConfigError(f"{what}: bad list {text!r}") from None
+    if not values:
+        raise ConfigError(f"{what} is empty")
+    return values
+
+
+def _stats(samples: list[float]) -> dict[str, float]:
+    return {
+        "ms_per_frame": round(statistics.fmean(samples), 3),
+        "ms_per_frame_median": round(statistics.median(samples), 3),
+        "ms_per_frame_min": round(min(samples), 3),
+    }
+
+
+def _model(width: float, variant: str):
+    import torch
+
+    from flowgru.model import FlowGRU, ModelConfig
+
+    torch.manual_seed(0)
+    return FlowGRU(ModelConfig(variant=variant, width=width))
+
+
+class _NetworkCase:
+    """One network row: a streamer (or an onnxruntime session) and its prepared frames."""
+
+    def __init__(self, width, variant, precision, backend, size, device, frames) -> None:
+        from flowgru.infer.stream import DepthStreamer, synthetic_frames
+
+        self.width, self.variant, self.backend = width, variant, backend
+        model = _model(width, variant)
+        self.params = sum(p.numel() for p in model.parameters())
+        onnx = backend.startswith("onnxruntime")
+        self.streamer = DepthStreamer(
+            model,
+            flow="dis",
+            precision="fp32" if onnx else precision,
+            device=device,
+            backend="eager" if onnx else backend,
+        )
+        self.precision = precision if onnx else self.streamer.precision
+        # the first frame (no flow) starts the sequence; later rounds cycle through the rest
+        prepared = [self.streamer.prepare(f) for f in synthetic_frames(frames + 1, *size, seed=1)]
+        self.first, self.prepared = prepared[0], prepared[1:]
+        self.samples: list[float] = []
+        self.session = None
+        self._i = 0
+        if backend.startswith("onnxruntime"):
+            self._onnx(model, size, int8=backend.endswith("int8"))
+
+    def _onnx(self, model, size, int8: bool) -> None:
+        import numpy as np
+
+        from flowgru.infer.export import OUTPUT_NAMES, export_onnx, onnx_session, quantize_int8
+
+        self.tmp = tempfile.TemporaryDirectory()
+        path = Path(self.tmp.name, "step.onnx")
+        export_onnx(model, path, width=size[0], height=size[1], check=False)
+        if int8:
+            path = quantize_int8(path, Path(self.tmp.name, "step.int8.onnx"))
+        self.session = onnx_session(path)
+        w, h = size
+        self.feed = {
+            "frame": np.random.default_rng(0).random((1, 3, h, w), np.float32),
+            "prev_frame": np.random.default_rng(1).random((1, 3, h, w), np.float32),
+            "flow": np.zeros((1, 2, h, w), np.float32),
+            "state": np.zeros(model.state_shape(1, h, w), np.float32),
+        }
+        self.outputs = OUTPUT_NAMES
+
+    def once(self) -> float:
+        t0 = time.perf_counter()
+        if self.session is not None:
+            _, state = self.session.run(self.outputs, self.feed)
+            self.feed["state"] = state
+        elif self._i == 0:
+            self.streamer.infer(self.first)
+        else:
+            self.streamer.infer(self.prepared[(self._i - 1) % len(self.prepared)])
+        self._i += 1
+        return 1000.0 * (time.perf_counter() - t0)
+
+
+def time_network(
+    width: float,
+    size: tuple[int, int],
+    precision: str,
+    frames: int = 5,
+    warmup: int = 2,
+    device: str = "cpu",
+    variant: str = "official",
+    backend: str = "eager",
+) -> dict[str, Any]:
+    """ms per frame of the streamer's network stage for a randomly initialised model."""
+    case = _NetworkCase(width, variant, precision, backend, size, device, warmup + frames)
+    for _ in range(warmup):
+        case.once()
+    samples = [case.once() for _ in range(frames)]
+    return {
+        "width": width,
+        "variant": variant,
+        "params": case.params,
+        "precision": case.precision,
+        "backend": backend,
+        "channels_last": case.streamer.channels_last,
+        "size": list(size),
+        "frames": frames,
+        **_stats(samples),
+    }
+
+
+def time_flow(
+    size: tuple[int, int], method: str, params: dict, frames: int = 5, warmup: int = 1
+) -> dict[str, Any]:
+    from flowgru.flow.backends import get_backend
+    from flowgru.infer.stream import synthetic_frames
+
+    backend = get_backend(method, **params)
+    samples, prev = [], None
+    for i, rgb in enumerate(synthetic_frames(warmup + frames + 1, *size, seed=2)):
+        if prev is not None:
+            t0 = time.perf_counter()
+            backend(prev, rgb)
+            if i > warmup:
+                samples.append(1000.0 * (time.perf_counter() - t0))
+        prev = rgb
+    return {
+        "method": method,
+        **params,
+        "size": list(size),
+        "frames": len(samples),
+        "ms_per_frame": round(statistics.fmean(samples), 3),
+        "ms_per_frame_median": round(statistics.median(samples), 3),
+    }
+
+
+def _width(model: str) -> float | None:
+    try:
+        return float(model)
+    except ValueError:
+        return None
+
+
+def _parse_stream(text: str) -> list[tuple[str, tuple[int, int]]]:
+    from flowgru.errors import ConfigError
+    from flowgru.infer.stream import parse_size
+
+    if str(text).strip().lower() in ("", "none", "off"):
+        return []
+    specs = []
+    for item in _list(text, str, "--stream"):
+        model, _, size = item.rpartition("@")
+        parsed = parse_size(size)
+        if parsed is None or not model:
+            raise ConfigError(f"--stream: {item!r} is not MODEL@WxH (e.g. bundled@640x272)")
+        if model != "bundled" and _width(model) is None:
+            from flowgru.model.checkpoint import resolve_checkpoint
+
+            resolve_checkpoint(model)  # a checkpoint file, TF checkpoint or bundled name
+        specs.append((model, parsed))
+    return specs
+
+
+def time_stream(
+    model_name: str,
+    size: tuple[int, int],
+    frames: int,
+    precision: str,
+    backend: str,
+    device: str,
+    variant: str = "official",
+    flow_params: dict | None = None,
+    segments: int = 4,
+) -> dict[str, Any]:
+    """End to end as ``flowgru predict VIDEO --out DIR`` runs it: ``frames`` frames each
+    sequential and overlapped, in ``segments`` alternating segments."""
+    from flowgru.infer.jobs import discover_jobs
+    from flowgru.infer.sinks import DepthPngSink, VideoSink, h264_writer
+    from flowgru.infer.stream import DepthStreamer, StageTimes, stream, synthetic_frames
+    from flowgru.model.checkpoint import load_model
+
+    width = _width(model_name)
+    if width is not None:
+        model = _model(width, variant)  # a random official model of that width
+    else:  # the default checkpoint, a bundled name, a weights file or a TF checkpoint
+        model = load_model(None if model_name == "bundled" else model_name)
+    streamer = DepthStreamer(
+        model,
+        flow="dis",
+        flow_params=flow_params or {"preset": "medium"},
+        precision=precision,
+        device=device,
+        backend=backend,
+    )
+    result: dict[str, Any] = {
+        "model": model_name,
+        "width": model.config.width,
+        "size": list(size),
+        "frames": frames,
+        "precision": streamer.precision,
+        "backend": backend,
+    }
+    with tempfile.TemporaryDirectory() as tmp:
+        video = Path(tmp, "input.mp4")
+        writer = h264_writer(video, size[0], size[1], 10.0, 8.0)
+        for rgb in synthetic_frames(frames, *size, seed=3):
+            writer.send(rgb.tobytes())
+        writer.close()
+        (job,) = discover_jobs(video, ("image_02",))[1]
+        # sequential and overlapped alternate, segment by segment, so that a change of load
+        # on a shared machine hits both alike; each segment is a sequence of its own
+        per_segment = max(2, -(-frames // segments))
+        segment = dataclasses.replace(
+            job, frames=lambda: itertools.islice(iter(job.frames()), per_segment)
+        )
+        totals = {False: StageTimes(), True: StageTimes()}
+        for k in range(segments):
+            for overlap in (False, True):
+                out = Path(tmp, f"out_{overlap}_{k}")
+                sinks = [DepthPngSink(out), VideoSink(out / "depth.mp4")]
+                totals[overlap].add(stream(streamer, segment, sinks, overlap=overlap))
+                shutil.rmtree(out, ignore_errors=True)
+        for overlap, times in totals.items():
+            stages = {
+                s: round(times.ms_per_frame(s), 3) for s in ("read", "flow", "network", "write")
+            }
+            result["overlapped" if overlap else "sequential"] = {
+                "frames": times.frames,
+                "fps_end_to_end": round(times.fps, 3),
+                "ms_per_frame_wall": round(times.ms_per_frame("wall"), 3),
+                "ms_per_frame_stage": stages,
+            }
+        result["segments"] = segments
+    result["fps_end_to_end"] = result["overlapped"]["fps_end_to_end"]
+    result["overlap_speedup"] = round(
+        result["overlapped"]["fps_end_to_end"] / result["sequential"]["fps_end_to_end"], 3
+    )
+    return result
+
+
+def _host() -> dict[str, Any]:
+    from flowgru.infer.stream import cpu_flags
+
+    name = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    name = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    flags = cpu_flags()
+    return {
+        "cpu": name,
+        "cores": os.cpu_count(),
+        "isa": sorted(f for f in flags if f in ("avx512f", "avx512_bf16", "amx_bf16", "amx_int8")),
+        "load_average": [round(v, 2) for v in os.getloadavg()]
+        if hasattr(os, "getloadavg")
+        else None,
+        "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
+    }
+
+
+def run_bench(args) -> dict[str, Any]:
+    """Every measurement of ``flowgru bench``; ``args`` holds its flags (an argparse
+    Namespace). Prints a line per row and returns (and with ``args.json`` writes) the results."""
+    import torch
+
+    from flowgru.atomic import write_text
+    from flowgru.errors import ConfigError
+    from flowgru.infer.stream import BACKENDS, PRECISION_CHOICES, parse_size, resolve_device
+
+    size = parse_size(args.size)
+    if size is None:
+        raise ConfigError("bench needs --size WxH")
+    widths = _list(args.width, float, "--width")
+    precisions = _list(args.precision, str, "--precision")
+    for p in precisions:
+        if p not in PRECISION_CHOICES:
+            raise ConfigError(f"--precision: {p!r} is not one of {PRECISION_CHOICES}")
+    backends = _list(args.backend, str, "--backend")
+    for b in backends:
+        if b not in BACKENDS:
+            raise ConfigError(f"--backend: {b!r} is not one of {BACKENDS}")
+    flow_sizes = [parse_size(s) for s in _list(args.flow_size, str, "--flow-size")]
+    streams = _parse_stream(args.stream)
+    if args.frames < 1 or args.warmup < 0 or args.rounds < 1 or args.stream_frames < 2:
+        raise ConfigError("--frames and --rounds must be >= 1, --warmup >= 0, --stream-frames >= 2")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    device = resolve_device(args.device)
+    onnx = args.onnx
+    if onnx is None:
+        try:
+            import onnxruntime  # noqa: F401
+
+            onnx = device.type == "cpu"
+        except ImportError:
+            onnx = False
+
+    results: dict[str, Any] = {
+        "device": str(device),
+        "device_name": torch.cuda.get_device_name(device)
+        if device.type == "cuda"
+        else platform.processor() or platform.machine(),
+        "torch": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
+        "host": _host(),
+        "network": [],
+        "flow": [],
+    }
+
+    _network_rows(args, size, widths, precisions, backends, device, onnx, results)
+    flow_params = {"preset": args.dis_preset} if args.flow == "dis" else {}
+    for flow_size in flow_sizes:
+        r = time_flow(flow_size, args.flow, flow_params, frames=args.frames)
+        results["flow"].append(r)
+        print(f"flow {args.flow} {flow_size[0]}x{flow_size[1]}: {r['ms_per_frame']:.1f} ms/frame")
+    _stream_rows(args, streams, device, flow_params, results)
+    if results["stream"]:
+        results["fps_end_to_end"] = results["stream"][0]["fps_end_to_end"]
+    results["host"]["load_average_end"] = [round(v, 2) for v in os.getloadavg()]
+    if args.json:
+        write_text(args.json, json.dumps(results, indent=2) + "\n")
+    return results
+
+
+def _network_rows(args, size, widths, precisions, backends, device, onnx, results) -> None:
+    """The conv peak and the network rows, interleaved round by round."""
+    import torch
+
+    from flowgru.infer.perf import conv_peak, largest_conv, model_flops
+
+    # the reference: the full model's own largest conv, and every width's FLOPs
+    reference = largest_conv(_model(1.0, args.variant), *size)
+    flops = {w: model_flops(_model(w, args.variant), *size) for w in widths}
+    results["largest_conv"] = reference.to_dict()
+    results["flops"] = {f"{w:g}": f for w, f in flops.items()}
+    peak_precisions = ["fp32", "bf16"]
+
+    cases = []
+    for width in widths:
+        for precision in precisions:
+            for backend in backends:
+                cases.append(
+                    _NetworkCase(
+                        width,
+                        args.variant,
+                        precision,
+                        backend,
+                        size,
+                        str(device),
+                        args.warmup + args.frames,
+                    )
+                )
+        if onnx:
+            cases.append(_NetworkCase(width, args.variant, "fp32", "onnxruntime", size, "cpu", 1))
+            if args.int8:
+                cases.append(
+                    _NetworkCase(width, args.variant, "int8", "onnxruntime-int8", size, "cpu", 1)
+                )
+    for case in cases:
+        for _ in range(args.warmup):
+            case.once()
+
+    peaks: dict[str, list[dict]] = {p: [] for p in peak_precisions}
+    print(
+        f"network, {size[0]}x{size[1]}, {device} ({torch.get_num_threads()} threads), "
+        f"{args.rounds} interleaved rounds:"
+    )
+    for _ in range(args.rounds):
+        for p in peak_precisions:
+            peaks[p].append(conv_peak(reference, p, device=device))
+        for case in cases:
+            case.samples += [case.once() for _ in range(args.frames)]
+    results["peak"] = {}
+    for p, runs in peaks.items():
+        best = max(r["tflops"] for r in runs)
+        results["peak"][p] = {
+            "tflops": best,
+            "tflops_per_round": [r["tflops"] for r in runs],
+            "conv": f"{reference.in_channels}->{reference.out_channels} {reference.kernel}x"
+            f"{reference.kernel} on {reference.height}x{reference.width}, channels-last",
+        }
+    print(
+        "  conv peak (largest conv of the full model, "
+        f"{results['peak']['bf16']['conv']}): "
+        + ", ".join(f"{p} {results['peak'][p]['tflops']:.3f} TFLOP/s" for p in peak_precisions)
+    )
+    _report_network(cases, flops, size, results)
+
+
+def _report_network(cases, flops, size, results) -> None:
+    for case in cases:
+        stats = _stats(case.samples)
+        flop = flops[case.width]
+        peak_key = "bf16" if case.precision == "bf16" else "fp32"
+        achieved = flop / (stats["ms_per_frame_median"] / 1000.0)
+        row = {
+            "width": case.width,
+            "variant": case.variant,
+            "params": case.params,
+            "precision": case.precision,
+            "backend": case.backend,
+            "channels_last": case.session is None and case.streamer.channels_last,
+            "size": list(size),
+            "frames": len(case.samples),
+            **stats,
+            "gflop": round(flop / 1e9, 3),
+            "tflops": round(achieved / 1e12, 4),
+            "efficiency": round(achieved / (results["peak"][peak_key]["tflops"] * 1e12), 6),
+            "efficiency_reference": f"{peak_key} conv peak",
+        }
+        results["network"].append(row)
+        print(
+            f"  width {case.width:g} ({case.params:,} params, {flop / 1e9:.1f} GFLOP) "
+            f"{case.precision} {case.backend}: {stats['ms_per_frame_median']:.1f} ms, "
+            f"{achieved / 1e12:.3f} TFLOP/s = {100 * row['efficiency']:.0f} % of {peak_key} peak"
+        )
+        sys.stdout.flush()
+
+
+def _stream_rows(args, streams, device, flow_params, results) -> None:
+    """End-to-end runs, as ``flowgru predict VIDEO`` streams."""
+    results["stream"] = []
+    for model_name, stream_size in streams:
+        r = time_stream(
+            model_name,
+            stream_size,
+            args.stream_frames,
+            args.stream_precision,
+            args.stream_backend,
+            str(device),
+            args.variant,
+            flow_params,
+            max(1, args.stream_segments),
+        )
+        results["stream"].append(r)
+        seq, ovl = r["sequential"], r["overlapped"]
+        print(
+            f"end to end {model_name} @ {stream_size[0]}x{stream_size[1]}, {r['precision']}, "
+            f"{args.stream_frames} frames: {ovl['fps_end_to_end']:.2f} fps overlapped, "
+            f"{seq['fps_end_to_end']:.2f} fps sequential; ms/frame "
+            + ", ".join(f"{k} {v:.1f}" for k, v in ovl["ms_per_frame_stage"].items())
+        )
