@@ -93,7 +93,9 @@ class TrainConfig:
     count batches of clips. ``log_every``/``image_every``/``ckpt_every`` are in steps;
     ``keep_last`` checkpoints are kept. ``init_from``: a checkpoint (trainer ``.pt`` or
     ``.safetensors``) whose weights start the run (fine-tuning), ignored when resuming.
-    ``progress``: a tqdm bar on stderr; ``tensorboard``: write ``OUT/tb``."""
+    ``progress``: a tqdm bar on stderr; ``tensorboard``: write ``OUT/tb``; ``channels_last``:
+    the network's weights in the channels-last memory format (oneDNN's native layout on CPUs;
+    faster in fp32 and bf16, docs/performance.md)."""
 
     epochs: int = 200
     batch_size: int = 16
@@ -110,6 +112,7 @@ class TrainConfig:
     deterministic: bool = True
     progress: bool = True
     tensorboard: bool = True
+    channels_last: bool = True
 
 
 @dataclass

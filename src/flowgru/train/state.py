@@ -44,6 +44,8 @@ class TrainState:
         """A fresh network (initialised from the seed), Adam and the step schedule."""
         seed_everything(cfg.train.seed, cfg.train.deterministic)  # same weights on every rank
         net = FlowGRU(cfg.model).to(device)
+        if cfg.train.channels_last:  # oneDNN's native layout: faster convs, same results
+            net = net.to(memory_format=torch.channels_last)
         o = cfg.optim
         optimizer = torch.optim.Adam(
             net.parameters(), lr=o.lr, betas=tuple(o.betas), eps=o.eps, weight_decay=o.weight_decay
