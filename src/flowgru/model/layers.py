@@ -53,7 +53,10 @@ class Conv(nn.Module):
             left, right = _tf_same_pad(x.shape[-1], k, s, d)
             x = F.pad(x, (left, right, top, bottom))
         x = self.conv(x)
-        return F.relu(x) if self.relu else x
+        if not self.relu:
+            return x
+        # in place when no graph is recorded (inference): one pass less over the activation
+        return F.relu(x, inplace=not torch.is_grad_enabled())
 
 
 class UpConv(nn.Module):
