@@ -9,7 +9,13 @@ from flowgru.atomic import check_output_file
 from flowgru.commands import add_command
 
 EPILOG = """\
-PRED mirrors the data layout: PRED/DATE/DRIVE/image_0X/NNNNNNNNNN.png (uint16, metres x 256).
+PRED mirrors the data layout: PRED/DATE/DRIVE/image_0X/NNNNNNNNNN.png (uint16, value x
+--png-scale), .npy or float .tif per frame, or one T x H x W array per video at
+PRED/DATE/DRIVE/image_0X.npz|.npy (as Video Depth Anything writes; see
+flowgru.evaluate.formats). --pred-kind disparity|inverse-depth for relative models.
+--align: median-frame (the paper), scale-video / scale-shift-video (least squares in
+disparity over each video, as TAE), none (metric models). TAE needs camera poses (synthetic
+poses/ or KITTI oxts/); OPW is flow-warped and per-frame normalised (flowgru.evaluate.opw).
 Accuracy: pixels min_depth < gt < cap inside the crop; the prediction is resized (bilinear) to
 the ground truth's size, median-scaled per frame and clamped to [min_depth, cap]. TDT: the
 prediction at t-1 is warped by the backward flow of frame t; --protocol paper: channel-sum
@@ -54,7 +60,31 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
         help="flow for TDT: farneback (default), dis, gt (synthetic flow_gt) or a folder of "
         ".flo files laid out like PRED",
     )
-    p.add_argument("--no-tdt", action="store_true", help="accuracy only, skip TDT")
+    p.add_argument("--no-tdt", action="store_true", help="accuracy only, skip TDT, TAE, OPW")
+    p.add_argument(
+        "--pred-kind",
+        choices=("depth", "disparity", "inverse-depth"),
+        default="depth",
+        help="what the predictions hold (relative models output disparity)",
+    )
+    p.add_argument("--png-scale", type=float, default=256.0, help="PNG value per unit (256)")
+    p.add_argument(
+        "--align",
+        choices=("median-frame", "scale-video", "scale-shift-video", "none"),
+        default="median-frame",
+        help="how predictions are scaled to the ground truth",
+    )
+    tae = p.add_mutually_exclusive_group()
+    tae.add_argument(
+        "--tae",
+        dest="tae",
+        action="store_const",
+        const="on",
+        default="auto",
+        help="require TAE (fail without poses); default: where poses exist",
+    )
+    tae.add_argument("--no-tae", dest="tae", action="store_const", const="off", help="skip TAE")
+    p.add_argument("--no-opw", action="store_true", help="skip OPW")
     p.add_argument(
         "--tdt-raw-without-gt",
         action="store_true",
@@ -117,6 +147,11 @@ def run(args: argparse.Namespace) -> int:
         tdt_borrow_scale=not args.tdt_raw_without_gt,
         allow_missing=args.allow_missing,
         label=args.label,
+        pred_kind=args.pred_kind,
+        png_scale=args.png_scale,
+        align="none" if args.no_median_scaling else args.align,
+        tae=args.tae,
+        opw=not args.no_opw,
         progress=not args.quiet and sys.stderr.isatty(),
     )
     summary = result.summary

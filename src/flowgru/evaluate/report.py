@@ -106,10 +106,19 @@ def markdown_report(result: Mapping[str, object], label: str = "Ours") -> str:
     flow = s.get("tdt_flow")
     note = (
         f"{result.get('frames', 0)} frames for accuracy (crop {s.get('crop')}, "
-        f"{'median scaling' if s.get('median_scaling', True) else 'no median scaling'}), "
+        f"{'median scaling' if s.get('median_scaling', True) else 'no median scaling'}, "
+        f"alignment {s.get('align', 'median-frame')}), "
         f"{result.get('tdt_frames', 0)} frames for TDT (protocol {s.get('protocol')}, "
         f"flow {flow})."
     )
+    other = ""
+    if result.get("tae") is not None or result.get("opw") is not None:
+        other = (
+            f"TAE (pose reprojection, alignment {s.get('align', 'median-frame')}): "
+            f"{_fmt(result.get('tae'), 4)} over {result.get('tae_frames', 0)} pairs; "
+            f"OPW (flow-warped, per-frame normalised): {_fmt(result.get('opw'), 4)} over "
+            f"{result.get('opw_frames', 0)} pairs. Lower is better.\n"
+        )
     return (
         accuracy_table([(label, result)])
         + "\n\n"
@@ -117,6 +126,7 @@ def markdown_report(result: Mapping[str, object], label: str = "Ours") -> str:
         + "\n\n"
         + note
         + "\n"
+        + other
     )
 
 

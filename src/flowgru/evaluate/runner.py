@@ -39,8 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
-from flowgru.depth_io import read_depth_png
 from flowgru.errors import ConfigError, DataError
+from flowgru.evaluate import consistency
 from flowgru.evaluate.accuracy import (
     ACCURACY_KEYS,
     CROPS,
@@ -96,8 +96,16 @@ class EvalSettings:
     tdt_threshold: float = TDT_THRESHOLD
     tdt_borrow_scale: bool = True
     label: str = "Ours"
+    pred_kind: str = "depth"
+    png_scale: float = 256.0
+    align: str = "median-frame"
+    tae: str = "auto"
+    opw: bool = True
 
     def validate(self) -> EvalSettings:
+        if not self.median_scaling:
+            self.align = "none"
+        consistency.check_settings(self)
         if self.crop not in CROPS:
             raise ConfigError(f"crop must be one of {', '.join(CROPS)}, got {self.crop!r}")
         if self.protocol not in PROTOCOLS:
@@ -286,8 +294,11 @@ def _settings_dict(s: EvalSettings, pred_dir: Path, data_root: Path) -> dict:
 # --------------------------------------------------------------------------- the walk
 
 
-def _plan(sequences, pred_dir: Path, selector):
-    """Per sequence, the selected frames; plus missing-prediction paths of GT frames."""
+def _plan(sequences, pred_dir: Path, selector, png_scale: float = 256.0):
+    """Per sequence, the selected frames and their predictions (``formats``); plus
+    missing-prediction paths of GT frames."""
+    from flowgru.evaluate.formats import open_predictions
+
     plan = []
     missing: list[Path] = []
     found = 0
@@ -295,14 +306,14 @@ def _plan(sequences, pred_dir: Path, selector):
         frames = [f for f in seq.frames if selector(seq, f)]
         if not frames:
             continue
+        preds = open_predictions(pred_dir, seq, png_scale)
         exists = {}
         for f in frames:
-            path = pred_dir / seq.relative_path(f, ".png")
-            exists[f] = path.is_file()
+            exists[f] = preds.exists(f)
             found += exists[f]
             if not exists[f] and seq.has_ground_truth(f):
-                missing.append(path)
-        plan.append((seq, frames, exists))
+                missing.append(preds.path(f))
+        plan.append((seq, frames, exists, preds))
     return plan, missing, found
 
 
@@ -375,7 +386,7 @@ def evaluate_detailed(
             f"{data_root}: no sequences found (expected a KITTI, synthetic or Cityscapes root)"
         )
     selector = _split_selector(s.split)
-    plan, missing, found = _plan(sequences, pred_dir, selector)
+    plan, missing, found = _plan(sequences, pred_dir, selector, s.png_scale)
     if not plan:
         raise DataError(f"{s.split}: the split selects no frame of {data_root}")
     absent = _absent_split_entries(s.split, sequences)
@@ -386,10 +397,11 @@ def evaluate_detailed(
             f"{absent[0]}); pass --allow-missing to score the rest"
         )
     if found == 0:
-        seq, frames, _ = plan[0]
+        seq, frames, _, _ = plan[0]
         raise DataError(
             f"{pred_dir}: no prediction matches a frame of {data_root} (expected files like "
-            f"{pred_dir / seq.relative_path(frames[0], '.png')})"
+            f"{pred_dir / seq.relative_path(frames[0], '.png')} or .npy/.tif, or one "
+            f"{pred_dir / seq.rel_dir}.npz per video)"
         )
     if missing and not s.allow_missing:
         shown = ", ".join(str(p) for p in missing[:_MISSING_SHOWN])
@@ -399,31 +411,33 @@ def evaluate_detailed(
             f"(pass --allow-missing to skip them): {shown}{more}"
         )
     backend = _flow_backend(s.tdt_flow) if s.tdt else None
+    extra = consistency.Extras(s, plan)  # alignment fits, TAE geometry: checked before scoring
 
-    total = sum(sum(ex.values()) for _, _, ex in plan)
+    total = sum(sum(ex.values()) for _, _, ex, _ in plan)
     bar = _progress(total, progress)
     records: list[dict] = []
     no_valid: list[str] = []
     try:
-        for seq, frames, exists in plan:
+        for seq, frames, exists, preds in plan:
             # frame -> (checked prediction, its ratio or None, RGB image)
             cache: dict[int, tuple[np.ndarray, float | None, np.ndarray | None]] = {}
 
-            def load(frame: int, *, seq=seq):
+            def load(frame: int, *, seq=seq, preds=preds):
                 """(prediction, metrics or None, ratio or None, has ground truth)."""
-                path = pred_dir / seq.relative_path(frame, ".png")
-                pred = read_depth_png(path)
+                name = preds.name(frame)
+                raw = check_prediction(preds.read(frame), name)
                 gt = seq.ground_truth(frame) if seq.has_ground_truth(frame) else None
                 if gt is not None:
-                    check_aspect(pred, gt, path)
+                    check_aspect(raw, gt, preds.path(frame))
+                pred = extra.depth(seq, raw)  # kind converted; video alignment applied
                 metrics, ratio = score_frame(
                     pred,
                     gt,
                     min_depth=s.min_depth,
                     cap=s.cap,
                     crop=s.crop,
-                    median_scaling=s.median_scaling,
-                    name=str(path),
+                    median_scaling=s.align == "median-frame",
+                    name=name,
                     protocol=s.protocol,
                 )
                 return pred, metrics, ratio, gt is not None
@@ -444,7 +458,7 @@ def evaluate_detailed(
                     image = seq.read_image(frame)
                     prev = seq.previous(frame)  # frame - 1, or None for the first frame
                     if prev is not None and prev not in cache:
-                        if (pred_dir / seq.relative_path(prev, ".png")).is_file():
+                        if preds.exists(prev):
                             p_pred, _, p_ratio, _ = load(prev)
                             cache[prev] = (p_pred, p_ratio, seq.read_image(prev))
                     scored = tdt_frames is None or frame in tdt_frames
@@ -453,10 +467,12 @@ def evaluate_detailed(
                         r_t, r_prev = pair_ratios(ratio, prev_ratio, s.tdt_borrow_scale)
                         flow = backend.frame_flow(seq, frame, prev_image, image)
                         limits = dict(min_depth=s.min_depth, cap=s.cap, clamp=not official)
+                        d_t = tdt_depth(pred, r_t, **limits)
+                        d_prev = tdt_depth(prev_pred, r_prev, **limits)
                         record.update(
                             frame_tdt(
-                                tdt_depth(pred, r_t, **limits),
-                                tdt_depth(prev_pred, r_prev, **limits),
+                                d_t,
+                                d_prev,
                                 image,
                                 prev_image,
                                 flow,
@@ -465,6 +481,9 @@ def evaluate_detailed(
                                 th=s.tdt_threshold,
                             )
                         )
+                        record.update(
+                            extra.pair(seq, frame, prev, d_t, d_prev, image, prev_image, flow)
+                        )
                     cache.clear()
                     cache[frame] = (pred, ratio, image)
                 records.append(record)
@@ -472,7 +491,7 @@ def evaluate_detailed(
     finally:
         bar.close()
     with_gt = sum(
-        1 for seq, frames, ex in plan for f in frames if ex[f] and seq.has_ground_truth(f)
+        1 for seq, frames, ex, _ in plan for f in frames if ex[f] and seq.has_ground_truth(f)
     )
     _check_scored(records, with_gt, pred_dir, data_root)
     if no_valid:
@@ -485,7 +504,9 @@ def evaluate_detailed(
     settings_out = _settings_dict(s, pred_dir, data_root)
     if backend is not None:
         settings_out["tdt_flow_params"] = dict(backend.params)
+    settings_out.update(extra.settings())
     summary = result_dict(aggregate(records), settings_out)
+    summary.update(consistency.summary_keys(records))
     summary["settings"]["missing_predictions"] = len(missing)
     summary["settings"]["absent_split_entries"] = len(absent)
     return Evaluation(summary=summary, records=records)

@@ -1,0 +1,219 @@
+"""Reading other methods' depth outputs: per-frame files or one array per video.
+
+Per frame, at ``PRED/<sequence.relative_path(frame)>`` with one of these extensions (the first
+that exists for the sequence's first predicted frame decides, for the whole sequence):
+
+- ``.png``: single-channel uint16, value = prediction × ``png_scale`` (256: KITTI metres);
+- ``.npy``: an H×W (or 1×H×W) float array;
+- ``.tif`` / ``.tiff``: a single-channel float32 TIFF (OpenCV's reader).
+
+OpenEXR is not offered: the OpenCV build here has no EXR codec (convert to ``.npy``).
+
+Per video (as Video Depth Anything writes ``NAME_depths.npz``): one T×H×W array for the
+sequence, found at ``PRED/<rel_dir>.npz`` / ``PRED/<rel_dir>.npy`` or inside the folder
+``PRED/<rel_dir>/`` as its only ``*.npz`` / ``*.npy`` file; an ``.npz`` holds it under the
+key ``depths`` (or ``depth``, ``disparity``, or as its only array). Map ``i`` belongs to the
+sequence's ``i``-th frame; the array must have exactly as many maps as the sequence frames.
+
+Values are what the method outputs (``pred_kind``): ``depth``, ``disparity`` or
+``inverse-depth`` (both the latter are proportional to 1/depth); ``to_depth`` converts.
+"""
+
+from __future__ import annotations
+
+import os
+import zipfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from flowgru.errors import ConfigError, DataError
+
+PRED_KINDS = ("depth", "disparity", "inverse-depth")
+FRAME_EXTENSIONS = (".png", ".npy", ".tif", ".tiff")
+VIDEO_KEYS = ("depths", "depth", "disparity")
+
+
+def check_kind(kind: str) -> str:
+    if kind not in PRED_KINDS:
+        raise ConfigError(f"pred kind must be one of {', '.join(PRED_KINDS)}, got {kind!r}")
+    return kind
+
+
+def to_depth(values: np.ndarray, kind: str) -> np.ndarray:
+    """Depth-like map from a method's raw output: as is for ``depth``; 1/x for disparity or
+    inverse depth (0, meaning no depth, where x ≤ 0)."""
+    values = np.asarray(values, dtype=np.float32)
+    if check_kind(kind) == "depth":
+        return values
+    out = np.zeros_like(values)
+    positive = values > 0
+    out[positive] = 1.0 / values[positive]
+    return out
+
+
+def to_disparity(values: np.ndarray, kind: str) -> np.ndarray:
+    """Disparity-like map (∝ 1/depth; 0 where there is no depth) from a raw output."""
+    values = np.asarray(values, dtype=np.float32)
+    if check_kind(kind) != "depth":
+        return values
+    out = np.zeros_like(values)
+    positive = values > 0
+    out[positive] = 1.0 / values[positive]
+    return out
+
+
+def read_map(path: Path, png_scale: float = 256.0) -> np.ndarray:
+    """One per-frame prediction file as an H×W float32 array (DataError naming the file)."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: prediction not found")
+    ext = path.suffix.lower()
+    if ext == ".npy":
+        try:
+            array = np.load(path, allow_pickle=False)
+        except (OSError, ValueError) as exc:
+            raise DataError(f"{path}: not a readable .npy array ({exc})") from None
+        if array.ndim == 3 and array.shape[0] == 1:
+            array = array[0]
+    elif ext in (".png", ".tif", ".tiff"):
+        array = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_UNCHANGED)
+        if array is None:
+            what = "PNG" if ext == ".png" else "TIFF"
+            raise DataError(f"{path}: not a readable {what} (corrupt or truncated)")
+        if ext == ".png":
+            if array.ndim != 2 or array.dtype != np.uint16:
+                raise DataError(
+                    f"{path}: expected a single-channel uint16 PNG, got {array.dtype} with "
+                    f"shape {array.shape}"
+                )
+            array = array.astype(np.float32) / np.float32(png_scale)
+    else:
+        raise DataError(f"{path}: unsupported prediction format {ext!r}")
+    if array.ndim != 2:
+        raise DataError(f"{path}: expected one H×W map, got shape {array.shape}")
+    if not np.issubdtype(array.dtype, np.number):
+        raise DataError(f"{path}: expected numbers, got dtype {array.dtype}")
+    return np.asarray(array, dtype=np.float32)
+
+
+def read_video_array(path: Path) -> np.ndarray:
+    """The T×H×W array of a per-video file (``.npy`` memory-mapped, ``.npz`` loaded)."""
+    path = Path(path)
+    try:
+        if path.suffix.lower() == ".npy":
+            array = np.load(path, mmap_mode="r", allow_pickle=False)
+        else:
+            with np.load(path, allow_pickle=False) as z:
+                names = list(z.files)
+                key = next((k for k in VIDEO_KEYS if k in names), None)
+                if key is None and len(names) == 1:
+                    key = names[0]
+                if key is None:
+                    raise DataError(
+                        f"{path}: no array named {' / '.join(VIDEO_KEYS)} (holds "
+                        f"{', '.join(names) or 'nothing'})"
+                    )
+                array = z[key]
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise DataError(f"{path}: not a readable array file ({exc})") from None
+    if array.ndim == 4 and array.shape[1] == 1:
+        array = array[:, 0]
+    if array.ndim != 3:
+        raise DataError(f"{path}: expected a T×H×W array of depth maps, got shape {array.shape}")
+    return array
+
+
+def _video_file(pred_dir: Path, rel_dir: Path) -> Path | None:
+    base = pred_dir / rel_dir
+    for ext in (".npz", ".npy"):
+        candidate = base.with_name(base.name + ext)
+        if candidate.is_file():
+            return candidate
+    if base.is_dir():
+        arrays = sorted(p for p in base.iterdir() if p.suffix.lower() in (".npz", ".npy"))
+        # one array file in the folder, and no per-frame maps next to it
+        if len(arrays) == 1 and not any(base.glob("*.png")):
+            return arrays[0]
+    return None
+
+
+class SequencePredictions:
+    """Where one sequence's predictions are and how to read them (raw values, float32)."""
+
+    def __init__(self, pred_dir: Path, sequence, png_scale: float = 256.0) -> None:
+        self.pred_dir = Path(pred_dir)
+        self.sequence = sequence
+        self.png_scale = float(png_scale)
+        self.video = _video_file(self.pred_dir, Path(sequence.rel_dir))
+        self._array: np.ndarray | None = None
+        self.ext = ".png"
+        self._shape: tuple[int, int] | None = None
+        self._shape_path: Path | None = None
+        if self.video is None:
+            for frame in sequence.frames:
+                found = [e for e in FRAME_EXTENSIONS if self._frame_path(frame, e).is_file()]
+                if found:
+                    self.ext = found[0]
+                    break
+
+    @property
+    def format(self) -> str:
+        if self.video is not None:
+            return f"one array per video ({self.video.suffix})"
+        return f"per-frame {self.ext}"
+
+    def _frame_path(self, frame: int, ext: str) -> Path:
+        return self.pred_dir / self.sequence.relative_path(frame, ext)
+
+    def path(self, frame: int) -> Path:
+        """The file holding ``frame``'s prediction (the per-video file for arrays)."""
+        return self.video if self.video is not None else self._frame_path(frame, self.ext)
+
+    def _video_array(self) -> np.ndarray:
+        if self._array is None:
+            array = read_video_array(self.video)
+            count = len(self.sequence.frames)
+            if array.shape[0] != count:
+                raise DataError(
+                    f"{self.video}: holds {array.shape[0]} depth maps, sequence "
+                    f"{self.sequence.key} has {count} frames; they must match one to one"
+                )
+            self._array = array
+        return self._array
+
+    def exists(self, frame: int) -> bool:
+        if self.video is not None:
+            return frame in self.sequence.images
+        return self._frame_path(frame, self.ext).is_file()
+
+    def name(self, frame: int) -> str:
+        if self.video is not None:
+            return f"{self.video} [map {self.sequence.frames.index(frame)}]"
+        return str(self.path(frame))
+
+    def read(self, frame: int) -> np.ndarray:
+        """The raw H×W map of ``frame``; every map of a sequence must have one size."""
+        if self.video is not None:
+            index = self.sequence.frames.index(frame)
+            values = np.asarray(self._video_array()[index], dtype=np.float32)
+        else:
+            values = read_map(self.path(frame), self.png_scale)
+        shape = tuple(values.shape)
+        if self._shape is None:
+            self._shape, self._shape_path = shape, self.name(frame)
+        elif shape != self._shape:
+            raise DataError(
+                f"{self.name(frame)}: map is {shape[1]}x{shape[0]}, but {self._shape_path} of "
+                f"the same sequence is {self._shape[1]}x{self._shape[0]} (mixed sizes)"
+            )
+        return values
+
+
+def open_predictions(
+    pred_dir: str | os.PathLike, sequence, png_scale: float = 256.0
+) -> SequencePredictions:
+    if not png_scale > 0:
+        raise ConfigError(f"png scale must be positive, got {png_scale}")
+    return SequencePredictions(Path(pred_dir), sequence, png_scale)
