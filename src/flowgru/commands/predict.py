@@ -92,6 +92,12 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     )
     p.add_argument("--min-depth", type=float, default=1e-3, help="lower clamp of the depth, metres")
     p.add_argument("--force", action="store_true", help="recompute completed sequences")
+    p.add_argument(
+        "--cuts",
+        default="auto",
+        metavar="auto|off|FILE",
+        help="shot cuts reset the memory: auto-detect (default), off, or a file of frame indices",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
@@ -389,6 +395,9 @@ def run(args: argparse.Namespace) -> int:
     model = load_model(args.checkpoint, map_location=device, recurrence=args.recurrence)
     channels_last = {"auto": None, "on": True, "off": False}[args.channels_last]
     flow_params = {"preset": args.dis_preset} if args.flow == "dis" else {}
+    from flowgru.infer.cuts import Cuts
+
+    cuts = Cuts.from_option(args.cuts)
     streamer = DepthStreamer(
         model,
         flow=args.flow,
@@ -408,7 +417,9 @@ def run(args: argparse.Namespace) -> int:
         "flow": args.flow,
         "flow_params": flow_params,
         "min_depth": args.min_depth,
+        "cuts": args.cuts,
     }
+    streamer.cuts = cuts
 
     remove_orphans(out)  # temporary files (.NAME.XXXXXXXX.part) of a killed run
     sinks: list[Any] = [DepthPngSink(out)]
@@ -439,7 +450,10 @@ def run(args: argparse.Namespace) -> int:
                 continue
             _marker(out, job.key).unlink(missing_ok=True)
             bar.set_postfix_str(job.key, refresh=False)
+            if cuts is not None:
+                cuts.begin(job.key)
             seq_times = stream(streamer, job, sinks, progress=bar)
+            found = cuts.end() if cuts is not None else []
             times.add(seq_times)
             marker = {
                 "frames": seq_times.frames,
@@ -447,7 +461,9 @@ def run(args: argparse.Namespace) -> int:
                 "input": input_identity(job.info["files"]),
             }
             write_text(_marker(out, job.key), json.dumps(marker, indent=1))
-            records.append({"key": job.key, "frames": seq_times.frames, "skipped": False})
+            records.append(
+                {"key": job.key, "frames": seq_times.frames, "skipped": False, "cuts": found}
+            )
     finally:
         bar.close()
     seconds = time.perf_counter() - start
@@ -482,6 +498,7 @@ def run(args: argparse.Namespace) -> int:
         "size": list(size) if size else "input",
         "flow": {"method": args.flow, **flow_params},
         "min_depth": args.min_depth,
+        "cuts": {"mode": args.cuts, "found": {r["key"]: r.get("cuts") for r in records}},
         "outputs": {
             "depth_png": True,
             "npy": bool(args.npy),

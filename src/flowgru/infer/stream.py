@@ -150,6 +150,7 @@ class DepthStreamer:
         if self.channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
         self.times = StageTimes()
+        self.cuts: Any = None  # a flowgru.infer.cuts.Cuts: resets the state at shot cuts
         self.reset()
 
     # -- state ----------------------------------------------------------------------------
@@ -158,6 +159,7 @@ class DepthStreamer:
         self._prev_rgb: np.ndarray | None = None
         self._prev_frame: torch.Tensor | None = None
         self._state: torch.Tensor | None = None
+        self._index = 0
 
     @property
     def state(self) -> torch.Tensor | None:
@@ -199,6 +201,10 @@ class DepthStreamer:
 
         t0 = time.perf_counter()
         flow = None if self._prev_rgb is None else self.backend(self._prev_rgb, rgb)
+        if flow is not None and self.cuts is not None:
+            if self.cuts.check(self._index, self._prev_rgb, rgb, flow):  # a new shot
+                flow, self._prev_frame, self._state = None, None, None
+        self._index += 1
         t1 = time.perf_counter()
 
         small, flow = to_model_size(rgb, flow, mw, mh)
