@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("train", "train a model from a YAML config (single process or torchrun)"),
     "predict": ("predict", "stream depth for a video, image folder, KITTI or synthetic root"),
     "evaluate": ("evaluate", "Eigen accuracy metrics and TDT of any method's predictions"),
+    "stabilize": ("stabilize", "remove flicker from any per-frame depth sequence (causal)"),
     "bench": ("bench", "speed and memory figures"),
     "export": ("export", "export one model step with explicit state to ONNX"),
     "import-tf": ("import_tf", "convert the authors' TensorFlow checkpoint to .safetensors"),

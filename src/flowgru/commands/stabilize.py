@@ -1,0 +1,76 @@
+"""``flowgru stabilize``: causal, training-free flicker removal for any per-frame depth."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from flowgru.commands import add_command
+
+EPILOG = """\
+PRED: a folder of per-frame maps (.png uint16 at --png-scale, .npy, float .tif; natural name
+order), flowgru predict's output folder, or one T x H x W .npz/.npy array (Video Depth
+Anything). FRAMES: the video file or image folder the predictions came from (one frame per
+prediction). Each frame: the previous output is warped by the backward DIS flow, brought to
+the new frame's scale (median ratio) and blended with the new map by a per-pixel confidence
+(photometric match x depth agreement). Shot cuts restart the filter (--cuts).
+Outputs: OUT/depth/NNNNNNNNNN.png (metres x 256), --npy, --video OUT/depth.mp4, OUT/summary.json;
+nothing is left in OUT when an input is bad.
+"""
+
+
+def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
+    p = add_command(subparsers, name, help_text, EPILOG)
+    p.add_argument("--pred", required=True, metavar="DIR", help="per-frame depth predictions")
+    p.add_argument("--frames", required=True, metavar="VIDEO_OR_DIR", help="the input frames")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--pred-kind", choices=("depth", "disparity", "inverse-depth"), default="depth")
+    p.add_argument("--png-scale", type=float, default=256.0, help="PNG value per unit (256)")
+    p.add_argument("--dis-preset", choices=("ultrafast", "fast", "medium"), default="fast")
+    p.add_argument("--cuts", default="auto", metavar="auto|off|FILE", help="shot cuts")
+    p.add_argument(
+        "--strength",
+        type=float,
+        default=None,
+        metavar="W",
+        help="largest weight of the history, 0..1 (default 0.95)",
+    )
+    p.add_argument("--npy", action="store_true", help="also write float32 .npy maps")
+    p.add_argument("--video", action="store_true", help="write a side-by-side depth.mp4")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from flowgru.errors import ConfigError
+    from flowgru.stabilize import StabilizerParams, stabilize
+
+    params = StabilizerParams()
+    if args.strength is not None:
+        if not 0.0 <= args.strength <= 1.0:
+            raise ConfigError(f"--strength must lie in [0, 1], got {args.strength}")
+        params.w_max = args.strength
+    bar = tqdm(unit="frame", desc="stabilize", disable=args.quiet, file=sys.stderr)
+    try:
+        summary = stabilize(
+            args.pred,
+            args.frames,
+            args.out,
+            pred_kind=args.pred_kind,
+            png_scale=args.png_scale,
+            dis_preset=args.dis_preset,
+            cuts=args.cuts,
+            npy=args.npy,
+            video=args.video,
+            params=params,
+            progress=bar,
+        )
+    finally:
+        bar.close()
+    if not args.quiet:
+        print(json.dumps({k: summary[k] for k in ("frames", "cuts", "ms_per_frame")}))
+    return 0

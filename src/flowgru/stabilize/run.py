@@ -1,0 +1,217 @@
+"""``stabilize``: stream a per-frame method's depth through ``DepthStabilizer`` into files.
+
+Predictions (``pred``): a folder of per-frame maps (``.png`` uint16 at ``png_scale``, ``.npy``,
+float ``.tif``) in natural name order, or ``flowgru predict``'s output folder (its ``depth/``),
+or one T×H×W ``.npz`` / ``.npy`` array per video (Video Depth Anything's ``NAME_depths.npz``).
+Frames (``frames``): the video file or image folder the predictions were made from, one frame
+per prediction. The flow (DIS) is computed from the frames at the predictions' size.
+
+Outputs, as ``flowgru predict`` writes them: ``OUT/depth/NNNNNNNNNN.png`` (uint16, metres ×
+256), optionally ``OUT/depth/NNNNNNNNNN.npy`` and ``OUT/depth.mp4``, and ``OUT/summary.json``
+(frames, cuts, timings, parameters). Everything is written into a staging folder inside OUT
+and moved into place only when the whole sequence succeeded, so a bad input (mixed sizes, a
+NaN map, fewer or more frames than predictions) leaves no partial output.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from flowgru.data.naming import natural_sorted
+from flowgru.errors import ConfigError, DataError
+from flowgru.evaluate.accuracy import check_prediction
+from flowgru.evaluate.formats import FRAME_EXTENSIONS, read_map, read_video_array, to_depth
+from flowgru.stabilize.filter import DepthStabilizer, StabilizerParams
+
+STAGING = ".stabilize.partial"
+
+
+@dataclass
+class PredictionList:
+    """The predictions of one sequence: ``len``, ``name(i)``, ``read(i)`` (raw float32)."""
+
+    source: Path
+    files: list[Path] | None = None
+    array: Any = None
+    png_scale: float = 256.0
+
+    def __len__(self) -> int:
+        return len(self.files) if self.files is not None else int(self.array.shape[0])
+
+    def name(self, i: int) -> str:
+        return str(self.files[i]) if self.files is not None else f"{self.source} [map {i}]"
+
+    def read(self, i: int) -> np.ndarray:
+        if self.files is not None:
+            return read_map(self.files[i], self.png_scale)
+        return np.asarray(self.array[i], dtype=np.float32)
+
+
+def list_predictions(pred: str | os.PathLike, png_scale: float = 256.0) -> PredictionList:
+    pred = Path(pred)
+    if pred.is_file():
+        if pred.suffix.lower() not in (".npz", ".npy"):
+            raise DataError(f"{pred}: a prediction file must be a T×H×W .npz or .npy array")
+        return PredictionList(pred, array=read_video_array(pred))
+    if not pred.is_dir():
+        raise DataError(f"{pred}: predictions not found")
+    folder = pred / "depth" if (pred / "depth").is_dir() else pred
+    files = [p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in FRAME_EXTENSIONS]
+    pngs = [p for p in files if p.suffix.lower() == ".png"]
+    files = natural_sorted(pngs or files)  # predict's folder holds .png and .npy: take one
+    arrays = [p for p in folder.iterdir() if p.suffix.lower() == ".npz"]
+    if not files and len(arrays) == 1:
+        return PredictionList(arrays[0], array=read_video_array(arrays[0]))
+    if len(files) == 1 and files[0].suffix.lower() == ".npy":
+        array = np.load(files[0], mmap_mode="r", allow_pickle=False)
+        if array.ndim == 3 and array.shape[0] > 1:
+            return PredictionList(files[0], array=array)
+    if not files:
+        raise DataError(
+            f"{folder}: holds no predictions ({', '.join(FRAME_EXTENSIONS)} per frame, or one "
+            ".npz/.npy per video)"
+        )
+    return PredictionList(folder, files=files, png_scale=png_scale)
+
+
+def _move_into(staging: Path, out: Path) -> None:
+    for entry in staging.iterdir():
+        target = out / entry.name
+        if target.is_dir() and not target.is_symlink():
+            shutil.rmtree(target)
+        os.replace(entry, target)
+    staging.rmdir()
+
+
+def stabilize(
+    pred: str | os.PathLike,
+    frames: str | os.PathLike,
+    out: str | os.PathLike,
+    *,
+    pred_kind: str = "depth",
+    png_scale: float = 256.0,
+    dis_preset: str = "fast",
+    cuts: str = "auto",
+    npy: bool = False,
+    video: bool = False,
+    params: StabilizerParams | None = None,
+    progress: Any = None,
+) -> dict:
+    """Stabilise ``pred`` (one sequence) with ``frames`` into ``out``; returns the summary."""
+    from flowgru.data.video import open_frames
+    from flowgru.flow.backends import get_backend
+    from flowgru.infer.cuts import Cuts
+    from flowgru.infer.sinks import DepthPngSink, NpySink, VideoSink, write_summary
+    from flowgru.infer.stream import FrameResult, StreamJob
+
+    out = Path(out)
+    for what, path in (("--pred", Path(pred)), ("--frames", Path(frames))):
+        if out.resolve() == path.resolve() or path.resolve() in out.resolve().parents:
+            raise ConfigError(f"{out}: --out may not be, or lie inside, {what} {path}")
+    preds = list_predictions(pred, png_scale)
+    source = open_frames(frames)
+    count = len(preds)
+    if source.frame_count is not None and source.path.is_dir() and source.frame_count != count:
+        raise DataError(
+            f"{source.path}: holds {source.frame_count} frames, {preds.source} {count} "
+            "predictions; they must match one to one"
+        )
+    policy = Cuts.from_option(cuts)
+    if policy is not None:
+        policy.begin(source.name)
+    flow = get_backend("dis", preset=dis_preset)
+    stabilizer = DepthStabilizer(params)
+    staging = out / STAGING
+    if staging.exists():
+        shutil.rmtree(staging)
+    staging.mkdir(parents=True)
+    job = StreamJob(
+        key=source.name,
+        frames=lambda: iter(()),
+        rel_path=lambda i: Path("depth") / f"{i:010d}.png",
+        count=count,
+        fps=source.fps,
+    )
+    sinks: list[Any] = [DepthPngSink(staging)]
+    if npy:
+        sinks.append(NpySink(staging))
+    if video:
+        sinks.append(VideoSink(lambda job: staging / "depth.mp4", fps=source.fps or 10.0))
+    times = {"read": 0.0, "flow": 0.0, "filter": 0.0, "write": 0.0}
+    completed, index, shape = False, 0, None
+    prev_small = None
+    for sink in sinks:
+        sink.begin(job)
+    try:
+        t0 = time.perf_counter()
+        for index, rgb in enumerate(source):
+            if index >= count:
+                raise DataError(
+                    f"{source.path}: has more frames than the {count} predictions of "
+                    f"{preds.source}; they must match one to one"
+                )
+            depth = to_depth(check_prediction(preds.read(index), preds.name(index)), pred_kind)
+            if shape is None:
+                shape = depth.shape
+            elif depth.shape != shape:
+                raise DataError(
+                    f"{preds.name(index)}: map is {depth.shape[1]}x{depth.shape[0]}, the first "
+                    f"is {shape[1]}x{shape[0]} (mixed sizes)"
+                )
+            small = rgb
+            if rgb.shape[:2] != depth.shape:
+                small = cv2.resize(rgb, depth.shape[::-1], interpolation=cv2.INTER_AREA)
+            t1 = time.perf_counter()
+            fl = None if prev_small is None else flow(prev_small, small)
+            if fl is not None and policy is not None and policy.check(index, prev_small, small, fl):
+                fl = None
+                stabilizer.reset()
+            t2 = time.perf_counter()
+            result = stabilizer.step(depth, small, fl)
+            t3 = time.perf_counter()
+            for sink in sinks:
+                sink.write(FrameResult(job, index, small, result))
+            t4 = time.perf_counter()
+            times["read"] += t1 - t0
+            times["flow"] += t2 - t1
+            times["filter"] += t3 - t2
+            times["write"] += t4 - t3
+            prev_small = small
+            if progress is not None:
+                progress.update(1)
+            t0 = time.perf_counter()
+        done = index + 1 if shape is not None else 0
+        if done < count:
+            raise DataError(
+                f"{source.path}: has {done} frames, {preds.source} {count} predictions; the "
+                "video ends before the predictions do"
+            )
+        completed = True
+    finally:
+        for sink in sinks:
+            sink.end(job, completed)
+        if not completed:
+            shutil.rmtree(staging, ignore_errors=True)
+    summary = {
+        "pred": str(preds.source),
+        "frames_input": str(source.path),
+        "frames": count,
+        "size": [int(shape[1]), int(shape[0])],
+        "pred_kind": pred_kind,
+        "cuts": {"mode": cuts, "found": policy.end() if policy is not None else []},
+        "flow": {"method": "dis", "preset": dis_preset},
+        "params": (params or StabilizerParams()).to_dict(),
+        "ms_per_frame": {k: round(1000 * v / count, 3) for k, v in times.items()},
+        "outputs": {"depth_png": True, "npy": npy, "video": "depth.mp4" if video else None},
+    }
+    write_summary(staging / "summary.json", summary)
+    _move_into(staging, out)
+    return summary

@@ -1,0 +1,156 @@
+"""``flowgru stabilize`` (issue 12): the filter on cases with known answers, the streaming
+runner's formats and the bad inputs (one line, no partial output)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from flowgru.cli import main
+from flowgru.depth_io import read_depth_png
+from flowgru.errors import DataError
+from flowgru.infer.sinks import h264_writer
+from flowgru.infer.stream import synthetic_frames
+from flowgru.stabilize import DepthStabilizer, StabilizerParams, stabilize
+
+W, H, N = 96, 64, 8
+
+
+def test_filter_static_scene_averages_noise_and_keeps_scale():
+    rng = np.random.default_rng(0)
+    rgb = np.full((H, W, 3), 120, np.uint8)
+    truth = np.linspace(5, 20, W, dtype=np.float32)[None].repeat(H, 0)
+    zero = np.zeros((H, W, 2), np.float32)
+    f = DepthStabilizer(StabilizerParams(w_max=0.9, sigma_depth=0.5))
+    first = truth * (1 + 0.05 * rng.standard_normal((H, W)).astype(np.float32))
+    np.testing.assert_array_equal(f.step(first, rgb, None), first)  # first frame: as is
+    out = None
+    for _ in range(30):
+        noisy = truth * (1 + 0.05 * rng.standard_normal((H, W)).astype(np.float32))
+        out = f.step(noisy, rgb, zero)
+    err_in = np.abs(noisy / truth - 1).mean()
+    assert np.abs(out / truth - 1).mean() < 0.5 * err_in  # noise averaged along trajectories
+    # a global scale change of the input: the output follows it (no drift, no lag)
+    out = f.step(truth * 2.0, rgb, zero)
+    assert np.median(out / truth) == pytest.approx(2.0, rel=0.02)
+    # a new shot (flow None) restarts: output = input
+    np.testing.assert_array_equal(f.step(truth, rgb, None), truth)
+
+
+def test_filter_trusts_the_new_frame_where_colours_disagree():
+    rgb = np.full((H, W, 3), 100, np.uint8)
+    zero = np.zeros((H, W, 2), np.float32)
+    f = DepthStabilizer()
+    f.step(np.full((H, W), 10.0, np.float32), rgb, None)
+    changed = rgb.copy()
+    changed[:, : W // 2] = 250  # left half: another surface
+    new = np.full((H, W), 10.0, np.float32)
+    new[:, : W // 2] = 12.0
+    out = f.step(new, changed, zero)
+    assert np.allclose(out[:, : W // 2], 12.0, atol=1e-3)
+
+
+def _sequence(tmp_path: Path, n: int = N) -> tuple[Path, Path, list[np.ndarray]]:
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    images = list(synthetic_frames(n, W, H, seed=1))
+    for i, rgb in enumerate(images):
+        cv2.imwrite(str(frames / f"{i:04d}.png"), rgb[..., ::-1])
+    rng = np.random.default_rng(0)
+    preds = tmp_path / "pred"
+    preds.mkdir()
+    for i in range(n):
+        np.save(preds / f"{i:04d}.npy", (10 + rng.random((H, W))).astype(np.float32))
+    return frames, preds, images
+
+
+def test_stabilize_writes_predict_formats(tmp_path):
+    frames, preds, _ = _sequence(tmp_path)
+    out = tmp_path / "out"
+    rc = main(
+        [
+            "stabilize",
+            "--pred",
+            str(preds),
+            "--frames",
+            str(frames),
+            "--out",
+            str(out),
+            "--npy",
+            "--quiet",
+        ]
+    )
+    assert rc == 0
+    pngs = sorted((out / "depth").glob("*.png"))
+    assert [p.name for p in pngs] == [f"{i:010d}.png" for i in range(N)]
+    assert len(list((out / "depth").glob("*.npy"))) == N
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames"] == N and summary["cuts"]["found"] == [] and summary["size"] == [W, H]
+    first = np.load(preds / "0000.npy")
+    np.testing.assert_allclose(read_depth_png(pngs[0]), first, atol=1 / 256)
+    assert not (out / ".stabilize.partial").exists()
+    # the same from one array per video (Video Depth Anything's layout), as disparity
+    stack = np.stack([np.load(p) for p in sorted(preds.glob("*.npy"))])
+    np.savez_compressed(tmp_path / "v_depths.npz", depths=1.0 / stack)
+    summary = stabilize(tmp_path / "v_depths.npz", frames, tmp_path / "out2", pred_kind="disparity")
+    assert summary["frames"] == N
+    np.testing.assert_array_equal(
+        read_depth_png(out / "depth" / f"{N - 1:010d}.png"),
+        read_depth_png(tmp_path / "out2" / "depth" / f"{N - 1:010d}.png"),
+    )
+    # predict's output folder (depth/*.png) is read as it is
+    again = stabilize(out, frames, tmp_path / "out3", cuts="off")
+    assert again["frames"] == N
+
+
+def _fails(argv, capsys, *needles):
+    assert main(argv) != 0
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    for needle in needles:
+        assert needle in err, err
+
+
+def test_bad_inputs_one_line_and_no_partial_output(tmp_path, capsys):
+    frames, preds, images = _sequence(tmp_path)
+    out = tmp_path / "out"
+    argv = [
+        "stabilize",
+        "--pred",
+        str(preds),
+        "--frames",
+        str(frames),
+        "--out",
+        str(out),
+        "--quiet",
+    ]
+    np.save(preds / "0005.npy", np.ones((H, W - 2), np.float32))
+    _fails(argv, capsys, "0005.npy", "mixed sizes")
+    assert not (out / "depth").exists() and not (out / ".stabilize.partial").exists()
+    bad = np.ones((H, W), np.float32)
+    bad[3, 3] = np.nan
+    np.save(preds / "0005.npy", bad)
+    _fails(argv, capsys, "0005.npy", "NaN")
+    assert not (out / "depth").exists()
+    np.save(preds / "0005.npy", np.ones((H, W), np.float32))
+    (frames / "0007.png").unlink()
+    _fails(argv, capsys, str(frames), "7 frames", "8 predictions")
+    # a video file: its length is known only at its end
+    video = tmp_path / "short.mp4"
+    writer = h264_writer(video, W, H, 10.0, 8)
+    for rgb in images[:5]:
+        writer.send(np.ascontiguousarray(rgb).tobytes())
+    writer.close()
+    argv[4] = str(video)
+    _fails(argv, capsys, "short.mp4", "has 5 frames", "8 predictions")
+    assert not out.exists() or not any(out.iterdir())
+    with pytest.raises(DataError, match="single-channel uint16 PNG"):
+        stabilize(tmp_path / "frames", frames, tmp_path / "o")  # RGB frames are no depth maps
+    assert not any((tmp_path / "o").iterdir())
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(DataError, match="holds no predictions"):
+        stabilize(tmp_path / "empty", frames, tmp_path / "o")
