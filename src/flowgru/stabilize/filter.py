@@ -32,9 +32,11 @@ from flowgru.errors import DataError
 
 @dataclass
 class StabilizerParams:
-    w_max: float = 0.85
-    sigma_photo: float = 24.0
-    sigma_depth: float = 0.12
+    # chosen on two tuning drives (synthetic seeds 500-501, not the evaluation drives): the
+    # largest depth tolerance before the TDT gain flattens, accuracy not worse than the input
+    w_max: float = 0.95
+    sigma_photo: float = 48.0
+    sigma_depth: float = 1.0
     scale_sample: int = 4  # every n-th pixel in each direction for the scale median
 
     def to_dict(self) -> dict:
@@ -93,20 +95,23 @@ class DepthStabilizer:
         warped_rgb = cv2.remap(
             self._prev_rgb, xs, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
         )
-        diff = cv2.absdiff(rgb, warped_rgb).astype(np.float32).sum(axis=2)
-        photo = np.exp(diff * np.float32(-1.0 / p.sigma_photo))
+        # ‖I^t − Ī‖₁ (channel sum) with OpenCV's per-channel kernels (numpy's sum over the
+        # channel axis costs ten times more at 640×272)
+        r, g, b = cv2.split(cv2.absdiff(rgb, warped_rgb))
+        diff = cv2.add(cv2.add(r, g, dtype=cv2.CV_32F), b, dtype=cv2.CV_32F)
+        photo = cv2.exp(diff * np.float32(-1.0 / p.sigma_photo))
         inside = (xs >= 0) & (xs <= w - 1) & (ys >= 0) & (ys <= h - 1)
         photo *= inside
-        safe_prev = np.maximum(warped, 1e-6)
-        safe_depth = np.maximum(depth, 1e-6)
+        safe_prev = np.maximum(warped, np.float32(1e-6))
+        safe_depth = np.maximum(depth, np.float32(1e-6))
         n = max(1, int(p.scale_sample))
         sel = photo[::n, ::n] > 0.5
         if sel.sum() >= 16:
             scale = float(np.median(safe_depth[::n, ::n][sel] / safe_prev[::n, ::n][sel]))
         else:
-            scale = float(np.median(safe_depth) / np.median(safe_prev))
+            scale = float(np.median(safe_depth[::n, ::n]) / np.median(safe_prev[::n, ::n]))
         aligned = safe_prev * np.float32(scale)
-        log_ratio = np.log(safe_depth / aligned)
-        agree = np.exp(log_ratio * log_ratio * np.float32(-1.0 / (p.sigma_depth**2)))
+        log_ratio = cv2.log(safe_depth / aligned)
+        agree = cv2.exp(log_ratio * log_ratio * np.float32(-1.0 / (p.sigma_depth**2)))
         weight = np.float32(p.w_max) * photo * agree
-        return (weight * aligned + (1.0 - weight) * depth).astype(np.float32)
+        return depth + weight * (aligned - depth)
