@@ -154,3 +154,22 @@ def test_bad_inputs_one_line_and_no_partial_output(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     with pytest.raises(DataError, match="holds no predictions"):
         stabilize(tmp_path / "empty", frames, tmp_path / "o")
+
+
+def test_stabilize_restarts_at_a_shot_cut(tmp_path):
+    """Two unrelated textures one after the other: the cut is found and the filter restarts
+    there (the output is the input map), and is listed in the summary."""
+    images = list(synthetic_frames(4, W, H, seed=1)) + list(synthetic_frames(4, W, H, seed=7))
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i, rgb in enumerate(images):
+        cv2.imwrite(str(frames / f"{i:04d}.png"), rgb[..., ::-1])
+    rng = np.random.default_rng(0)
+    maps = (10 + rng.random((8, H, W))).astype(np.float32)
+    np.save(tmp_path / "maps.npy", maps)
+    summary = stabilize(tmp_path / "maps.npy", frames, tmp_path / "out", npy=True)
+    assert summary["cuts"]["found"] == [4]
+    np.testing.assert_array_equal(np.load(tmp_path / "out" / "depth" / f"{4:010d}.npy"), maps[4])
+    assert not np.array_equal(np.load(tmp_path / "out" / "depth" / f"{3:010d}.npy"), maps[3])
+    off = stabilize(tmp_path / "maps.npy", frames, tmp_path / "off", npy=True, cuts="off")
+    assert off["cuts"]["found"] == []
