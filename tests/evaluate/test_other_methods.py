@@ -263,3 +263,36 @@ def test_synthetic_geometry_reads_the_pose_file(drive):
     K, poses = camera_geometry(seq)
     assert sorted(poses) == list(range(FRAMES)) and K[0, 0] == pytest.approx(721.5377 * W / 1242)
     assert not np.allclose(poses[0], poses[FRAMES - 1])
+
+
+def test_kitti_oxts_camera_poses(tmp_path):
+    """A KITTI-layout drive with OXTS records and identity calibrations: the camera moves as
+    the IMU does (1e-5 degrees north = 1.113 m along the world's y), seen from camera 2."""
+    from types import SimpleNamespace
+
+    date = tmp_path / "2011_09_26"
+    drive = date / "2011_09_26_drive_0001_sync"
+    eye = " ".join(str(v) for v in np.eye(3).ravel())
+    P = "100 0 50 0 0 100 20 0 0 0 1 0"
+    (date).mkdir()
+    (date / "calib_cam_to_cam.txt").write_text(f"R_rect_00: {eye}\nP_rect_02: {P}\n")
+    (date / "calib_velo_to_cam.txt").write_text(f"R: {eye}\nT: 0 0 0\n")
+    (date / "calib_imu_to_velo.txt").write_text(f"R: {eye}\nT: 0 0 0\n")
+    (drive / "oxts" / "data").mkdir(parents=True)
+    for frame, lat in ((0, 0.0), (1, 1e-5)):
+        record = f"{lat} 0 10 0 0 0 " + " ".join(["0"] * 24)
+        (drive / "oxts" / "data" / f"{frame:010d}.txt").write_text(record + "\n")
+    images = {f: drive / "image_02" / "data" / f"{f:010d}.png" for f in (0, 1)}
+    seq = SimpleNamespace(
+        rel_dir=Path("2011_09_26/2011_09_26_drive_0001_sync/image_02"),
+        frames=[0, 1],
+        images=images,
+        key="k",
+    )
+    K, poses = camera_geometry(seq)
+    np.testing.assert_allclose(K, [[100, 0, 50], [0, 100, 20], [0, 0, 1]])
+    step = poses[1][:3, 3] - poses[0][:3, 3]
+    np.testing.assert_allclose(step, [0, 6378137 * np.pi / 180 * 1e-5, 0], atol=1e-6)
+    (drive / "oxts" / "data" / f"{1:010d}.txt").unlink()
+    with pytest.raises(DataError, match="OXTS record missing"):
+        camera_geometry(seq)
