@@ -102,6 +102,12 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     )
     p.add_argument("--min-depth", type=float, default=1e-3, help="lower clamp of the depth, metres")
     p.add_argument("--force", action="store_true", help="recompute completed sequences")
+    p.add_argument(
+        "--cuts",
+        default="auto",
+        metavar="auto|off|FILE",
+        help="shot cuts reset the memory: auto-detect (default), off, or a file of frame indices",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
@@ -133,6 +139,7 @@ def run(args: argparse.Namespace) -> int:
         min_depth=args.min_depth,
         force=args.force,
         quiet=args.quiet,
+        cuts=args.cuts,
     )
     summary = predict(options)
     if not args.quiet:

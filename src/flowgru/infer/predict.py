@@ -38,6 +38,7 @@ class PredictOptions:
     min_depth: float = 1e-3
     force: bool = False
     quiet: bool = False
+    cuts: str = "auto"  # auto | off | FILE (flowgru.infer.cuts)
 
 
 def video_path(out: Path, jobs: list, job) -> Path:
@@ -76,7 +77,11 @@ def _streamer(o: PredictOptions):
         "flow": o.flow,
         "flow_params": flow_params,
         "min_depth": o.min_depth,
+        "cuts": o.cuts,
     }
+    from flowgru.infer.cuts import Cuts
+
+    streamer.cuts = Cuts.from_option(o.cuts)  # shot cuts reset the memory
     return streamer, settings, checkpoint
 
 
@@ -112,10 +117,15 @@ def predict(o: PredictOptions) -> dict[str, Any]:
                 continue
             resume.marker_path(out, job.key).unlink(missing_ok=True)
             bar.set_postfix_str(job.key, refresh=False)
+            if streamer.cuts is not None:
+                streamer.cuts.begin(job.key)
             seq_times = stream(streamer, job, sinks, progress=bar, overlap=o.overlap)
+            found = streamer.cuts.end() if streamer.cuts is not None else []
             times.add(seq_times)
             resume.write_marker(out, job, seq_times.frames, settings)
-            records.append({"key": job.key, "frames": seq_times.frames, "skipped": False})
+            records.append(
+                {"key": job.key, "frames": seq_times.frames, "skipped": False, "cuts": found}
+            )
     finally:
         bar.close()
     run = {"kind": kind, "jobs": jobs, "records": records, "times": times}
@@ -160,5 +170,6 @@ def _summary(o, streamer, settings, checkpoint, run, seconds: float) -> dict[str
         "size": settings["size"] or "input",
         "flow": {"method": o.flow, **settings["flow_params"]},
         "min_depth": o.min_depth,
+        "cuts": {"mode": o.cuts, "found": {r["key"]: r.get("cuts") for r in run["records"]}},
         "outputs": {"depth_png": True, "npy": bool(o.npy), "video": videos if o.video else None},
     }

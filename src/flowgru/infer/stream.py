@@ -172,6 +172,7 @@ class Prepared:
     rgb: np.ndarray
     small: np.ndarray
     flow: np.ndarray | None
+    cut: bool = False  # a shot cut before this frame: infer starts from a zero state
 
 
 class _StepGraph(torch.nn.Module):
@@ -241,6 +242,7 @@ class DepthStreamer:
         self._frame_buffers: list[torch.Tensor | None] = [None, None]
         self._flow_buffer: torch.Tensor | None = None
         self.times = StageTimes()
+        self.cuts: Any = None  # a flowgru.infer.cuts.Cuts: resets the state at shot cuts
         self.reset()
 
     # -- state ----------------------------------------------------------------------------
@@ -250,6 +252,7 @@ class DepthStreamer:
         self._prev_frame: torch.Tensor | None = None
         self._state: torch.Tensor | None = None
         self._flip = 0
+        self._index = 0
 
     @property
     def state(self) -> torch.Tensor | None:
@@ -336,16 +339,23 @@ class DepthStreamer:
             flow = self.backend(self._prev_rgb, rgb)
         elif np.shape(flow) != (h, w, 2):
             raise DataError(f"flow of shape {np.shape(flow)} for a {w}x{h} frame")
+        cut = False
+        if flow is not None and self.cuts is not None:
+            cut = self.cuts.check(self._index, self._prev_rgb, rgb, flow)  # a new shot
+            flow = None if cut else flow
+        self._index += 1
         small, flow = to_model_size(rgb, flow, mw, mh)
         self.times.flow_s += time.perf_counter() - t0
         self._prev_rgb = rgb
-        return Prepared(rgb, small, flow)
+        return Prepared(rgb, small, flow, cut)
 
     def infer(self, prepared: Prepared) -> np.ndarray:
         """Stage 2: the network on a prepared frame; depth at the frame's size (H×W float32
         metres, ≥ ``min_depth``). Carries the model-size previous frame and the state."""
         h, w = prepared.rgb.shape[:2]
         t1 = time.perf_counter()
+        if prepared.cut:
+            self._prev_frame, self._state = None, None
         # two frame buffers in turn: the previous frame stays valid while the next is filled
         buffer = self._into(self._frame_buffers[self._flip], prepared.small)
         self._frame_buffers[self._flip] = buffer
