@@ -65,6 +65,13 @@ def test_prefix_resolution(tmp_path, release_dir):
         resolve_prefix(tmp_path)
     (tmp_path / "checkpoint").write_text('model_checkpoint_path: "other.ckpt"\n')
     assert resolve_prefix(tmp_path) == tmp_path / "other.ckpt"
+    # the trainer's machine wrote an absolute path: the same name in this folder is used
+    (tmp_path / "checkpoint").write_text('model_checkpoint_path: "/home/a/run/other.ckpt"\n')
+    assert resolve_prefix(tmp_path) == tmp_path / "other.ckpt"
+    (tmp_path / "checkpoint").write_text('model_checkpoint_path: "/home/a/run/gone.ckpt"\n')
+    with pytest.raises(CheckpointError, match="neither there nor in"):
+        resolve_prefix(tmp_path)
+    (tmp_path / "checkpoint").unlink()
     with pytest.raises(CheckpointError, match="not a TensorFlow checkpoint"):
         resolve_prefix(tmp_path / "missing.ckpt")
 

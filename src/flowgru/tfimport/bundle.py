@@ -177,8 +177,15 @@ def resolve_prefix(path: str | os.PathLike) -> Path:
         if state.is_file():
             for line in state.read_text(errors="replace").splitlines():
                 if line.startswith("model_checkpoint_path:"):
-                    name = line.split(":", 1)[1].strip().strip('"')
-                    return resolve_prefix(path / name if not Path(name).is_absolute() else name)
+                    name = Path(line.split(":", 1)[1].strip().strip('"'))
+                    # often an absolute path of the machine that trained: fall back to the
+                    # same file name inside this folder
+                    for candidate in (path / name, path / name.name):
+                        if Path(f"{candidate}.index").is_file():
+                            return candidate
+                    raise CheckpointError(
+                        f"{state}: names {name}, which is neither there nor in {path}"
+                    )
         indexes = sorted(path.glob("*.index"))
         if len(indexes) != 1:
             found = ", ".join(p.name for p in indexes) or "none"
