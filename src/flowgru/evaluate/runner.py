@@ -368,29 +368,10 @@ def _check_scored(records: list[dict], with_gt: int, pred_dir: Path, data_root: 
         )
 
 
-def evaluate_detailed(
-    pred_dir: str | os.PathLike,
-    data_root: str | os.PathLike,
-    *,
-    progress: bool = False,
-    **settings,
-) -> Evaluation:
-    """Evaluate ``pred_dir`` against ``data_root``; keyword options as ``EvalSettings``."""
-    s = EvalSettings(**settings).validate()
-    pred_dir = Path(pred_dir)
-    data_root = Path(data_root)
-    if not pred_dir.is_dir():
-        raise DataError(f"{pred_dir}: prediction folder not found")
-    sequences = _list_sequences(data_root)
-    if not sequences:
-        raise DataError(
-            f"{data_root}: no sequences found (expected a KITTI, synthetic or Cityscapes root)"
-        )
-    selector = _split_selector(s.split)
-    plan, missing, found = _plan(sequences, pred_dir, selector, s.png_scale)
+def _check_plan(s: EvalSettings, plan, missing, found, absent, pred_dir, data_root) -> None:
+    """One clear error for a split or a prediction folder that does not match the data."""
     if not plan:
         raise DataError(f"{s.split}: the split selects no frame of {data_root}")
-    absent = _absent_split_entries(s.split, sequences)
     if absent and not s.allow_missing:
         what = "entry names a frame" if len(absent) == 1 else "entries name frames"
         raise DataError(
@@ -411,84 +392,122 @@ def evaluate_detailed(
             f"{len(missing)} frame(s) with ground truth have no prediction under {pred_dir} "
             f"(pass --allow-missing to skip them): {shown}{more}"
         )
+
+
+class _SequenceScorer:
+    """The records of one sequence's prediction files: accuracy per frame, TDT (and the
+    other consistency metrics) per pair of consecutive predicted frames."""
+
+    def __init__(self, s: EvalSettings, seq, preds, backend, extra) -> None:
+        self.s, self.seq, self.preds, self.backend, self.extra = s, seq, preds, backend, extra
+        self.official = s.protocol == "official"
+        self.tdt_frames = official_tdt_frames(seq.frames) if self.official else None
+        # frame -> (checked prediction, its ratio or None, RGB image)
+        self.cache: dict[int, tuple[np.ndarray, float | None, np.ndarray | None]] = {}
+        self.no_valid: list[str] = []
+
+    def load(self, frame: int):
+        """(prediction, metrics or None, ratio or None, has ground truth)."""
+        s, seq, preds = self.s, self.seq, self.preds
+        name = preds.name(frame)
+        raw = check_prediction(preds.read(frame), name)
+        gt = seq.ground_truth(frame) if seq.has_ground_truth(frame) else None
+        if gt is not None:
+            check_aspect(raw, gt, preds.path(frame))
+        pred = self.extra.depth(seq, raw)  # kind converted; video alignment applied
+        metrics, ratio = score_frame(
+            pred,
+            gt,
+            min_depth=s.min_depth,
+            cap=s.cap,
+            crop=s.crop,
+            median_scaling=s.align == "median-frame",
+            name=name,
+            protocol=s.protocol,
+        )
+        return pred, metrics, ratio, gt is not None
+
+    def frame(self, frame: int) -> dict:
+        pred, metrics, ratio, has_gt = self.load(frame)
+        record: dict = {"sequence": self.seq.key, "frame": frame}
+        if metrics is not None:
+            record.update(metrics)
+        elif has_gt:
+            self.no_valid.append(f"{self.seq.key}:{frame}")
+        if self.s.tdt:
+            image = self.seq.read_image(frame)
+            record.update(self.pair(frame, pred, ratio, image))
+            self.cache.clear()
+            self.cache[frame] = (pred, ratio, image)
+        return record
+
+    def pair(self, frame: int, pred, ratio, image) -> dict:
+        """TDT and the other consistency metrics of ``frame`` against the frame before it."""
+        s, seq = self.s, self.seq
+        prev = seq.previous(frame)  # frame - 1, or None for the first frame
+        if prev is not None and prev not in self.cache and self.preds.exists(prev):
+            p_pred, _, p_ratio, _ = self.load(prev)
+            self.cache[prev] = (p_pred, p_ratio, seq.read_image(prev))
+        scored = self.tdt_frames is None or frame in self.tdt_frames
+        if prev is None or prev not in self.cache or not scored:
+            return {}
+        prev_pred, prev_ratio, prev_image = self.cache[prev]
+        r_t, r_prev = pair_ratios(ratio, prev_ratio, s.tdt_borrow_scale)
+        flow = self.backend.frame_flow(seq, frame, prev_image, image)
+        limits = dict(min_depth=s.min_depth, cap=s.cap, clamp=not self.official)
+        d_t = tdt_depth(pred, r_t, **limits)
+        d_prev = tdt_depth(prev_pred, r_prev, **limits)
+        out = frame_tdt(
+            d_t,
+            d_prev,
+            image,
+            prev_image,
+            flow,
+            protocol=s.protocol,
+            eps=s.tdt_eps,
+            th=s.tdt_threshold,
+        )
+        out.update(self.extra.pair(seq, frame, prev, d_t, d_prev, image, prev_image, flow))
+        return out
+
+
+def evaluate_detailed(
+    pred_dir: str | os.PathLike,
+    data_root: str | os.PathLike,
+    *,
+    progress: bool = False,
+    **settings,
+) -> Evaluation:
+    """Evaluate ``pred_dir`` against ``data_root``; keyword options as ``EvalSettings``."""
+    s = EvalSettings(**settings).validate()
+    pred_dir = Path(pred_dir)
+    data_root = Path(data_root)
+    if not pred_dir.is_dir():
+        raise DataError(f"{pred_dir}: prediction folder not found")
+    sequences = _list_sequences(data_root)
+    if not sequences:
+        raise DataError(
+            f"{data_root}: no sequences found (expected a KITTI, synthetic or Cityscapes root)"
+        )
+    plan, missing, found = _plan(sequences, pred_dir, _split_selector(s.split), s.png_scale)
+    absent = _absent_split_entries(s.split, sequences) if plan else []
+    _check_plan(s, plan, missing, found, absent, pred_dir, data_root)
     backend = _flow_backend(s.tdt_flow) if s.tdt else None
     extra = consistency.Extras(s, plan)  # alignment fits, TAE geometry: checked before scoring
 
-    total = sum(sum(ex.values()) for _, _, ex, _ in plan)
-    bar = _progress(total, progress)
+    bar = _progress(sum(sum(ex.values()) for _, _, ex, _ in plan), progress)
     records: list[dict] = []
     no_valid: list[str] = []
     try:
         for seq, frames, exists, preds in plan:
-            # frame -> (checked prediction, its ratio or None, RGB image)
-            cache: dict[int, tuple[np.ndarray, float | None, np.ndarray | None]] = {}
-
-            def load(frame: int, *, seq=seq, preds=preds):
-                """(prediction, metrics or None, ratio or None, has ground truth)."""
-                name = preds.name(frame)
-                raw = check_prediction(preds.read(frame), name)
-                gt = seq.ground_truth(frame) if seq.has_ground_truth(frame) else None
-                if gt is not None:
-                    check_aspect(raw, gt, preds.path(frame))
-                pred = extra.depth(seq, raw)  # kind converted; video alignment applied
-                metrics, ratio = score_frame(
-                    pred,
-                    gt,
-                    min_depth=s.min_depth,
-                    cap=s.cap,
-                    crop=s.crop,
-                    median_scaling=s.align == "median-frame",
-                    name=name,
-                    protocol=s.protocol,
-                )
-                return pred, metrics, ratio, gt is not None
-
-            official = s.protocol == "official"
-            tdt_frames = official_tdt_frames(seq.frames) if official else None
+            scorer = _SequenceScorer(s, seq, preds, backend, extra)
             for frame in frames:
                 if not exists[frame]:
-                    cache.clear()
+                    scorer.cache.clear()
                     continue
-                pred, metrics, ratio, has_gt = load(frame)
-                record: dict = {"sequence": seq.key, "frame": frame}
-                if metrics is not None:
-                    record.update(metrics)
-                elif has_gt:
-                    no_valid.append(f"{seq.key}:{frame}")
-                if s.tdt:
-                    image = seq.read_image(frame)
-                    prev = seq.previous(frame)  # frame - 1, or None for the first frame
-                    if prev is not None and prev not in cache:
-                        if preds.exists(prev):
-                            p_pred, _, p_ratio, _ = load(prev)
-                            cache[prev] = (p_pred, p_ratio, seq.read_image(prev))
-                    scored = tdt_frames is None or frame in tdt_frames
-                    if prev is not None and prev in cache and scored:
-                        prev_pred, prev_ratio, prev_image = cache[prev]
-                        r_t, r_prev = pair_ratios(ratio, prev_ratio, s.tdt_borrow_scale)
-                        flow = backend.frame_flow(seq, frame, prev_image, image)
-                        limits = dict(min_depth=s.min_depth, cap=s.cap, clamp=not official)
-                        d_t = tdt_depth(pred, r_t, **limits)
-                        d_prev = tdt_depth(prev_pred, r_prev, **limits)
-                        record.update(
-                            frame_tdt(
-                                d_t,
-                                d_prev,
-                                image,
-                                prev_image,
-                                flow,
-                                protocol=s.protocol,
-                                eps=s.tdt_eps,
-                                th=s.tdt_threshold,
-                            )
-                        )
-                        record.update(
-                            extra.pair(seq, frame, prev, d_t, d_prev, image, prev_image, flow)
-                        )
-                    cache.clear()
-                    cache[frame] = (pred, ratio, image)
-                records.append(record)
+                records.append(scorer.frame(frame))
                 bar.update(1)
+            no_valid += scorer.no_valid
     finally:
         bar.close()
     with_gt = sum(
