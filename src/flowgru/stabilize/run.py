@@ -91,6 +91,97 @@ def _move_into(staging: Path, out: Path) -> None:
     staging.rmdir()
 
 
+def _open_inputs(pred, frames, out: Path, png_scale: float):
+    """The predictions and the frames, checked against each other and against ``out``."""
+    from flowgru.data.video import open_frames
+
+    for what, path in (("--pred", Path(pred)), ("--frames", Path(frames))):
+        if out.resolve() == path.resolve() or path.resolve() in out.resolve().parents:
+            raise ConfigError(f"{out}: --out may not be, or lie inside, {what} {path}")
+    preds = list_predictions(pred, png_scale)
+    source = open_frames(frames)
+    count = len(preds)
+    if source.frame_count is not None and source.path.is_dir() and source.frame_count != count:
+        raise DataError(
+            f"{source.path}: holds {source.frame_count} frames, {preds.source} {count} "
+            "predictions; they must match one to one"
+        )
+    return preds, source
+
+
+def _sinks(staging: Path, npy: bool, video: bool, fps: float | None) -> list[Any]:
+    from flowgru.infer.sinks import DepthPngSink, NpySink, VideoSink
+
+    sinks: list[Any] = [DepthPngSink(staging)]
+    if npy:
+        sinks.append(NpySink(staging))
+    if video:
+        sinks.append(VideoSink(lambda job: staging / "depth.mp4", fps=fps or 10.0))
+    return sinks
+
+
+class _Run:
+    """One pass of the filter over a sequence: frames and maps in step, one at a time."""
+
+    def __init__(self, preds, source, pred_kind, flow, policy, stabilizer, sinks, job):
+        self.preds, self.source, self.pred_kind = preds, source, pred_kind
+        self.flow, self.policy, self.stabilizer = flow, policy, stabilizer
+        self.sinks, self.job = sinks, job
+        self.times = {"read": 0.0, "flow": 0.0, "filter": 0.0, "write": 0.0}
+        self.shape: tuple[int, int] | None = None
+
+    def depth(self, index: int) -> np.ndarray:
+        preds = self.preds
+        depth = to_depth(check_prediction(preds.read(index), preds.name(index)), self.pred_kind)
+        if self.shape is None:
+            self.shape = depth.shape
+        elif depth.shape != self.shape:
+            h, w = self.shape
+            raise DataError(
+                f"{preds.name(index)}: map is {depth.shape[1]}x{depth.shape[0]}, the first "
+                f"is {w}x{h} (mixed sizes)"
+            )
+        return depth
+
+    def run(self) -> None:
+        """Every frame; DataError when frames and maps do not match one to one."""
+        from flowgru.infer.stream import FrameResult
+
+        count, prev_small, index = len(self.preds), None, -1
+        t0 = time.perf_counter()
+        for index, rgb in enumerate(self.source):
+            if index >= count:
+                raise DataError(
+                    f"{self.source.path}: has more frames than the {count} predictions of "
+                    f"{self.preds.source}; they must match one to one"
+                )
+            depth = self.depth(index)
+            small = rgb
+            if rgb.shape[:2] != depth.shape:
+                small = cv2.resize(rgb, depth.shape[::-1], interpolation=cv2.INTER_AREA)
+            t1 = time.perf_counter()
+            fl = None if prev_small is None else self.flow(prev_small, small)
+            cut = fl is not None and self.policy is not None
+            if cut and self.policy.check(index, prev_small, small, fl):
+                fl = None
+                self.stabilizer.reset()
+            t2 = time.perf_counter()
+            result = self.stabilizer.step(depth, small, fl)
+            t3 = time.perf_counter()
+            for sink in self.sinks:
+                sink.write(FrameResult(self.job, index, small, result))
+            t4 = time.perf_counter()
+            for key, seconds in zip(self.times, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+                self.times[key] += seconds
+            prev_small = small
+            t0 = time.perf_counter()
+        if index + 1 < count:
+            raise DataError(
+                f"{self.source.path}: has {index + 1} frames, {self.preds.source} {count} "
+                "predictions; the video ends before the predictions do"
+            )
+
+
 def stabilize(
     pred: str | os.PathLike,
     frames: str | os.PathLike,
@@ -106,29 +197,17 @@ def stabilize(
     progress: Any = None,
 ) -> dict:
     """Stabilise ``pred`` (one sequence) with ``frames`` into ``out``; returns the summary."""
-    from flowgru.data.video import open_frames
     from flowgru.flow.backends import get_backend
     from flowgru.infer.cuts import Cuts
-    from flowgru.infer.sinks import DepthPngSink, NpySink, VideoSink, write_summary
-    from flowgru.infer.stream import FrameResult, StreamJob
+    from flowgru.infer.sinks import write_summary
+    from flowgru.infer.stream import StreamJob
 
     out = Path(out)
-    for what, path in (("--pred", Path(pred)), ("--frames", Path(frames))):
-        if out.resolve() == path.resolve() or path.resolve() in out.resolve().parents:
-            raise ConfigError(f"{out}: --out may not be, or lie inside, {what} {path}")
-    preds = list_predictions(pred, png_scale)
-    source = open_frames(frames)
+    preds, source = _open_inputs(pred, frames, out, png_scale)
     count = len(preds)
-    if source.frame_count is not None and source.path.is_dir() and source.frame_count != count:
-        raise DataError(
-            f"{source.path}: holds {source.frame_count} frames, {preds.source} {count} "
-            "predictions; they must match one to one"
-        )
     policy = Cuts.from_option(cuts)
     if policy is not None:
         policy.begin(source.name)
-    flow = get_backend("dis", preset=dis_preset)
-    stabilizer = DepthStabilizer(params)
     staging = out / STAGING
     if staging.exists():
         shutil.rmtree(staging)
@@ -140,66 +219,23 @@ def stabilize(
         count=count,
         fps=source.fps,
     )
-    sinks: list[Any] = [DepthPngSink(staging)]
-    if npy:
-        sinks.append(NpySink(staging))
-    if video:
-        sinks.append(VideoSink(lambda job: staging / "depth.mp4", fps=source.fps or 10.0))
-    times = {"read": 0.0, "flow": 0.0, "filter": 0.0, "write": 0.0}
-    completed, index, shape = False, 0, None
-    prev_small = None
+    sinks = _sinks(staging, npy, video, source.fps)
+    flow = get_backend("dis", preset=dis_preset)
+    run = _Run(preds, source, pred_kind, flow, policy, DepthStabilizer(params), sinks, job)
+    if progress is not None:
+        run.sinks = [*sinks, _Progress(progress)]
+    completed = False
     for sink in sinks:
         sink.begin(job)
     try:
-        t0 = time.perf_counter()
-        for index, rgb in enumerate(source):
-            if index >= count:
-                raise DataError(
-                    f"{source.path}: has more frames than the {count} predictions of "
-                    f"{preds.source}; they must match one to one"
-                )
-            depth = to_depth(check_prediction(preds.read(index), preds.name(index)), pred_kind)
-            if shape is None:
-                shape = depth.shape
-            elif depth.shape != shape:
-                raise DataError(
-                    f"{preds.name(index)}: map is {depth.shape[1]}x{depth.shape[0]}, the first "
-                    f"is {shape[1]}x{shape[0]} (mixed sizes)"
-                )
-            small = rgb
-            if rgb.shape[:2] != depth.shape:
-                small = cv2.resize(rgb, depth.shape[::-1], interpolation=cv2.INTER_AREA)
-            t1 = time.perf_counter()
-            fl = None if prev_small is None else flow(prev_small, small)
-            if fl is not None and policy is not None and policy.check(index, prev_small, small, fl):
-                fl = None
-                stabilizer.reset()
-            t2 = time.perf_counter()
-            result = stabilizer.step(depth, small, fl)
-            t3 = time.perf_counter()
-            for sink in sinks:
-                sink.write(FrameResult(job, index, small, result))
-            t4 = time.perf_counter()
-            times["read"] += t1 - t0
-            times["flow"] += t2 - t1
-            times["filter"] += t3 - t2
-            times["write"] += t4 - t3
-            prev_small = small
-            if progress is not None:
-                progress.update(1)
-            t0 = time.perf_counter()
-        done = index + 1 if shape is not None else 0
-        if done < count:
-            raise DataError(
-                f"{source.path}: has {done} frames, {preds.source} {count} predictions; the "
-                "video ends before the predictions do"
-            )
+        run.run()
         completed = True
     finally:
         for sink in sinks:
             sink.end(job, completed)
         if not completed:
             shutil.rmtree(staging, ignore_errors=True)
+    shape = run.shape
     summary = {
         "pred": str(preds.source),
         "frames_input": str(source.path),
@@ -209,9 +245,19 @@ def stabilize(
         "cuts": {"mode": cuts, "found": policy.end() if policy is not None else []},
         "flow": {"method": "dis", "preset": dis_preset},
         "params": (params or StabilizerParams()).to_dict(),
-        "ms_per_frame": {k: round(1000 * v / count, 3) for k, v in times.items()},
+        "ms_per_frame": {k: round(1000 * v / count, 3) for k, v in run.times.items()},
         "outputs": {"depth_png": True, "npy": npy, "video": "depth.mp4" if video else None},
     }
     write_summary(staging / "summary.json", summary)
     _move_into(staging, out)
     return summary
+
+
+class _Progress:
+    """A sink that ticks a progress bar (``update(1)`` per frame)."""
+
+    def __init__(self, bar) -> None:
+        self.bar = bar
+
+    def write(self, result) -> None:
+        self.bar.update(1)
