@@ -1,22 +1,5 @@
-"""``flowgru bench``: speed of the streaming pipeline against a conv peak measured in the same run.
-
-All in one process, interleaved (every round times each setting once, so a change of load on a
-shared machine hits all of them alike):
-
-* ``peak``: a reference TFLOP/s of the model's own largest convolution (the full model at
-  ``--size``), bf16 and fp32, channels-last, timed alone;
-* ``network``: ms per frame of the streamer's network stage (frame to tensor, ``model.step``
-  with the state carried, depth back to NumPy) for each width × precision × backend, on frames
-  already at the model size; ``onnxruntime`` rows run the exported step graph (fp32, and int8
-  with ``--int8``); ``efficiency`` = model FLOPs / time / the peak of the row's precision;
-* ``flow``: the backward-flow backend per frame;
-* ``stream``: end to end, as ``flowgru predict VIDEO`` runs it (H.264 decoding, DIS flow,
-  network, PNG + side-by-side video writing) over ``--stream-frames`` frames of a random-texture
-  pan encoded first, sequential and overlapped in alternating segments; ``fps_end_to_end`` and
-  ms per stage (with overlap the stages run at once: their sum exceeds the wall time).
-
-Warm-up frames are not timed. Memory over long streams: ``benchmarks/bench_memory.py``.
-"""
+"""``flowgru bench``: speed of the streaming pipeline against a conv peak measured in the same
+run, all in one process and interleaved; what each figure is: ``flowgru.infer.bench``."""
 
 from __future__ import annotations
 
@@ -27,7 +10,7 @@ from flowgru.model.config import VARIANTS
 
 
 def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
-    p = subparsers.add_parser(name, help=help_text, description=__doc__.splitlines()[0])
+    p = subparsers.add_parser(name, help=help_text, description=" ".join(__doc__.split()))
     p.add_argument("--size", default="960x320", metavar="WxH", help="model size (960x320)")
     p.add_argument(
         "--width",
