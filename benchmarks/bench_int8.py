@@ -41,8 +41,9 @@ def main() -> int:
     prefer_passive_wait()
     from flowgru.evaluate.accuracy import frame_accuracy
     from flowgru.infer.export import OUTPUT_NAMES, export_onnx, onnx_session, quantize_int8
-    from flowgru.infer.stream import DepthStreamer, parse_size, synthetic_frames
+    from flowgru.infer.stream import DepthStreamer, synthetic_frames
     from flowgru.model.checkpoint import load_model
+    from flowgru.size import parse_size
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--drives", type=int, default=3)

@@ -55,9 +55,10 @@ def main(argv: list[str] | None = None) -> int:
 
     from flowgru.infer.jobs import discover_jobs
     from flowgru.infer.sinks import DepthPngSink, VideoSink
-    from flowgru.infer.stream import DepthStreamer, StreamJob, parse_size, synthetic_frames
+    from flowgru.infer.stream import DepthStreamer, StreamJob, synthetic_frames
     from flowgru.infer.stream import stream as run_stream
     from flowgru.model import FlowGRU, ModelConfig
+    from flowgru.size import parse_size
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=10000)

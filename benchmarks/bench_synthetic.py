@@ -15,9 +15,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from flowgru.commands.synth import parse_size
 from flowgru.data.synthetic import lidar, render, writer
 from flowgru.data.synthetic.scene import build_scene
+from flowgru.size import parse_size
 
 
 def main() -> None:
@@ -27,7 +27,7 @@ def main() -> None:
     ap.add_argument("--size", default="1242x375")
     ap.add_argument("--write", action="store_true", help="also time writing a whole drive")
     args = ap.parse_args()
-    w, h = parse_size(args.size)
+    w, h = parse_size(args.size, minimum=16, maximum=8192, what="--size")
     intr = render.Intrinsics.kitti(w, h)
     scene = build_scene(args.seed, args.frames)
     cam, beams = render.PinholeGrid(intr), lidar.SphericalGrid()

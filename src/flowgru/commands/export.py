@@ -42,8 +42,8 @@ def run(args: argparse.Namespace) -> int:
     from flowgru.atomic import write_text
     from flowgru.errors import ConfigError
     from flowgru.infer.export import export_onnx
-    from flowgru.infer.stream import parse_size
     from flowgru.model.checkpoint import load_model
+    from flowgru.size import parse_size
 
     size = parse_size(args.size)
     if size is None:

@@ -186,7 +186,7 @@ def _width(model: str) -> float | None:
 
 def _parse_stream(text: str) -> list[tuple[str, tuple[int, int]]]:
     from flowgru.errors import ConfigError
-    from flowgru.infer.stream import parse_size
+    from flowgru.size import parse_size
 
     if str(text).strip().lower() in ("", "none", "off"):
         return []
@@ -312,7 +312,8 @@ def run_bench(args) -> dict[str, Any]:
 
     from flowgru.atomic import write_text
     from flowgru.errors import ConfigError
-    from flowgru.infer.stream import BACKENDS, PRECISION_CHOICES, parse_size, resolve_device
+    from flowgru.infer.stream import BACKENDS, PRECISION_CHOICES, resolve_device
+    from flowgru.size import parse_size
 
     size = parse_size(args.size)
     if size is None:

@@ -49,8 +49,9 @@ def video_path(out: Path, jobs: list, job) -> Path:
 
 def _streamer(o: PredictOptions):
     """The model, the streamer and the settings a resumed run must match."""
-    from flowgru.infer.stream import DepthStreamer, parse_size, resolve_device
+    from flowgru.infer.stream import DepthStreamer, resolve_device
     from flowgru.model.checkpoint import checkpoint_digest, load_model, resolve_checkpoint
+    from flowgru.size import parse_size
 
     size = parse_size(o.size)
     device = resolve_device(o.device)

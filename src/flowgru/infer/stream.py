@@ -53,7 +53,6 @@ from flowgru.choices import BACKENDS, PRECISION_CHOICES
 from flowgru.data.clips import resize_for_model, resize_prediction
 from flowgru.errors import ConfigError, DataError
 from flowgru.flow.backends import FlowBackend, get_backend
-from flowgru.size import parse_size  # noqa: F401  (re-exported: the commands use it)
 
 
 def resolve_device(name: str | None) -> torch.device:
