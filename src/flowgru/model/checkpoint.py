@@ -28,6 +28,8 @@ from flowgru.errors import CheckpointError, ConfigError
 from flowgru.model.config import ModelConfig
 from flowgru.model.network import FlowGRU
 from flowgru.safeload import load_torch_file
+from flowgru.tfimport.bundle import TFCheckpoint
+from flowgru.tfimport.release import is_tf_checkpoint, read_release_state, release_config
 
 CONFIG_KEY = "flowgru_config"
 # what configs stored before these settings existed were trained with
@@ -47,7 +49,7 @@ def resolve_checkpoint(name_or_path: str | os.PathLike | None) -> Path:
     if name in bundled:
         return bundled[name]
     path = Path(name)
-    if path.is_file() or _is_tf_checkpoint(path):
+    if path.is_file() or is_tf_checkpoint(path):
         return path
     if name_or_path is None:
         raise CheckpointError(
@@ -58,18 +60,10 @@ def resolve_checkpoint(name_or_path: str | os.PathLike | None) -> Path:
     raise CheckpointError(f"{name}: no such checkpoint file or bundled model (bundled: {known})")
 
 
-def _is_tf_checkpoint(path: Path) -> bool:
-    from flowgru.tfimport.release import is_tf_checkpoint
-
-    return is_tf_checkpoint(path)
-
-
 def checkpoint_digest(path: str | os.PathLike) -> str:
     """A short SHA-256 of a checkpoint's bytes (all files of a TensorFlow checkpoint)."""
     path = Path(path)
-    if _is_tf_checkpoint(path):
-        from flowgru.tfimport.bundle import TFCheckpoint
-
+    if is_tf_checkpoint(path):
         ckpt = TFCheckpoint(path)
         files = [ckpt.index_path] + [ckpt.shard_path(i) for i in range(ckpt.num_shards)]
     else:
@@ -117,8 +111,6 @@ def stored_config(data: dict[str, Any], source: str | os.PathLike = "checkpoint"
 
 
 def _read(path: Path) -> tuple[ModelConfig, dict[str, torch.Tensor]]:
-    from flowgru.tfimport.release import is_tf_checkpoint, read_release_state, release_config
-
     if is_tf_checkpoint(path):
         state, _ = read_release_state(path)
         return release_config(), state

@@ -91,6 +91,11 @@ _CHOICES = {
 }
 
 
+def channels(base: int, width: float) -> int:
+    """A channel count of Table I scaled by ``width`` (at least 1)."""
+    return max(1, int(round(base * width)))
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     """Hyper-parameters of a FlowGRU network.
@@ -178,7 +183,7 @@ class ModelConfig:
 
     def channels(self, base: int) -> int:
         """Scale a channel count of Table I by ``width`` (at least 1)."""
-        return max(1, int(round(base * self.width)))
+        return channels(base, self.width)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -11,10 +11,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-
-def channels(base: int, width: float) -> int:
-    """A channel count of Table I scaled by ``width`` (at least 1)."""
-    return max(1, int(round(base * width)))
+from flowgru.model.config import channels  # noqa: F401  (the modules import it from here)
 
 
 def _tf_same_pad(size: int, kernel: int, stride: int, dilation: int) -> tuple[int, int]:
