@@ -201,22 +201,23 @@ class FlowGRU(nn.Module):
         self._validate(frame, prev_frame, flow, state)
         test_pairing = self.config.recurrence == "release_test"
         n, _, h, w = frame.shape
-        if prev_frame is None or test_pairing:
-            prev_frame = frame
+        self_previous = prev_frame is None or test_pairing or prev_frame is frame
         if flow is None:
             flow = frame.new_zeros(n, 2, h, w)
         pad_h, pad_w = (-h) % 4, (-w) % 4
         if pad_h or pad_w:
             pad = (0, pad_w, 0, pad_h)
-            frame, prev_frame, flow = (
-                F.pad(t, pad, mode="replicate") for t in (frame, prev_frame, flow)
-            )
+            frame, flow = (F.pad(t, pad, mode="replicate") for t in (frame, flow))
+            if not self_previous:
+                prev_frame = F.pad(prev_frame, pad, mode="replicate")
+        if self_previous:  # the frame is its own previous: pad and standardise it once
+            prev_frame = frame
         if state is None:
             state = self.init_state(n, h, w, frame.device, frame.dtype)
 
         value_range = self.config.standardise_range
         std = standardise(frame, value_range)
-        prev_std = std if prev_frame is frame else standardise(prev_frame, value_range)
+        prev_std = std if self_previous else standardise(prev_frame, value_range)
         flows = [flow]
         images, prev_images = [frame], [prev_frame]
         for _ in range(2):  # D(O)/2 and D(D(O))/4, with the frames at the same sizes
