@@ -68,6 +68,7 @@ __all__ = [
     "score_frame",
     "tdt_depth",
     "pair_ratios",
+    "pair_tdt",
     "frame_accuracy",
     "frame_tdt",
     "aggregate",
@@ -181,6 +182,33 @@ def tdt_depth(
         return np.asarray(pred, dtype=np.float32)
     scaled = np.asarray(pred, dtype=np.float32) * np.float32(ratio)
     return np.clip(scaled, min_depth, cap).astype(np.float32) if clamp else scaled
+
+
+def pair_tdt(
+    pred: np.ndarray,
+    ratio: float | None,
+    prev_pred: np.ndarray,
+    prev_ratio: float | None,
+    image: np.ndarray,
+    prev_image: np.ndarray,
+    flow: np.ndarray,
+    *,
+    min_depth: float = 1e-3,
+    cap: float = 80.0,
+    clamp: bool = True,
+    borrow: bool = True,
+    protocol: str = "paper",
+    eps: float = TDT_EPS,
+    th: float = TDT_THRESHOLD,
+) -> tuple[dict[str, float], np.ndarray, np.ndarray]:
+    """TDT of frame t against t-1 as ``flowgru evaluate`` scores it: both predictions on one
+    scale (``pair_ratios``), scaled (``tdt_depth``), then ``frame_tdt``. Returns the metrics
+    and the two depth maps compared."""
+    r_t, r_prev = pair_ratios(ratio, prev_ratio, borrow)
+    limits = dict(min_depth=min_depth, cap=cap, clamp=clamp)
+    d_t, d_prev = tdt_depth(pred, r_t, **limits), tdt_depth(prev_pred, r_prev, **limits)
+    metrics = frame_tdt(d_t, d_prev, image, prev_image, flow, protocol=protocol, eps=eps, th=th)
+    return metrics, d_t, d_prev
 
 
 def official_tdt_frames(frames: list[int]) -> set[int]:
@@ -452,17 +480,19 @@ class _SequenceScorer:
         if prev is None or prev not in self.cache or not scored:
             return {}
         prev_pred, prev_ratio, prev_image = self.cache[prev]
-        r_t, r_prev = pair_ratios(ratio, prev_ratio, s.tdt_borrow_scale)
         flow = self.backend.frame_flow(seq, frame, prev_image, image)
-        limits = dict(min_depth=s.min_depth, cap=s.cap, clamp=not self.official)
-        d_t = tdt_depth(pred, r_t, **limits)
-        d_prev = tdt_depth(prev_pred, r_prev, **limits)
-        out = frame_tdt(
-            d_t,
-            d_prev,
+        out, d_t, d_prev = pair_tdt(
+            pred,
+            ratio,
+            prev_pred,
+            prev_ratio,
             image,
             prev_image,
             flow,
+            min_depth=s.min_depth,
+            cap=s.cap,
+            clamp=not self.official,
+            borrow=s.tdt_borrow_scale,
             protocol=s.protocol,
             eps=s.tdt_eps,
             th=s.tdt_threshold,

@@ -1,6 +1,6 @@
 """Scoring a model while it streams: a sink that scores each frame as ``flowgru evaluate``
-scores its file, with the same functions (``score_frame``, ``pair_ratios``, ``tdt_depth``,
-``frame_tdt``, ``aggregate``) and the paper protocol's defaults.
+scores its file, with the same functions (``score_frame``, ``pair_tdt``, ``aggregate``) and
+the paper protocol's defaults.
 
 Training validation streams a model through ``flowgru.infer.stream`` into this sink, so its
 numbers are those of ``flowgru predict`` followed by ``flowgru evaluate`` on the same frames
@@ -13,8 +13,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from flowgru.evaluate.runner import aggregate, pair_ratios, score_frame, tdt_depth
-from flowgru.evaluate.temporal import frame_tdt
+from flowgru.evaluate.runner import aggregate, pair_tdt, score_frame
 
 
 class ScoreSink:
@@ -53,17 +52,19 @@ class ScoreSink:
         record: dict = {"sequence": seq.key, "frame": frame, **(metrics or {})}
         if self._prev is not None and seq.previous(frame) == self._prev[0]:
             _, prev_depth, prev_ratio, prev_rgb = self._prev
-            r_t, r_prev = pair_ratios(ratio, prev_ratio)
-            limits = dict(min_depth=o["min_depth"], cap=o["cap"])
-            record.update(
-                frame_tdt(
-                    tdt_depth(result.depth, r_t, **limits),
-                    tdt_depth(prev_depth, r_prev, **limits),
-                    result.rgb,
-                    prev_rgb,
-                    self.flow_for(frame, prev_rgb, result.rgb),
-                )
+            flow = self.flow_for(frame, prev_rgb, result.rgb)
+            metrics, _, _ = pair_tdt(
+                result.depth,
+                ratio,
+                prev_depth,
+                prev_ratio,
+                result.rgb,
+                prev_rgb,
+                flow,
+                min_depth=o["min_depth"],
+                cap=o["cap"],
             )
+            record.update(metrics)
         self.records.append(record)
         self._prev = (frame, result.depth, ratio, result.rgb)
 
