@@ -11,7 +11,9 @@ of the stream. Per frame:
    test-time protocol, NOTES.md); without a model size the frame's own size is used (the
    network pads to a multiple of 4 internally);
 3. ``model.step`` under ``torch.inference_mode()``, optionally in bfloat16 autocast, with
-   channels-last weights and inputs; the state is carried in float32. The inputs are checked
+   channels-last weights and inputs; the state is carried in float32 (in bf16 on a copy whose
+   conv weights are cast once, with conv + ReLU fused: ``flowgru.infer.fuse``, the same
+   numbers). The inputs are checked
    (shapes, NaN/Inf) on the first frame of each sequence only: later frames come from the same
    source at the same size, and the per-step host checks cost ~9 % of a small model's step;
 4. depth resized (bilinear) back to the frame's size and clamped to at least ``min_depth``
@@ -25,10 +27,11 @@ in the caller's thread, and the sinks (PNG encoding, video) in a third. OpenCV a
 release the GIL, so the stages really overlap; the outputs are the same, byte for byte, as
 the sequential path (the same functions run on the same data in the same order).
 
-Backends of the network stage: ``eager`` (the module as is), ``jit`` (``torch.jit.trace`` of
-one step per input size, frozen and optimised for inference: oneDNN fuses conv + ReLU and
-prepacks the weights), ``compile`` (``torch.compile`` with inductor weight freezing; a long
-first-frame warm-up). ``flowgru bench`` measures which wins; see docs/performance.md.
+Backends of the network stage: ``eager`` (the module, or its fused bf16 copy), ``jit``
+(``torch.jit.trace`` of one step per input size, frozen and optimised for inference: oneDNN
+fuses conv + ReLU and prepacks the weights), ``compile`` (``torch.compile`` with inductor
+weight freezing; a long first-frame warm-up). ``flowgru bench`` measures which wins; see
+docs/performance.md.
 """
 
 from __future__ import annotations
@@ -53,6 +56,7 @@ from flowgru.choices import BACKENDS, PRECISION_CHOICES
 from flowgru.data.clips import resize_for_model, resize_prediction
 from flowgru.errors import ConfigError, DataError
 from flowgru.flow.backends import FlowBackend, get_backend
+from flowgru.infer.fuse import fusion_available, inference_copy
 
 
 def resolve_device(name: str | None) -> torch.device:
@@ -191,7 +195,9 @@ class DepthStreamer:
 
     Args:
         model: a FlowGRU (moved to ``device`` and put in eval mode; with ``channels_last``
-            its weights are converted to the channels-last memory format in place).
+            its weights are converted to the channels-last memory format in place). In bf16
+            the eager step runs ``self.net``, a copy made here (:mod:`flowgru.infer.fuse`):
+            build a new streamer after changing the model's weights.
         flow: a flow backend name (``dis``, ``farneback``), a ``FlowBackend`` instance, or
             ``None`` when every frame comes with its backward flow (``prepare(rgb, flow)``;
             a job's frames are then ``(rgb, flow)`` pairs, flow ``None`` for the first).
@@ -237,6 +243,14 @@ class DepthStreamer:
         self.model = model.to(self.device).eval()
         if self.channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
+        # what the eager step runs: in bf16 a copy with the conv weights cast once and
+        # conv + ReLU fused (the same numbers, flowgru.infer.fuse); in fp32 the model itself
+        # (oneDNN's fused fp32 kernels measured slower than conv + in-place ReLU here)
+        self.net = self.model
+        if self.precision == "bf16" and backend == "eager":
+            self.net = inference_copy(
+                self.model, torch.bfloat16, fuse=fusion_available(self.device)
+            )
         self._graphs: dict[tuple, Callable] = {}
         self._frame_buffers: list[torch.Tensor | None] = [None, None]
         self._flow_buffer: torch.Tensor | None = None
@@ -366,14 +380,15 @@ class DepthStreamer:
         first = self._state is None
         with torch.inference_mode(), self._autocast():
             if self.backend_name == "eager":
-                checks = getattr(self.model, "check_inputs", None)
+                net = self.net
+                checks = getattr(net, "check_inputs", None)
                 if checks is not None:  # validate once per sequence, on its first frame
-                    self.model.check_inputs = first
+                    net.check_inputs = first
                 try:
-                    depth, state, _ = self.model.step(frame, self._prev_frame, flow_t, self._state)
+                    depth, state, _ = net.step(frame, self._prev_frame, flow_t, self._state)
                 finally:
                     if checks is not None:
-                        self.model.check_inputs = checks
+                        net.check_inputs = checks
             else:
                 if first:  # the eager step checks the inputs and gives the same first output
                     depth, state, _ = self.model.step(frame, None, None, None)

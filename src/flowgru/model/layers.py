@@ -14,7 +14,8 @@ import torch.nn.functional as F
 from flowgru.model.config import channels  # noqa: F401  (the modules import it from here)
 
 
-def _tf_same_pad(size: int, kernel: int, stride: int, dilation: int) -> tuple[int, int]:
+def tf_same_pad(size: int, kernel: int, stride: int, dilation: int) -> tuple[int, int]:
+    """(before, after) padding of TF 'SAME' along one axis: output ceil(size / stride)."""
     effective = (kernel - 1) * dilation + 1
     out = -(-size // stride)
     total = max((out - 1) * stride + effective - size, 0)
@@ -46,8 +47,8 @@ class Conv(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.same_padding:
             k, s, d = self.conv.kernel_size[0], self.conv.stride[0], self.conv.dilation[0]
-            top, bottom = _tf_same_pad(x.shape[-2], k, s, d)
-            left, right = _tf_same_pad(x.shape[-1], k, s, d)
+            top, bottom = tf_same_pad(x.shape[-2], k, s, d)
+            left, right = tf_same_pad(x.shape[-1], k, s, d)
             x = F.pad(x, (left, right, top, bottom))
         x = self.conv(x)
         if not self.relu:
@@ -73,19 +74,22 @@ class UpConv(nn.Module):
         self.conv = nn.ConvTranspose2d(in_channels, out_channels, kernel, 2, self.padding)
         self.relu = True
 
-    def forward(self, x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
-        h, w = x.shape[-2:]
+    def output_padding(self, in_size: tuple[int, int], size: tuple[int, int]) -> tuple[int, int]:
+        """The transposed conv's output padding that reaches ``size`` from ``in_size``."""
         k = self.conv.kernel_size[0]
-        natural = ((h - 1) * 2 - 2 * self.padding + k, (w - 1) * 2 - 2 * self.padding + k)
+        natural = [(n - 1) * 2 - 2 * self.padding + k for n in in_size]
         extra = (max(size[0] - natural[0], 0), max(size[1] - natural[1], 0))
         if extra[0] > 1 or extra[1] > 1:
-            raise ValueError(f"UpConv cannot reach size {size} from {(h, w)}")
+            raise ValueError(f"UpConv cannot reach size {size} from {tuple(in_size)}")
+        return extra
+
+    def forward(self, x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
         x = F.conv_transpose2d(
             x,
             self.conv.weight,
             self.conv.bias,
             stride=2,
             padding=self.padding,
-            output_padding=extra,
+            output_padding=self.output_padding(x.shape[-2:], size),
         )
         return F.relu(x[..., : size[0], : size[1]])

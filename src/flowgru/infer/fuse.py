@@ -1,0 +1,120 @@
+"""An inference copy of a FlowGRU: weights cast once, conv + ReLU fused by oneDNN.
+
+Two costs of the eager bf16 step that do not change its numbers:
+
+* **weight casts**: under autocast every convolution casts its float32 weight to bfloat16 again
+  on every frame (autocast's cache lives only inside one ``with`` block). Casting the weights
+  of the copy once gives the same bfloat16 values, so the outputs are bit-identical.
+* **separate ReLUs**: ``relu(round_bf16(conv))`` = ``round_bf16(relu(conv))`` (rounding is
+  monotone and keeps the sign), so oneDNN's conv with a ReLU post-op (the kernel inductor's
+  CPU backend calls) gives the same values as the conv followed by an in-place ReLU, one pass
+  over each activation less.
+
+:func:`inference_copy` returns such a copy; the model passed in is left as it is (it may go on
+training). ``tests/infer/test_fuse.py`` checks that the copy's outputs equal the original's.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from flowgru.model.layers import Conv, UpConv, tf_same_pad
+
+
+def fusion_available(device: torch.device) -> bool:
+    """oneDNN's fused convolutions exist on this build and the model runs on the CPU."""
+    return device.type == "cpu" and torch.backends.mkldnn.is_available()
+
+
+class FusedConv(nn.Module):
+    """A :class:`~flowgru.model.layers.Conv` (with ReLU) as one oneDNN conv + ReLU call.
+
+    Falls back to the plain conv where the input's dtype differs from the weight's (the
+    first conv of a stream sees the float32 standardised frame; autocast then casts it).
+    """
+
+    def __init__(self, layer: Conv) -> None:
+        super().__init__()
+        self.conv = layer.conv
+        self.same_padding = layer.same_padding
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        conv = self.conv
+        if self.same_padding:
+            k, s, d = conv.kernel_size[0], conv.stride[0], conv.dilation[0]
+            top, bottom = tf_same_pad(x.shape[-2], k, s, d)
+            left, right = tf_same_pad(x.shape[-1], k, s, d)
+            x = F.pad(x, (left, right, top, bottom))
+        if x.dtype != conv.weight.dtype:
+            return F.relu(conv(x), inplace=True)
+        return torch.ops.mkldnn._convolution_pointwise(
+            x,
+            conv.weight,
+            conv.bias,
+            list(conv.padding),
+            list(conv.stride),
+            list(conv.dilation),
+            conv.groups,
+            "relu",
+            [None],
+            "",
+        )
+
+
+class FusedUpConv(nn.Module):
+    """An :class:`~flowgru.model.layers.UpConv` as one oneDNN transposed conv + ReLU call."""
+
+    def __init__(self, layer: UpConv) -> None:
+        super().__init__()
+        self.conv = layer.conv
+        self.padding = layer.padding
+        self.layer = layer
+
+    def forward(self, x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+        if x.dtype != self.conv.weight.dtype:
+            return self.layer(x, size)
+        extra = self.layer.output_padding(x.shape[-2:], size)
+        y = torch.ops.mkldnn._convolution_transpose_pointwise(
+            x,
+            self.conv.weight,
+            self.conv.bias,
+            [self.padding] * 2,
+            list(extra),
+            [2, 2],
+            [1, 1],
+            1,
+            "relu",
+            [None],
+            "",
+        )
+        return y[..., : size[0], : size[1]]
+
+
+def _replace(module: nn.Module) -> None:
+    for name, child in module.named_children():
+        if isinstance(child, Conv) and child.relu:
+            setattr(module, name, FusedConv(child))
+        elif isinstance(child, UpConv):
+            setattr(module, name, FusedUpConv(child))
+        else:
+            _replace(child)
+
+
+def inference_copy(
+    model: nn.Module, dtype: torch.dtype = torch.float32, fuse: bool = True
+) -> nn.Module:
+    """A copy of ``model`` for inference: the weights and biases of its convolutions in
+    ``dtype`` (``torch.bfloat16`` for bf16 autocast; every other parameter stays float32) and,
+    with ``fuse``, conv + ReLU as single oneDNN calls (CPU only). Same memory format and
+    device as ``model``; in eval mode."""
+    fast = copy.deepcopy(model).eval()
+    for module in fast.modules():
+        if isinstance(module, (nn.Conv2d, nn.ConvTranspose2d)):
+            module.to(dtype)
+    if fuse:
+        _replace(fast)
+    return fast

@@ -1,0 +1,101 @@
+"""The bf16 inference copy (weights cast once, conv + ReLU fused) gives the same numbers."""
+
+import numpy as np
+import pytest
+import torch
+
+from flowgru.infer.fuse import FusedConv, FusedUpConv, fusion_available, inference_copy
+from flowgru.infer.stream import DepthStreamer, synthetic_frames
+from flowgru.model import FlowGRU, ModelConfig
+from flowgru.model.layers import Conv
+
+pytestmark = pytest.mark.skipif(
+    not fusion_available(torch.device("cpu")), reason="oneDNN is not available in this build"
+)
+
+
+def _model(**overrides) -> FlowGRU:
+    torch.manual_seed(0)
+    model = FlowGRU(ModelConfig(**overrides)).eval()
+    with torch.no_grad():  # biases away from zero, so a lost bias would show
+        for p in model.parameters():
+            p.add_(0.01 * torch.randn_like(p))
+    return model.to(memory_format=torch.channels_last)
+
+
+def _steps(model, frames, flows):
+    outputs, state, prev = [], None, None
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+        for frame, flow in zip(frames, flows):
+            depth, state, extras = model.step(frame, prev, flow, state)
+            state = state.float()
+            outputs += [depth.float(), state, extras["confidence"].float()]
+            prev = frame
+    return outputs
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {"variant": "official", "width": 0.25},
+        {"variant": "official", "width": 0.25, "recurrence": "paper"},
+        {"variant": "paper", "width": 0.25},
+    ],
+    ids=["official", "official-paper-recurrence", "paper"],
+)
+def test_bf16_copy_is_bit_identical_to_autocast_on_the_model(overrides):
+    model = _model(**overrides)
+    fast = inference_copy(model, torch.bfloat16)
+    fused = [m for m in fast.modules() if isinstance(m, (FusedConv, FusedUpConv))]
+    assert len(fused) >= 30  # the encoder's, refine's and decoder's conv + ReLU layers
+    g = torch.Generator().manual_seed(1)
+    size = (1, 3, 46, 70)  # not a multiple of 4: the network pads, stride-2 convs pad 'SAME'
+    frames = [torch.rand(size, generator=g).contiguous(memory_format=torch.channels_last)]
+    frames += [f.roll(2, dims=-1) for f in frames * 2]
+    flows = [None] + [torch.randn(1, 2, 46, 70, generator=g) for _ in range(2)]
+    expected, got = _steps(model, frames, flows), _steps(fast, frames, flows)
+    for a, b in zip(expected, got):
+        assert torch.equal(a, b)
+    assert (expected[0] != expected[3]).any()  # the frames differ, so the check means something
+
+
+def test_the_original_model_is_left_as_it_is():
+    model = _model(width=0.25)
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    inference_copy(model, torch.bfloat16)
+    assert all(p.dtype == torch.float32 for p in model.parameters())
+    assert not any(isinstance(m, (FusedConv, FusedUpConv)) for m in model.modules())
+    assert any(isinstance(m, Conv) for m in model.modules())
+    for k, v in model.state_dict().items():
+        assert torch.equal(v, before[k])
+
+
+def test_fused_conv_applies_the_relu_and_falls_back_on_a_dtype_mismatch():
+    torch.manual_seed(0)
+    layer = Conv(8, 16, 3, stride=2, same_padding=True).eval()
+    fused = FusedConv(inference_copy(layer, torch.bfloat16))
+    x = torch.randn(1, 8, 13, 17).contiguous(memory_format=torch.channels_last)
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+        expected = layer(x)
+        fallback = fused(x)  # float32 input, bf16 weights: the plain conv under autocast
+        direct = fused(x.bfloat16())
+    assert expected.shape == (1, 16, 7, 9)
+    assert (expected == 0).any() and (expected > 0).any()
+    assert torch.equal(fallback, expected)
+    assert torch.equal(direct, expected)
+
+
+def test_bf16_streamer_runs_a_fused_copy_with_the_models_numbers():
+    model = _model(width=0.25)
+    streamer = DepthStreamer(model, precision="bf16")
+    assert streamer.net is not streamer.model
+    assert any(isinstance(m, FusedConv) for m in streamer.net.modules())
+    frames = list(synthetic_frames(3, 64, 48, seed=3))
+    got = [streamer(f) for f in frames]
+    reference = DepthStreamer(model, precision="bf16")
+    reference.net = reference.model  # the unfused path: autocast on the model itself
+    expected = [reference(f) for f in frames]
+    for a, b in zip(expected, got):
+        np.testing.assert_array_equal(a, b)
+    fp32 = DepthStreamer(model, precision="fp32")
+    assert fp32.net is fp32.model  # fp32 runs the model itself (fused fp32 measured slower)
