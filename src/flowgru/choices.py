@@ -10,6 +10,8 @@ PRECISION_CHOICES = ("auto", *PRECISIONS)  # what a user may ask for (auto: bf16
 BACKENDS = ("eager", "jit", "compile")  # how the network runs when streaming
 FLOW_METHODS = ("dis", "farneback")  # flow computed from the frames
 DIS_PRESETS = ("ultrafast", "fast", "medium")
+# x264 presets of the side-by-side video, fastest first (infer.sinks: what each costs)
+X264_PRESETS = ("ultrafast", "superfast", "veryfast", "faster", "fast", "medium", "slow")
 TDT_FLOWS = ("farneback", "dis", "gt")  # flow for TDT (or a folder of .flo files)
 PROTOCOLS = ("paper", "official")  # evaluation: eqs. 14-15 as printed, or the authors' scripts
 CROPS = ("garg", "eigen", "none")

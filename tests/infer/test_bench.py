@@ -43,10 +43,14 @@ def test_bench_peak_efficiency_stream_and_onnx(tmp_path, capsys):
     backends = [(r["backend"], r["precision"]) for r in data["network"]]
     assert backends == [("eager", "bf16"), ("jit", "bf16"), ("onnxruntime", "fp32")]
     assert all(0 < r["efficiency"] and r["frames"] == 2 for r in data["network"])
+    for r in data["network"]:  # the best peak call is at least its median: the ratio is lower
+        assert r["efficiency"] <= r["efficiency_median"]
     (run,) = data["stream"]
     assert run["frames"] == 4 and data["fps_end_to_end"] == run["overlapped"]["fps_end_to_end"]
     assert run["sequential"]["frames"] == run["overlapped"]["frames"] >= 4
     assert set(run["sequential"]["ms_per_frame_stage"]) == {"read", "flow", "network", "write"}
+    cpu = run["overlapped"]["cpu_ms_per_frame"]
+    assert cpu["process"] > 0 and cpu["ffmpeg"] > 0  # decoding and encoding in ffmpeg
     assert "end to end" in capsys.readouterr().out
 
 

@@ -321,3 +321,26 @@ def test_default_checkpoint_message(tmp_path, capsys, monkeypatch):
         ckpt.resolve_checkpoint(None)
     assert _predict(folder, "--out", tmp_path / "o") == 1
     assert "no bundled default model" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("preset", ["ultrafast", "medium"])
+def test_video_sink_writes_a_readable_video_at_each_x264_preset(checkpoint, tmp_path, preset):
+    import imageio_ffmpeg
+
+    from flowgru.infer.sinks import VideoSink
+
+    job = StreamJob("x", lambda: iter(_frames(3)), lambda i: Path(f"{i}.png"))
+    stream(
+        DepthStreamer(load_model(checkpoint)), job, [VideoSink(tmp_path / "v.mp4", preset=preset)]
+    )
+    reader = imageio_ffmpeg.read_frames(str(tmp_path / "v.mp4"))
+    meta = next(reader)
+    assert sum(1 for _ in reader) == 3 and meta["size"][1] == _frames(1)[0].shape[0]
+
+
+def test_an_unknown_x264_preset_is_refused(tmp_path):
+    from flowgru.errors import ConfigError
+    from flowgru.infer.sinks import VideoSink
+
+    with pytest.raises(ConfigError, match="x264 preset"):
+        VideoSink(tmp_path / "v.mp4", preset="warp9")

@@ -93,10 +93,7 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
         help="KITTI cameras to predict (comma-separated numbers; default 2,3)",
     )
     p.add_argument("--npy", action="store_true", help="also write float32 .npy depth maps")
-    p.add_argument("--no-video", action="store_true", help="do not write the side-by-side video")
-    p.add_argument(
-        "--fps", type=float, default=None, help="video frame rate (default: the input's, or 10)"
-    )
+    _video_options(p)
     p.add_argument(
         "--device", default="auto", metavar="cpu|cuda|auto", help="torch device (default auto)"
     )
@@ -111,6 +108,21 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
+
+
+def _video_options(p: argparse.ArgumentParser) -> None:
+    from flowgru.choices import X264_PRESETS
+
+    p.add_argument("--no-video", action="store_true", help="do not write the side-by-side video")
+    p.add_argument(
+        "--fps", type=float, default=None, help="video frame rate (default: the input's, or 10)"
+    )
+    p.add_argument(
+        "--video-preset",
+        choices=X264_PRESETS,
+        default="veryfast",
+        help="x264 preset of the video (default veryfast; medium costs ~3.6x the CPU)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -134,6 +146,7 @@ def run(args: argparse.Namespace) -> int:
         cameras=args.cameras,
         npy=args.npy,
         video=not args.no_video,
+        video_preset=args.video_preset,
         fps=args.fps,
         device=args.device,
         min_depth=args.min_depth,

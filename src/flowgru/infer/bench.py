@@ -8,12 +8,17 @@ shared machine hits all of them alike):
 * ``network``: ms per frame of the streamer's network stage (frame to tensor, ``model.step``
   with the state carried, depth back to NumPy) for each width × precision × backend, on frames
   already at the model size; ``onnxruntime`` rows run the exported step graph (fp32, and int8
-  with ``--int8``); ``efficiency`` = model FLOPs / time / the peak of the row's precision;
+  with ``--int8``); ``efficiency`` = model FLOPs / median time / the peak of the row's
+  precision (its best call over all rounds: the conservative figure), and
+  ``efficiency_median`` the same against the peak conv's median call (one statistic for both:
+  on a shared host the best call of a 20 ms conv is a lucky outlier a 200 ms step never gets);
 * ``flow``: the backward-flow backend per frame;
 * ``stream``: end to end, as ``flowgru predict VIDEO`` runs it (H.264 decoding, DIS flow,
   network, PNG + side-by-side video writing) over ``--stream-frames`` frames of a random-texture
   pan encoded first, sequential and overlapped in alternating segments; ``fps_end_to_end`` and
-  ms per stage (with overlap the stages run at once: their sum exceeds the wall time).
+  ms per stage (with overlap the stages run at once: their sum exceeds the wall time), and the
+  CPU ms per frame of this process and of the ffmpeg processes (decoding, x264 encoding) that
+  the stage times do not see: their sum over the cores bounds the wall time from below.
 
 Warm-up frames are not timed. Memory over long streams: ``benchmarks/bench_memory.py``.
 """
@@ -25,6 +30,7 @@ import itertools
 import json
 import os
 import platform
+import resource
 import shutil
 import statistics
 import sys
@@ -204,6 +210,13 @@ def _parse_stream(text: str) -> list[tuple[str, tuple[int, int]]]:
     return specs
 
 
+def _cpu_seconds() -> tuple[float, float]:
+    """CPU seconds (user + system) of this process and of its exited children (ffmpeg)."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime, children.ru_utime + children.ru_stime
+
+
 def time_stream(
     model_name: str,
     size: tuple[int, int],
@@ -257,11 +270,15 @@ def time_stream(
             job, frames=lambda: itertools.islice(iter(job.frames()), per_segment)
         )
         totals = {False: StageTimes(), True: StageTimes()}
+        cpu = {False: [0.0, 0.0], True: [0.0, 0.0]}  # seconds: this process, ffmpeg children
         for k in range(segments):
             for overlap in (False, True):
                 out = Path(tmp, f"out_{overlap}_{k}")
                 sinks = [DepthPngSink(out), VideoSink(out / "depth.mp4")]
+                before = _cpu_seconds()
                 totals[overlap].add(stream(streamer, segment, sinks, overlap=overlap))
+                after = _cpu_seconds()  # ffmpeg (decode, encode) has exited: it is counted
+                cpu[overlap] = [c + a - b for c, a, b in zip(cpu[overlap], after, before)]
                 shutil.rmtree(out, ignore_errors=True)
         for overlap, times in totals.items():
             stages = {
@@ -272,6 +289,10 @@ def time_stream(
                 "fps_end_to_end": round(times.fps, 3),
                 "ms_per_frame_wall": round(times.ms_per_frame("wall"), 3),
                 "ms_per_frame_stage": stages,
+                "cpu_ms_per_frame": {
+                    name: round(1000.0 * seconds / times.frames, 3)
+                    for name, seconds in zip(("process", "ffmpeg"), cpu[overlap])
+                },
             }
         result["segments"] = segments
     result["fps_end_to_end"] = result["overlapped"]["fps_end_to_end"]
@@ -423,6 +444,7 @@ def _network_rows(args, size, widths, precisions, backends, device, onnx, result
         best = max(r["tflops"] for r in runs)
         results["peak"][p] = {
             "tflops": best,
+            "tflops_median": statistics.median(r["tflops_median"] for r in runs),
             "tflops_per_round": [r["tflops"] for r in runs],
             "conv": f"{reference.in_channels}->{reference.out_channels} {reference.kernel}x"
             f"{reference.kernel} on {reference.height}x{reference.width}, channels-last",
@@ -430,7 +452,11 @@ def _network_rows(args, size, widths, precisions, backends, device, onnx, result
     print(
         "  conv peak (largest conv of the full model, "
         f"{results['peak']['bf16']['conv']}): "
-        + ", ".join(f"{p} {results['peak'][p]['tflops']:.3f} TFLOP/s" for p in peak_precisions)
+        + ", ".join(
+            f"{p} {results['peak'][p]['tflops']:.3f} TFLOP/s (median "
+            f"{results['peak'][p]['tflops_median']:.3f})"
+            for p in peak_precisions
+        )
     )
     _report_network(cases, flops, size, results)
 
@@ -454,13 +480,17 @@ def _report_network(cases, flops, size, results) -> None:
             "gflop": round(flop / 1e9, 3),
             "tflops": round(achieved / 1e12, 4),
             "efficiency": round(achieved / (results["peak"][peak_key]["tflops"] * 1e12), 6),
+            "efficiency_median": round(
+                achieved / (results["peak"][peak_key]["tflops_median"] * 1e12), 6
+            ),
             "efficiency_reference": f"{peak_key} conv peak",
         }
         results["network"].append(row)
         print(
             f"  width {case.width:g} ({case.params:,} params, {flop / 1e9:.1f} GFLOP) "
             f"{case.precision} {case.backend}: {stats['ms_per_frame_median']:.1f} ms, "
-            f"{achieved / 1e12:.3f} TFLOP/s = {100 * row['efficiency']:.0f} % of {peak_key} peak"
+            f"{achieved / 1e12:.3f} TFLOP/s = {100 * row['efficiency']:.0f} % of {peak_key} peak "
+            f"({100 * row['efficiency_median']:.0f} % of its median)"
         )
         sys.stdout.flush()
 
@@ -487,4 +517,6 @@ def _stream_rows(args, streams, device, flow_params, results) -> None:
             f"{args.stream_frames} frames: {ovl['fps_end_to_end']:.2f} fps overlapped, "
             f"{seq['fps_end_to_end']:.2f} fps sequential; ms/frame "
             + ", ".join(f"{k} {v:.1f}" for k, v in ovl["ms_per_frame_stage"].items())
+            + "; CPU ms/frame "
+            + ", ".join(f"{k} {v:.1f}" for k, v in ovl["cpu_ms_per_frame"].items())
         )

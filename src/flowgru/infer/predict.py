@@ -33,6 +33,7 @@ class PredictOptions:
     cameras: str = "2,3"
     npy: bool = False
     video: bool = True
+    video_preset: str = "veryfast"  # x264 preset of the side-by-side video
     fps: float | None = None
     device: str = "auto"
     min_depth: float = 1e-3
@@ -104,7 +105,11 @@ def predict(o: PredictOptions) -> dict[str, Any]:
     remove_orphans(out)  # temporary files (.NAME.XXXXXXXX.part) of a killed run
     sinks: list[Any] = [DepthPngSink(out)] + ([NpySink(out)] if o.npy else [])
     if o.video:
-        sinks.append(VideoSink(lambda job: video_path(out, jobs, job), fps=o.fps or 10.0))
+        sinks.append(
+            VideoSink(
+                lambda job: video_path(out, jobs, job), fps=o.fps or 10.0, preset=o.video_preset
+            )
+        )
     total = None if any(j.count is None for j in jobs) else sum(j.count for j in jobs)
     bar = tqdm(total=total, unit="frame", desc="predict", disable=o.quiet, file=sys.stderr)
     times, records, start = StageTimes(), [], time.perf_counter()

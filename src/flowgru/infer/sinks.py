@@ -17,8 +17,9 @@ from typing import Any
 import numpy as np
 
 from flowgru.atomic import atomic_path, write_bytes, write_text
+from flowgru.choices import X264_PRESETS
 from flowgru.depth_io import DEPTH_SCALE, write_depth_png
-from flowgru.errors import DataError
+from flowgru.errors import ConfigError, DataError
 from flowgru.infer.stream import FrameResult, StreamJob
 from flowgru.viz import DepthColouriser
 
@@ -76,10 +77,25 @@ def side_by_side(rgb: np.ndarray, coloured: np.ndarray) -> np.ndarray:
     return pad_even(np.concatenate([rgb, coloured], axis=1))
 
 
-def h264_writer(path: str | os.PathLike, width: int, height: int, fps: float, quality: float):
-    """A started imageio-ffmpeg generator: ``send(rgb24 bytes)`` per frame, then ``close()``."""
+# ffmpeg's default x264 preset (medium) cost ~85 ms of CPU per 1280×272 frame of noise here,
+# veryfast 24 ms, ultrafast 7 ms: on a 2-core machine medium takes more than the bundled
+# model's network, in a process beside the pipeline that its stage times do not see.
+
+
+def h264_writer(
+    path: str | os.PathLike,
+    width: int,
+    height: int,
+    fps: float,
+    quality: float,
+    preset: str = "veryfast",
+):
+    """A started imageio-ffmpeg generator: ``send(rgb24 bytes)`` per frame, then ``close()``.
+    ``preset`` is x264's speed/compression trade-off (:data:`X264_PRESETS`)."""
     import imageio_ffmpeg
 
+    if preset not in X264_PRESETS:
+        raise ConfigError(f"x264 preset must be one of {X264_PRESETS}, got {preset!r}")
     writer = imageio_ffmpeg.write_frames(
         str(path),
         (width, height),
@@ -89,6 +105,7 @@ def h264_writer(path: str | os.PathLike, width: int, height: int, fps: float, qu
         pix_fmt_in="rgb24",
         macro_block_size=1,
         ffmpeg_log_level="error",
+        output_params=["-preset", preset],
     )
     writer.send(None)
     return writer
@@ -108,10 +125,14 @@ class VideoSink:
         fps: float = 10.0,
         quality: float = 7.0,
         colouriser: DepthColouriser | None = None,
+        preset: str = "veryfast",
     ) -> None:
+        if preset not in X264_PRESETS:
+            raise ConfigError(f"x264 preset must be one of {X264_PRESETS}, got {preset!r}")
         self.path = path
         self.fps = fps
         self.quality = quality
+        self.preset = preset
         self.colouriser = colouriser or DepthColouriser()
         self._writer: Any = None
         self._target: Any = None
@@ -131,7 +152,9 @@ class VideoSink:
         self.frames = 0
 
     def _open(self, width: int, height: int) -> None:
-        self._writer = h264_writer(self._tmp, width, height, self._job_fps, self.quality)
+        self._writer = h264_writer(
+            self._tmp, width, height, self._job_fps, self.quality, self.preset
+        )
         self._size = (width, height)
 
     def write(self, result: FrameResult) -> None:
