@@ -36,9 +36,9 @@ def drives(count: int, frames: int, width: int, height: int, seed: int):
 
 
 def main() -> int:
-    from flowgru.infer.omp import prefer_passive_wait
+    from flowgru.infer.omp import bound_openmp_spinning
 
-    prefer_passive_wait()
+    bound_openmp_spinning()
     from flowgru.evaluate.accuracy import frame_accuracy
     from flowgru.infer.export import OUTPUT_NAMES, export_onnx, onnx_session, quantize_int8
     from flowgru.infer.stream import DepthStreamer, synthetic_frames

@@ -72,9 +72,9 @@ def one(precision: str, bptt: int, steps: int, data: str, clip: int | None) -> d
 
 
 def main() -> int:
-    from flowgru.infer.omp import prefer_passive_wait
+    from flowgru.infer.omp import bound_openmp_spinning
 
-    prefer_passive_wait()  # the subprocesses inherit it: no spinning OpenMP workers
+    bound_openmp_spinning()  # the subprocesses inherit it: workers spin briefly, then sleep
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=4, help="timed steps per measurement")
     p.add_argument("--threads", type=int, default=2)

@@ -1,5 +1,5 @@
 """The command-line parsers load without torch: `predict`, `bench` and `train` set
-OMP_WAIT_POLICY before torch starts its OpenMP pool (docs/performance.md), and `--help` is fast."""
+GOMP_SPINCOUNT before torch starts its OpenMP pool (docs/performance.md), and `--help` is fast."""
 
 from __future__ import annotations
 

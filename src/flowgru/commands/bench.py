@@ -78,9 +78,9 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowgru.infer.omp import prefer_passive_wait
+    from flowgru.infer.omp import bound_openmp_spinning
 
-    prefer_passive_wait()  # before torch loads: no spinning OpenMP workers on shared cores
+    bound_openmp_spinning()  # before torch loads: OpenMP workers spin briefly, then sleep
     from flowgru.infer.bench import run_bench
 
     run_bench(args)

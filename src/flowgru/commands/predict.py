@@ -126,9 +126,9 @@ def _video_options(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowgru.infer.omp import prefer_passive_wait
+    from flowgru.infer.omp import bound_openmp_spinning
 
-    prefer_passive_wait()  # before torch loads: no spinning OpenMP workers on shared cores
+    bound_openmp_spinning()  # before torch loads: OpenMP workers spin briefly, then sleep
     from flowgru.infer.predict import PredictOptions, predict
 
     options = PredictOptions(

@@ -40,9 +40,9 @@ def register(subparsers, name: str = "train", help_text: str | None = None) -> N
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowgru.infer.omp import prefer_passive_wait
+    from flowgru.infer.omp import bound_openmp_spinning
 
-    prefer_passive_wait()  # before torch loads: no spinning OpenMP workers on shared cores
+    bound_openmp_spinning()  # before torch loads: OpenMP workers spin briefly, then sleep
     from flowgru.train.config import dump_config, load_config
 
     cfg = load_config(args.config, args.overrides)

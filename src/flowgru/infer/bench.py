@@ -323,6 +323,7 @@ def _host() -> dict[str, Any]:
         if hasattr(os, "getloadavg")
         else None,
         "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
+        "gomp_spincount": os.environ.get("GOMP_SPINCOUNT"),
     }
 
 

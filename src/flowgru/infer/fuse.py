@@ -41,14 +41,30 @@ class FusedConv(nn.Module):
         super().__init__()
         self.conv = layer.conv
         self.same_padding = layer.same_padding
+        self._padded: torch.Tensor | None = None  # zero border, the input copied inside
+
+    def _pad(self, x: torch.Tensor) -> torch.Tensor:
+        """TF 'SAME' padding into a buffer kept from frame to frame: only its inside is
+        written, so its zero border is filled once (``F.pad`` fills a new tensor per call)."""
+        k, s, d = self.conv.kernel_size[0], self.conv.stride[0], self.conv.dilation[0]
+        h, w = x.shape[-2:]
+        last = x.is_contiguous(memory_format=torch.channels_last)
+        fmt = torch.channels_last if last else torch.contiguous_format
+        top, bottom = tf_same_pad(h, k, s, d)
+        left, right = tf_same_pad(w, k, s, d)
+        shape = (*x.shape[:2], h + top + bottom, w + left + right)
+        buffer = self._padded
+        if buffer is None or buffer.shape != shape or buffer.dtype != x.dtype:
+            buffer = torch.empty(shape, dtype=x.dtype, device=x.device, memory_format=fmt)
+            buffer.zero_()
+            self._padded = buffer
+        buffer[..., top : top + h, left : left + w].copy_(x)
+        return buffer
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         conv = self.conv
         if self.same_padding:
-            k, s, d = conv.kernel_size[0], conv.stride[0], conv.dilation[0]
-            top, bottom = tf_same_pad(x.shape[-2], k, s, d)
-            left, right = tf_same_pad(x.shape[-1], k, s, d)
-            x = F.pad(x, (left, right, top, bottom))
+            x = self._pad(x)
         if x.dtype != conv.weight.dtype:
             return F.relu(conv(x), inplace=True)
         return torch.ops.mkldnn._convolution_pointwise(

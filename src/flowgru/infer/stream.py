@@ -57,6 +57,7 @@ from flowgru.data.clips import resize_for_model, resize_prediction
 from flowgru.errors import ConfigError, DataError
 from flowgru.flow.backends import FlowBackend, get_backend
 from flowgru.infer.fuse import fusion_available, inference_copy
+from flowgru.infer.omp import workers_yield_soon
 
 
 def resolve_device(name: str | None) -> torch.device:
@@ -514,9 +515,10 @@ def _close(iterator: Any) -> None:
 
 def overlap_by_default() -> bool:
     """Overlap the stages unless they would fight spinning OpenMP workers for the cores: on
-    when ``OMP_WAIT_POLICY=PASSIVE`` (``flowgru.infer.omp``; the CLI sets it) or when a core
-    is left over beside torch's threads for the flow and writer threads."""
-    if os.environ.get("OMP_WAIT_POLICY", "").upper() == "PASSIVE":
+    when idle workers yield soon (``flowgru.infer.omp``: a bounded ``GOMP_SPINCOUNT``, which
+    the CLI sets, or ``OMP_WAIT_POLICY=PASSIVE``) or when a core is left over beside torch's
+    threads for the flow and writer threads."""
+    if workers_yield_soon():
         return True
     return (os.cpu_count() or 1) > torch.get_num_threads() + 1
 

@@ -7,7 +7,7 @@ __all__ = ["FlowGRU", "ModelConfig"]
 
 def __getattr__(name: str):
     # Lazy, so that the command-line parsers can read flowgru.model.config (choices) without
-    # loading torch: the CLI sets OMP_WAIT_POLICY before torch starts its thread pool.
+    # loading torch: the CLI sets GOMP_SPINCOUNT before torch starts its thread pool.
     if name == "FlowGRU":
         from flowgru.model.network import FlowGRU
 
