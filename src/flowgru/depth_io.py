@@ -33,12 +33,14 @@ def read_depth_png(path: str | os.PathLike) -> np.ndarray:
 
 def encode_depth_png(depth: np.ndarray) -> bytes:
     """Encode an H×W depth map in metres as uint16 PNG bytes (clipped to the PNG range)."""
-    depth = np.asarray(depth, dtype=np.float64)
+    depth = np.asarray(depth)
+    if depth.dtype != np.float32:  # float32 stays: × 256 and the rounding are exact in it
+        depth = depth.astype(np.float64)
     if depth.ndim != 2:
         raise DataError(f"depth map must be H×W, got shape {depth.shape}")
-    if not np.all(np.isfinite(depth)):
+    if not np.isfinite(depth).all():
         raise DataError("depth map contains NaN or Inf")
-    raw = np.clip(np.round(depth * DEPTH_SCALE), 0, 65535).astype(np.uint16)
+    raw = np.clip(np.round(depth * depth.dtype.type(DEPTH_SCALE)), 0, 65535).astype(np.uint16)
     ok, buf = cv2.imencode(".png", raw)
     if not ok:
         raise DataError("could not encode depth PNG")
