@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 import torch
 
-from flowgru.infer.fuse import FusedConv, FusedUpConv, fusion_available, inference_copy
+from flowgru.infer.fuse import (
+    FusedConv,
+    FusedGates,
+    FusedUpConv,
+    fusion_available,
+    inference_copy,
+)
 from flowgru.infer.stream import DepthStreamer, synthetic_frames
 from flowgru.model import FlowGRU, ModelConfig
 from flowgru.model.layers import Conv
@@ -48,6 +54,7 @@ def test_bf16_copy_is_bit_identical_to_autocast_on_the_model(overrides):
     fast = inference_copy(model, torch.bfloat16)
     fused = [m for m in fast.modules() if isinstance(m, (FusedConv, FusedUpConv))]
     assert len(fused) >= 30  # the encoder's, refine's and decoder's conv + ReLU layers
+    assert isinstance(fast.memory, FusedGates)  # the gates' convs stacked
     g = torch.Generator().manual_seed(1)
     size = (1, 3, 46, 70)  # not a multiple of 4: the network pads, stride-2 convs pad 'SAME'
     frames = [torch.rand(size, generator=g).contiguous(memory_format=torch.channels_last)]

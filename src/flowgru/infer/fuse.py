@@ -1,10 +1,13 @@
 """An inference copy of a FlowGRU: weights cast once, conv + ReLU fused by oneDNN.
 
-Two costs of the eager bf16 step that do not change its numbers:
+Three costs of the eager bf16 step that do not change its numbers:
 
 * **weight casts**: under autocast every convolution casts its float32 weight to bfloat16 again
   on every frame (autocast's cache lives only inside one ``with`` block). Casting the weights
   of the copy once gives the same bfloat16 values, so the outputs are bit-identical.
+* **small gate convolutions**: the memory's three x-path convs (eqs. 2-4) run as one conv
+  with their output channels stacked, its two h̄-path convs of eqs. 2-3 as another
+  (:class:`FusedGates`): each output channel is the same dot product, in fewer, larger calls.
 * **separate ReLUs**: ``relu(round_bf16(conv))`` = ``round_bf16(relu(conv))`` (rounding is
   monotone and keeps the sign), so oneDNN's conv with a ReLU post-op (the kernel inductor's
   CPU backend calls) gives the same values as the conv followed by an in-place ReLU, one pass
@@ -23,6 +26,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from flowgru.model.layers import Conv, UpConv, tf_same_pad
+from flowgru.model.memory import FlowGuidedMemory
 
 
 def fusion_available(device: torch.device) -> bool:
@@ -110,12 +114,63 @@ class FusedUpConv(nn.Module):
         return y[..., : size[0], : size[1]]
 
 
+def _stacked(convs: list[nn.Conv2d]) -> nn.Conv2d:
+    """One conv whose output channels are those of ``convs`` in turn (same input, kernel)."""
+    first = convs[0]
+    bias = first.bias is not None
+    out = sum(c.out_channels for c in convs)
+    conv = nn.Conv2d(first.in_channels, out, first.kernel_size, padding=first.padding, bias=bias)
+    with torch.no_grad():
+        conv.weight.copy_(torch.cat([c.weight for c in convs]))
+        if bias:
+            conv.bias.copy_(torch.cat([c.bias for c in convs]))
+    fmt = (
+        torch.channels_last
+        if first.weight.is_contiguous(memory_format=torch.channels_last)
+        else None
+    )
+    return conv.to(
+        first.weight.device, first.weight.dtype, memory_format=fmt or torch.contiguous_format
+    )
+
+
+class FusedGates(nn.Module):
+    """:class:`~flowgru.model.memory.FlowGuidedMemory` with the gates' convolutions stacked:
+    the three x-paths (W_xz, W_xr, W_xh̃) as one conv and the two h̄-paths of eqs. 2-3 as
+    another, so h̄ is cast to bf16 once and five small convs become two larger ones (each
+    output channel is the same dot product). ``align`` is the memory's own."""
+
+    def __init__(self, memory: FlowGuidedMemory) -> None:
+        super().__init__()
+        self.memory = memory
+        self.hidden_channels = memory.hidden_channels
+        self.x_paths = _stacked([memory.x_update, memory.x_reset, memory.x_candidate])
+        self.h_paths = _stacked([memory.h_update, memory.h_reset])
+
+    def align(self, *args, **kwargs) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.memory.align(*args, **kwargs)
+
+    def gates(self, x: torch.Tensor, aligned: torch.Tensor) -> torch.Tensor:
+        c = self.hidden_channels
+        xs, hs = self.x_paths(x), self.h_paths(aligned)
+        update = torch.sigmoid(xs[:, :c] + hs[:, :c])  # z^t, eq. 2
+        reset = torch.sigmoid(xs[:, c : 2 * c] + hs[:, c:])  # r^t, eq. 3
+        candidate = torch.tanh(xs[:, 2 * c :] + self.memory.h_candidate(reset * aligned))  # eq. 4
+        return (1 - update) * aligned + update * candidate  # h^t, eq. 5
+
+    def forward(self, x, hidden, flow, frame, prev_frame) -> tuple[torch.Tensor, torch.Tensor]:
+        aligned, confidence = self.align(hidden, flow, frame, prev_frame)
+        return self.gates(x, aligned), confidence
+
+
 def _replace(module: nn.Module) -> None:
     for name, child in module.named_children():
         if isinstance(child, Conv) and child.relu:
             setattr(module, name, FusedConv(child))
         elif isinstance(child, UpConv):
             setattr(module, name, FusedUpConv(child))
+        elif isinstance(child, FlowGuidedMemory):
+            setattr(module, name, FusedGates(child))
         else:
             _replace(child)
 
