@@ -12,6 +12,9 @@ FLOW_METHODS = ("dis", "farneback")  # flow computed from the frames
 DIS_PRESETS = ("ultrafast", "fast", "medium")
 # x264 presets of the side-by-side video, fastest first (infer.sinks: what each costs)
 X264_PRESETS = ("ultrafast", "superfast", "veryfast", "faster", "fast", "medium", "slow")
+# the preview video is a side output: ultrafast costs ~1/3 of the CPU of medium (per frame,
+# ffmpeg 9.5 against 30 ms with decoding at 640x272 in the end-to-end bench), files ~30 % larger
+DEFAULT_X264_PRESET = "ultrafast"
 TDT_FLOWS = ("farneback", "dis", "gt")  # flow for TDT (or a folder of .flo files)
 PROTOCOLS = ("paper", "official")  # evaluation: eqs. 14-15 as printed, or the authors' scripts
 CROPS = ("garg", "eigen", "none")

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from flowgru.choices import DIS_PRESETS, FLOW_METHODS
+from flowgru.choices import DEFAULT_X264_PRESET, DIS_PRESETS, FLOW_METHODS, X264_PRESETS
 from flowgru.model.config import VARIANTS
 
 
@@ -66,6 +66,12 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--stream-precision", default="auto", help="precision of the end-to-end runs (auto)"
+    )
+    p.add_argument(
+        "--stream-video-preset",
+        choices=X264_PRESETS,
+        default=DEFAULT_X264_PRESET,
+        help="x264 preset of the end-to-end runs' side-by-side video (as predict's default)",
     )
     p.add_argument(
         "--stream-backend", default="eager", help="backend of the end-to-end runs (eager)"

@@ -111,7 +111,7 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
 
 
 def _video_options(p: argparse.ArgumentParser) -> None:
-    from flowgru.choices import X264_PRESETS
+    from flowgru.choices import DEFAULT_X264_PRESET, X264_PRESETS
 
     p.add_argument("--no-video", action="store_true", help="do not write the side-by-side video")
     p.add_argument(
@@ -120,8 +120,8 @@ def _video_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--video-preset",
         choices=X264_PRESETS,
-        default="veryfast",
-        help="x264 preset of the video (default veryfast; medium costs ~3.6x the CPU)",
+        default=DEFAULT_X264_PRESET,
+        help=f"x264 preset of the video (default {DEFAULT_X264_PRESET}; medium costs ~3x the CPU)",
     )
 
 

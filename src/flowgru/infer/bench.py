@@ -39,6 +39,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from flowgru.choices import DEFAULT_X264_PRESET
+
 
 def _list(text: str, kind, what: str) -> list:
     """``"a,b"`` → [kind(a), kind(b)]; a ConfigError naming ``what`` when bad or empty."""
@@ -227,6 +229,7 @@ def time_stream(
     variant: str = "official",
     flow_params: dict | None = None,
     segments: int = 4,
+    video_preset: str = DEFAULT_X264_PRESET,
 ) -> dict[str, Any]:
     """End to end as ``flowgru predict VIDEO --out DIR`` runs it: ``frames`` frames each
     sequential and overlapped, in ``segments`` alternating segments."""
@@ -255,6 +258,7 @@ def time_stream(
         "frames": frames,
         "precision": streamer.precision,
         "backend": backend,
+        "video_preset": video_preset,
     }
     with tempfile.TemporaryDirectory() as tmp:
         video = Path(tmp, "input.mp4")
@@ -274,7 +278,7 @@ def time_stream(
         for k in range(segments):
             for overlap in (False, True):
                 out = Path(tmp, f"out_{overlap}_{k}")
-                sinks = [DepthPngSink(out), VideoSink(out / "depth.mp4")]
+                sinks = [DepthPngSink(out), VideoSink(out / "depth.mp4", preset=video_preset)]
                 before = _cpu_seconds()
                 totals[overlap].add(stream(streamer, segment, sinks, overlap=overlap))
                 after = _cpu_seconds()  # ffmpeg (decode, encode) has exited: it is counted
@@ -510,6 +514,7 @@ def _stream_rows(args, streams, device, flow_params, results) -> None:
             args.variant,
             flow_params,
             max(1, args.stream_segments),
+            args.stream_video_preset,
         )
         results["stream"].append(r)
         seq, ovl = r["sequential"], r["overlapped"]

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from flowgru.choices import DEFAULT_X264_PRESET
 from flowgru.infer import jobs as job_lib
 from flowgru.infer import resume
 
@@ -33,7 +34,7 @@ class PredictOptions:
     cameras: str = "2,3"
     npy: bool = False
     video: bool = True
-    video_preset: str = "veryfast"  # x264 preset of the side-by-side video
+    video_preset: str = DEFAULT_X264_PRESET  # x264 preset of the side-by-side video
     fps: float | None = None
     device: str = "auto"
     min_depth: float = 1e-3

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from flowgru.atomic import atomic_path, write_bytes, write_text
-from flowgru.choices import X264_PRESETS
+from flowgru.choices import DEFAULT_X264_PRESET, X264_PRESETS
 from flowgru.depth_io import DEPTH_SCALE, write_depth_png
 from flowgru.errors import ConfigError, DataError
 from flowgru.infer.stream import FrameResult, StreamJob
@@ -88,7 +88,7 @@ def h264_writer(
     height: int,
     fps: float,
     quality: float,
-    preset: str = "veryfast",
+    preset: str = DEFAULT_X264_PRESET,
 ):
     """A started imageio-ffmpeg generator: ``send(rgb24 bytes)`` per frame, then ``close()``.
     ``preset`` is x264's speed/compression trade-off (:data:`X264_PRESETS`)."""
@@ -125,7 +125,7 @@ class VideoSink:
         fps: float = 10.0,
         quality: float = 7.0,
         colouriser: DepthColouriser | None = None,
-        preset: str = "veryfast",
+        preset: str = DEFAULT_X264_PRESET,
     ) -> None:
         if preset not in X264_PRESETS:
             raise ConfigError(f"x264 preset must be one of {X264_PRESETS}, got {preset!r}")
