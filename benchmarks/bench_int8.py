@@ -1,6 +1,7 @@
 """Accuracy of the fast paths on synthetic eval drives: Abs Rel of bf16 (PyTorch autocast),
-onnxruntime fp32 and onnxruntime int8 (static QDQ, ``flowgru.infer.export.quantize_int8``)
-against PyTorch fp32, for the bundled model, with each path's network ms per frame.
+PyTorch int8 (the AMX-INT8 encoder, ``flowgru.infer.int8``), onnxruntime fp32 and onnxruntime
+int8 (static QDQ, ``flowgru.infer.export.quantize_int8``) against PyTorch fp32, for the
+bundled model, with each path's network ms per frame.
 
 Drives are rendered in memory (the ``flowgru synth`` renderer, seeds ``--seed``…); every path
 sees the same frames and the same DIS flows (``DepthStreamer.prepare``). Abs Rel is
@@ -41,6 +42,7 @@ def main() -> int:
     bound_openmp_spinning()
     from flowgru.evaluate.accuracy import frame_accuracy
     from flowgru.infer.export import OUTPUT_NAMES, export_onnx, onnx_session, quantize_int8
+    from flowgru.infer.int8 import calibration_sequence, int8_copy
     from flowgru.infer.stream import DepthStreamer, synthetic_frames
     from flowgru.model.checkpoint import load_model
     from flowgru.size import parse_size
@@ -81,6 +83,8 @@ def main() -> int:
 
     def torch_path(precision: str):
         streamer = DepthStreamer(load_model(None), precision=precision)
+        if precision == "int8" and calibration is not None:  # the frames ORT calibrates on
+            streamer.net = int8_copy(streamer.model, calibration_sequence(calibration))
 
         def run(sequence):
             streamer.reset()
@@ -121,6 +125,7 @@ def main() -> int:
     paths = {
         "pytorch fp32": torch_path("fp32"),
         "pytorch bf16": torch_path("bf16"),
+        "pytorch int8 (oneDNN)": torch_path("int8"),
         "onnxruntime fp32": onnx_path(fp32_onnx),
         "onnxruntime int8": onnx_path(int8_onnx),
     }
@@ -143,7 +148,7 @@ def main() -> int:
     for name, r in results.items():
         r["abs_rel_change"] = (r["abs_rel"] - ref) / ref
         print(
-            f"  {name:17s} Abs Rel {r['abs_rel']:.4f} ({100 * r['abs_rel_change']:+.2f} % vs "
+            f"  {name:21s} Abs Rel {r['abs_rel']:.4f} ({100 * r['abs_rel_change']:+.2f} % vs "
             f"fp32), network {r['ms_per_frame_median']:.1f} ms/frame"
         )
     if args.json:

@@ -6,7 +6,9 @@ Plain tuples, no heavy imports, so that command-line parsers can use them at sta
 from __future__ import annotations
 
 PRECISIONS = ("fp32", "bf16")  # what a run uses
-PRECISION_CHOICES = ("auto", *PRECISIONS)  # what a user may ask for (auto: bf16 on AMX CPUs)
+# what a user may ask for when streaming (auto: bf16 on AMX CPUs; int8: an AMX-INT8 encoder,
+# CPU inference only, flowgru.infer.int8)
+PRECISION_CHOICES = ("auto", *PRECISIONS, "int8")
 BACKENDS = ("eager", "jit", "compile")  # how the network runs when streaming
 FLOW_METHODS = ("dis", "farneback")  # flow computed from the frames
 DIS_PRESETS = ("ultrafast", "fast", "medium")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+import torch
 
 from flowgru.cli import main
 
@@ -72,3 +73,20 @@ def test_bench_streams_a_checkpoint_file(tmp_path):
     (run,) = json.loads(out.read_text())["stream"]
     assert run["model"] == str(weights) and run["width"] == 0.125
     assert main(["bench", "--stream", f"{tmp_path / 'missing.safetensors'}@48x32"]) == 1
+
+
+def test_bench_int8_rows_and_peak(tmp_path):
+    from flowgru.infer.int8 import int8_available
+
+    if not int8_available(torch.device("cpu")):
+        pytest.skip("no oneDNN int8 convolutions")
+    out = tmp_path / "bench.json"
+    argv = ["bench", "--size", "40x24", "--width", "0.125", "--frames", "1", "--warmup", "1"]
+    argv += ["--precision", "bf16,int8", "--backend", "eager", "--no-onnx", "--rounds", "1"]
+    argv += ["--stream", "none", "--flow-size", "40x24", "--device", "cpu"]
+    assert main([*argv, "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["peak"]["int8"]["tflops"] > 0  # the int8 conv peak, measured beside the others
+    rows = {r["precision"]: r for r in data["network"]}
+    assert set(rows) == {"bf16", "int8"}
+    assert rows["int8"]["efficiency_reference"] == "int8 conv peak"

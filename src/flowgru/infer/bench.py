@@ -4,7 +4,8 @@ All in one process, interleaved (every round times each setting once, so a chang
 shared machine hits all of them alike):
 
 * ``peak``: a reference TFLOP/s of the model's own largest convolution (the full model at
-  ``--size``), bf16 and fp32, channels-last, timed alone;
+  ``--size``), bf16 and fp32 (and int8, oneDNN's uint8 × int8 conv, with ``--precision
+  int8``), channels-last, timed alone;
 * ``network``: ms per frame of the streamer's network stage (frame to tensor, ``model.step``
   with the state carried, depth back to NumPy) for each width × precision × backend, on frames
   already at the model size; ``onnxruntime`` rows run the exported step graph (fp32, and int8
@@ -407,7 +408,7 @@ def _network_rows(args, size, widths, precisions, backends, device, onnx, result
     flops = {w: model_flops(_model(w, args.variant), *size) for w in widths}
     results["largest_conv"] = reference.to_dict()
     results["flops"] = {f"{w:g}": f for w, f in flops.items()}
-    peak_precisions = ["fp32", "bf16"]
+    peak_precisions = ["fp32", "bf16"] + (["int8"] if "int8" in precisions else [])
 
     cases = []
     for width in widths:
@@ -470,7 +471,7 @@ def _report_network(cases, flops, size, results) -> None:
     for case in cases:
         stats = _stats(case.samples)
         flop = flops[case.width]
-        peak_key = "bf16" if case.precision == "bf16" else "fp32"
+        peak_key = case.precision if case.precision in results["peak"] else "fp32"
         achieved = flop / (stats["ms_per_frame_median"] / 1000.0)
         row = {
             "width": case.width,

@@ -93,6 +93,19 @@ def largest_conv(model: nn.Module, width: int, height: int) -> ConvShape:
     return max(found, key=lambda c: c.flops)
 
 
+def _int8_conv(shape: ConvShape, x: torch.Tensor, w: torch.Tensor):
+    """The conv of ``shape`` as the int8 encoder runs it (uint8 input, bf16 output)."""
+    from flowgru.infer.int8 import QuantConv, quantise
+    from flowgru.model.layers import Conv
+
+    layer = Conv(shape.in_channels, shape.out_channels, shape.kernel, shape.stride, shape.dilation)
+    with torch.no_grad():
+        layer.conv.weight.copy_(w)
+    quantised = QuantConv(layer, 4.0 / 255, None)
+    q = quantise(x.clamp_min(0), 4.0 / 255)
+    return lambda: quantised(q)
+
+
 def conv_peak(
     shape: ConvShape,
     precision: str,
@@ -101,7 +114,9 @@ def conv_peak(
     channels_last: bool = True,
 ) -> dict:
     """TFLOP/s of one convolution of ``shape`` (bias, ReLU fused by oneDNN is not assumed:
-    the conv alone), ``precision`` ``fp32`` or ``bf16`` (autocast, as the streamer runs it).
+    the conv alone), ``precision`` ``fp32`` or ``bf16`` (autocast, as the streamer runs it),
+    or ``int8`` (oneDNN's uint8 × int8 conv with ReLU, bf16 output: ``flowgru.infer.int8``;
+    TOP/s).
 
     Runs for about ``seconds`` after two warm-up calls; returns the best and median rates.
     """
@@ -119,10 +134,16 @@ def conv_peak(
         else contextlib.nullcontext()
     )
     samples: list[float] = []
+    if precision == "int8":
+        call = _int8_conv(shape, x, w)
+    else:
+
+        def call() -> None:
+            F.conv2d(x, w, b, shape.stride, shape.padding, shape.dilation)
 
     def once() -> float:
         t0 = time.perf_counter()
-        F.conv2d(x, w, b, shape.stride, shape.padding, shape.dilation)
+        call()
         if device.type == "cuda":
             torch.cuda.synchronize(device)
         return time.perf_counter() - t0

@@ -57,6 +57,7 @@ from flowgru.data.clips import resize_for_model, resize_prediction
 from flowgru.errors import ConfigError, DataError
 from flowgru.flow.backends import FlowBackend, get_backend
 from flowgru.infer.fuse import fusion_available, inference_copy
+from flowgru.infer.int8 import int8_available, int8_copy
 from flowgru.infer.omp import workers_yield_soon
 
 
@@ -101,13 +102,18 @@ def cpu_has_fast_bf16() -> bool:
 
 def resolve_precision(precision: str, device: torch.device) -> str:
     """``auto`` → ``bf16`` where the device has fast bf16 (CPU: AMX / AVX512-BF16; CUDA:
-    ``torch.cuda.is_bf16_supported``), else ``fp32``; ``fp32``/``bf16`` unchanged.
+    ``torch.cuda.is_bf16_supported``), else ``fp32``; ``fp32``/``bf16``/``int8`` unchanged
+    (``int8``: CPU only, :mod:`flowgru.infer.int8`; never chosen by ``auto``).
 
     On the synthetic eval drives bf16 changes Abs Rel by well under 1 % against fp32
     (``tests/infer/test_fast_path.py``; docs/performance.md).
     """
     if precision not in PRECISION_CHOICES:
         raise ConfigError(f"precision must be one of {PRECISION_CHOICES}, got {precision!r}")
+    if precision == "int8" and not int8_available(device):
+        raise ConfigError(
+            f"precision int8 needs the CPU and PyTorch's oneDNN int8 convolutions (device {device})"
+        )
     if precision != "auto":
         return precision
     if device.type == "cuda":
@@ -204,7 +210,8 @@ class DepthStreamer:
             a job's frames are then ``(rgb, flow)`` pairs, flow ``None`` for the first).
         flow_params: parameters of a named backend (``{"preset": "fast"}``).
         size: (width, height) the model runs at; ``None`` = each frame's own size.
-        precision: ``fp32``, ``bf16`` (autocast; the state stays float32) or ``auto``
+        precision: ``fp32``, ``bf16`` (autocast; the state stays float32), ``int8`` (an
+            AMX-INT8 encoder calibrated on a synthetic drive, the rest bf16; CPU) or ``auto``
             (:func:`resolve_precision`); ``self.precision`` holds the resolved one.
         device: a torch device or name (``auto``, ``cpu``, ``cuda``).
         channels_last: channels-last memory format (default on: faster for every width and
@@ -248,7 +255,11 @@ class DepthStreamer:
         # conv + ReLU fused (the same numbers, flowgru.infer.fuse); in fp32 the model itself
         # (oneDNN's fused fp32 kernels measured slower than conv + in-place ReLU here)
         self.net = self.model
-        if self.precision == "bf16" and backend == "eager":
+        if self.precision == "int8":  # the bf16 copy with an int8 encoder, calibrated here
+            if backend != "eager":
+                raise ConfigError(f"precision int8 runs on the eager backend, not {backend!r}")
+            self.net = int8_copy(self.model)
+        elif self.precision == "bf16" and backend == "eager":
             self.net = inference_copy(
                 self.model, torch.bfloat16, fuse=fusion_available(self.device)
             )
@@ -303,7 +314,7 @@ class DepthStreamer:
             torch.cuda.synchronize(self.device)
 
     def _autocast(self):
-        if self.precision == "bf16":
+        if self.precision in ("bf16", "int8"):  # int8: the rest of the network in bf16
             return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 
