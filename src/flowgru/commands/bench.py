@@ -26,7 +26,8 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
         "--precision",
         default="fp32,bf16",
         metavar="P[,P...]",
-        help="fp32, bf16 and/or auto (default fp32,bf16; all channels-last)",
+        help="fp32, bf16, int8 and/or auto (default fp32,bf16; all channels-last; int8 adds "
+        "an int8 conv peak)",
     )
     p.add_argument(
         "--backend",

@@ -59,7 +59,8 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
         choices=PRECISION_CHOICES,
         default="auto",
         help="auto (default): bf16 where the CPU has AMX or AVX512-BF16 (or on a CUDA GPU "
-        "with bf16), else fp32",
+        "with bf16), else fp32; int8: the RGB encoder stream in AMX-INT8, the rest bf16 (CPU; "
+        "calibrated on a synthetic drive, docs/performance.md)",
     )
     p.add_argument(
         "--channels-last",
