@@ -77,18 +77,18 @@ def test_the_original_model_is_left_as_it_is():
         assert torch.equal(v, before[k])
 
 
-def test_fused_conv_applies_the_relu_and_falls_back_on_a_dtype_mismatch():
+def test_fused_conv_applies_the_relu_and_casts_a_float32_input_as_autocast_would():
     torch.manual_seed(0)
     layer = Conv(8, 16, 3, stride=2, same_padding=True).eval()
     fused = FusedConv(inference_copy(layer, torch.bfloat16))
     x = torch.randn(1, 8, 13, 17).contiguous(memory_format=torch.channels_last)
     with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
         expected = layer(x)
-        fallback = fused(x)  # float32 input, bf16 weights: the plain conv under autocast
+        cast = fused(x)  # float32 input, bf16 weights: cast first, as autocast would
         direct = fused(x.bfloat16())
     assert expected.shape == (1, 16, 7, 9)
     assert (expected == 0).any() and (expected > 0).any()
-    assert torch.equal(fallback, expected)
+    assert torch.equal(cast, expected)
     assert torch.equal(direct, expected)
 
 

@@ -34,11 +34,26 @@ def fusion_available(device: torch.device) -> bool:
     return device.type == "cpu" and torch.backends.mkldnn.is_available()
 
 
+def _as_autocast_casts(x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """``x`` in the weight's dtype where autocast would cast it for this conv anyway (a
+    float32 input, autocast on in the weight's dtype): the same values, and the fused kernel
+    then applies. Padding zeros and the rounding commute, so casting before padding is exact."""
+    kind = x.device.type
+    if (
+        x.dtype == torch.float32
+        and weight.dtype != torch.float32
+        and torch.is_autocast_enabled(kind)
+        and torch.get_autocast_dtype(kind) == weight.dtype
+    ):
+        return x.to(weight.dtype)
+    return x
+
+
 class FusedConv(nn.Module):
     """A :class:`~flowgru.model.layers.Conv` (with ReLU) as one oneDNN conv + ReLU call.
 
-    Falls back to the plain conv where the input's dtype differs from the weight's (the
-    first conv of a stream sees the float32 standardised frame; autocast then casts it).
+    A float32 input under autocast (the first conv of a stream sees the standardised frame)
+    is cast first, as autocast would; any other dtype mismatch falls back to the plain conv.
     """
 
     def __init__(self, layer: Conv) -> None:
@@ -67,6 +82,7 @@ class FusedConv(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         conv = self.conv
+        x = _as_autocast_casts(x, conv.weight)
         if self.same_padding:
             x = self._pad(x)
         if x.dtype != conv.weight.dtype:
@@ -95,6 +111,7 @@ class FusedUpConv(nn.Module):
         self.layer = layer
 
     def forward(self, x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+        x = _as_autocast_casts(x, self.conv.weight)  # the state-derived h^t is float32
         if x.dtype != self.conv.weight.dtype:
             return self.layer(x, size)
         extra = self.layer.output_padding(x.shape[-2:], size)
