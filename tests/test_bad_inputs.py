@@ -187,6 +187,11 @@ def p_bad_cameras(t):
     return _predict(t, "--out", str(t / "o"), "--cameras", "two"), ["--cameras", "numbers"]
 
 
+def p_int8_on_jit(t):
+    argv = _predict(t, "--out", str(t / "o"), "--precision", "int8", "--backend", "jit")
+    return argv, ["int8", "eager"]
+
+
 # ------------------------------------------------------------------------------ train
 def t_existing_run(t):
     (t / "run").mkdir()
@@ -433,6 +438,7 @@ CASES = [
         p_not_a_video,
         p_unknown_extension,
         p_bad_cameras,
+        p_int8_on_jit,
         t_existing_run,
         t_out_is_file,
         t_config_missing,
