@@ -1,6 +1,6 @@
 """An inference copy of a FlowGRU: weights cast once, conv + ReLU fused by oneDNN.
 
-Three costs of the eager bf16 step that do not change its numbers:
+Costs of the eager bf16 step that the copy removes without changing a single output value:
 
 * **weight casts**: under autocast every convolution casts its float32 weight to bfloat16 again
   on every frame (autocast's cache lives only inside one ``with`` block). Casting the weights
@@ -11,7 +11,10 @@ Three costs of the eager bf16 step that do not change its numbers:
 * **separate ReLUs**: ``relu(round_bf16(conv))`` = ``round_bf16(relu(conv))`` (rounding is
   monotone and keeps the sign), so oneDNN's conv with a ReLU post-op (the kernel inductor's
   CPU backend calls) gives the same values as the conv followed by an in-place ReLU, one pass
-  over each activation less.
+  over each activation less. A float32 input (the standardised frame, h^t for Dconv1a) is cast
+  to bf16 first, which is what autocast does for the conv anyway.
+* **small things**: TF 'SAME' padding into kept zero-bordered buffers (no fill per frame), and
+  eq. 4's tanh through float32 (the same bf16 values; the bf16 kernel is 2.3× slower here).
 
 :func:`inference_copy` returns such a copy; the model passed in is left as it is (it may go on
 training). ``tests/infer/test_fuse.py`` checks that the copy's outputs equal the original's.
@@ -141,14 +144,9 @@ def _stacked(convs: list[nn.Conv2d]) -> nn.Conv2d:
         conv.weight.copy_(torch.cat([c.weight for c in convs]))
         if bias:
             conv.bias.copy_(torch.cat([c.bias for c in convs]))
-    fmt = (
-        torch.channels_last
-        if first.weight.is_contiguous(memory_format=torch.channels_last)
-        else None
-    )
-    return conv.to(
-        first.weight.device, first.weight.dtype, memory_format=fmt or torch.contiguous_format
-    )
+    last = first.weight.is_contiguous(memory_format=torch.channels_last)
+    fmt = torch.channels_last if last else torch.contiguous_format
+    return conv.to(first.weight.device, first.weight.dtype, memory_format=fmt)
 
 
 class FusedGates(nn.Module):
