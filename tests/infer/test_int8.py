@@ -65,8 +65,10 @@ def test_calibration_is_the_percentile_of_each_conv_input():
     hook = model.encoder.rgb.conv5a.register_forward_pre_hook(
         lambda m, inputs: seen.setdefault("conv5a", []).append(inputs[0].detach().clone())
     )
+    model.train()  # calibration runs in eval mode and gives the caller's mode back
     scales = int8.calibrate(model, sequence)
     hook.remove()
+    assert model.training
     assert len(seen["conv5a"]) == 3
     expected = max(
         float(torch.quantile(x.flatten(), int8.PERCENTILE / 100)) for x in seen["conv5a"]

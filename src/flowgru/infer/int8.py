@@ -147,8 +147,10 @@ def calibrate(
 ) -> dict[str, list[float]]:
     """Input scales of the quantised convs of each stream (``rgb``, ``flow``): the
     :data:`PERCENTILE` of each conv's input over ``sequence`` (frames N×3×H×W in [0, 1] with
-    their backward flows, ``None`` for the first), / 255. ``model`` runs in float32."""
-    model = model.eval()
+    their backward flows, ``None`` for the first), / 255. ``model`` runs in float32, in eval
+    mode (its mode is restored afterwards)."""
+    was_training = model.training
+    model.eval()
     peaks: dict[tuple[str, str], float] = {}
     hooks = []
     for stream_name in ("rgb", "flow"):
@@ -171,6 +173,7 @@ def calibrate(
     finally:
         for hook in hooks:
             hook.remove()
+        model.train(was_training)
     if not peaks:
         raise ConfigError("int8 calibration saw no frame")
     return {s: [max(peaks[(s, n)], 1e-6) / 255.0 for n in QUANTISED] for s in ("rgb", "flow")}
@@ -205,9 +208,10 @@ def int8_copy(
     model: nn.Module,
     calibration: Iterable[tuple[torch.Tensor, torch.Tensor | None]] | None = None,
 ) -> nn.Module:
-    """The bf16 inference copy of ``model`` with its encoder streams' Econv2a..Econv8b in
-    int8 (module docstring), calibrated on ``calibration`` (default
-    :func:`default_calibration`). Run it under bf16 autocast, like the bf16 copy."""
+    """The bf16 inference copy of ``model`` with Econv2a..Econv8b of the encoder streams in
+    :data:`INT8_STREAMS` (the RGB one) in int8 (module docstring), calibrated on
+    ``calibration`` (default :func:`default_calibration`). Run it under bf16 autocast, like
+    the bf16 copy."""
     if not int8_available(torch.device("cpu")):
         raise ConfigError("int8 needs PyTorch's oneDNN int8 convolutions (a CPU build with them)")
     scales = calibrate(model, calibration if calibration is not None else default_calibration())
