@@ -44,10 +44,11 @@ def _steps(model, frames, flows):
     "overrides",
     [
         {"variant": "official", "width": 0.25},
-        {"variant": "official", "width": 0.25, "recurrence": "paper"},
+        {"variant": "official", "width": 0.25, "recurrence": "release_test"},
         {"variant": "paper", "width": 0.25},
+        {"variant": "official", "width": 0.25, "memory": "convgru"},
     ],
-    ids=["official", "official-paper-recurrence", "paper"],
+    ids=["official", "release-test-recurrence", "paper", "convgru"],
 )
 def test_bf16_copy_is_bit_identical_to_autocast_on_the_model(overrides):
     model = _model(**overrides)
