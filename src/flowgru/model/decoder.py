@@ -7,6 +7,8 @@ metres. Kernels are 3×3 (output 1×1) in the release and 5×5 everywhere in Tab
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 import torch.nn as nn
 
@@ -48,10 +50,11 @@ class Decoder(nn.Module):
         )
 
     def forward(
-        self, hidden: torch.Tensor, skips: torch.Tensor, size: tuple[int, int]
+        self, hidden: torch.Tensor, skips: Sequence[torch.Tensor], size: tuple[int, int]
     ) -> torch.Tensor:
-        """``hidden`` h^t at 1/4, ``skips`` the Econv1b features at 1/2; depth at ``size``."""
-        x = self.up1(hidden, tuple(skips.shape[-2:]))
-        x = self.conv1(torch.cat([x, skips], dim=1))
+        """``hidden`` h^t at 1/4, ``skips`` the Econv1b features at 1/2 (RGB, flow); depth at
+        ``size``."""
+        x = self.up1(hidden, tuple(skips[0].shape[-2:]))
+        x = self.conv1(torch.cat([x, *skips], dim=1))
         x = self.conv2(self.up2(x, size))
         return self.output(x)

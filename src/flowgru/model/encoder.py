@@ -74,12 +74,15 @@ class TwoStreamEncoder(nn.Module):
         self.out_channels = 2 * self.rgb.out_channels
         self.skip_channels = 2 * self.rgb.skip_channels
 
-    def forward(self, frame: torch.Tensor, flow: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(
+        self, frame: torch.Tensor, flow: torch.Tensor
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
         """``frame`` standardised N×3×H×W, ``flow`` N×2×H×W in pixels.
 
-        Returns x^t (N×2C×H/4×W/4) and the concatenated Econv1b skips (N×2C'×H/2×W/2).
+        Returns x^t (N×2C×H/4×W/4) and the two Econv1b skips (each N×C'×H/2×W/2; the decoder
+        concatenates them with its own features in one copy).
         """
         f_rgb, skip_rgb = self.rgb(frame)
         f_flow, skip_flow = self.flow(flow)
         x = torch.cat([self.k * f_rgb, (1 - self.k) * f_flow], dim=1)
-        return x, torch.cat([skip_rgb, skip_flow], dim=1)
+        return x, (skip_rgb, skip_flow)
