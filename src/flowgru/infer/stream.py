@@ -601,17 +601,23 @@ def _write(result: FrameResult, sinks, times: StageTimes, progress, on_frame) ->
         on_frame(result.index + 1)
 
 
+def _timed(frames: Iterator[Any], times: StageTimes) -> Iterator[Any]:
+    """The items of ``frames``, the time spent reading each added to ``times.read_s``."""
+    while True:
+        t0 = time.perf_counter()
+        try:
+            item = next(frames)
+        except StopIteration:
+            return
+        times.read_s += time.perf_counter() - t0
+        yield item
+
+
 def _run_sequential(streamer, job, sinks, times, progress, on_frame, queue_size) -> int:
     frames: Iterator[np.ndarray] = iter(job.frames())
     index = 0
     try:
-        while True:
-            t0 = time.perf_counter()
-            try:
-                rgb = next(frames)
-            except StopIteration:
-                break
-            times.read_s += time.perf_counter() - t0
+        for rgb in _timed(frames, times):
             prepared = streamer.prepare(*_frame_and_flow(rgb))
             depth = streamer.infer(prepared)
             _write(FrameResult(job, index, prepared.rgb, depth), sinks, times, progress, on_frame)
@@ -630,14 +636,10 @@ def _run_overlapped(streamer, job, sinks, times, progress, on_frame, queue_size)
     def read_and_flow(put: Callable[[Any], None]) -> None:
         frames: Iterator[np.ndarray] = iter(job.frames())
         try:
-            while not stop.is_set():
-                t0 = time.perf_counter()
-                try:
-                    rgb = next(frames)
-                except StopIteration:
-                    return
-                times.read_s += time.perf_counter() - t0
+            for rgb in _timed(frames, times):
                 put(streamer.prepare(*_frame_and_flow(rgb)))
+                if stop.is_set():
+                    return
         finally:
             _close(frames)
 
