@@ -77,9 +77,13 @@ def side_by_side(rgb: np.ndarray, coloured: np.ndarray) -> np.ndarray:
     return pad_even(np.concatenate([rgb, coloured], axis=1))
 
 
-# ffmpeg's default x264 preset (medium) cost ~85 ms of CPU per 1280×272 frame of noise here,
-# veryfast 24 ms, ultrafast 7 ms: on a 2-core machine medium takes more than the bundled
-# model's network, in a process beside the pipeline that its stage times do not see.
+def check_x264_preset(preset: str) -> str:
+    """``preset`` if x264 knows it. ffmpeg's default (medium) cost ~85 ms of CPU per 1280×272
+    frame of noise here, veryfast 24 ms, ultrafast 7 ms: on a 2-core machine medium takes more
+    than the bundled model's network, in a process whose time the stage timings do not see."""
+    if preset not in X264_PRESETS:
+        raise ConfigError(f"x264 preset must be one of {X264_PRESETS}, got {preset!r}")
+    return preset
 
 
 def h264_writer(
@@ -94,8 +98,7 @@ def h264_writer(
     ``preset`` is x264's speed/compression trade-off (:data:`X264_PRESETS`)."""
     import imageio_ffmpeg
 
-    if preset not in X264_PRESETS:
-        raise ConfigError(f"x264 preset must be one of {X264_PRESETS}, got {preset!r}")
+    check_x264_preset(preset)
     writer = imageio_ffmpeg.write_frames(
         str(path),
         (width, height),
@@ -127,12 +130,10 @@ class VideoSink:
         colouriser: DepthColouriser | None = None,
         preset: str = DEFAULT_X264_PRESET,
     ) -> None:
-        if preset not in X264_PRESETS:
-            raise ConfigError(f"x264 preset must be one of {X264_PRESETS}, got {preset!r}")
         self.path = path
         self.fps = fps
         self.quality = quality
-        self.preset = preset
+        self.preset = check_x264_preset(preset)  # refused here, before any frame is streamed
         self.colouriser = colouriser or DepthColouriser()
         self._writer: Any = None
         self._target: Any = None
