@@ -28,7 +28,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from flowgru.model.layers import Conv, UpConv, tf_same_pad
+from flowgru.model.layers import Conv, UpConv, tf_same_padding
 from flowgru.model.memory import FlowGuidedMemory
 
 
@@ -72,8 +72,7 @@ class FusedConv(nn.Module):
         h, w = x.shape[-2:]
         last = x.is_contiguous(memory_format=torch.channels_last)
         fmt = torch.channels_last if last else torch.contiguous_format
-        top, bottom = tf_same_pad(h, k, s, d)
-        left, right = tf_same_pad(w, k, s, d)
+        left, right, top, bottom = tf_same_padding(h, w, k, s, d)
         shape = (*x.shape[:2], h + top + bottom, w + left + right)
         buffer = self._padded
         if buffer is None or buffer.shape != shape or buffer.dtype != x.dtype:
@@ -109,20 +108,19 @@ class FusedUpConv(nn.Module):
 
     def __init__(self, layer: UpConv) -> None:
         super().__init__()
-        self.conv = layer.conv
-        self.padding = layer.padding
         self.layer = layer
 
     def forward(self, x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
-        x = _as_autocast_casts(x, self.conv.weight)  # the state-derived h^t is float32
-        if x.dtype != self.conv.weight.dtype:
-            return self.layer(x, size)
-        extra = self.layer.output_padding(x.shape[-2:], size)
+        layer = self.layer
+        x = _as_autocast_casts(x, layer.conv.weight)  # the state-derived h^t is float32
+        if x.dtype != layer.conv.weight.dtype:
+            return layer(x, size)
+        extra = layer.output_padding(x.shape[-2:], size)
         y = torch.ops.mkldnn._convolution_transpose_pointwise(
             x,
-            self.conv.weight,
-            self.conv.bias,
-            [self.padding] * 2,
+            layer.conv.weight,
+            layer.conv.bias,
+            [layer.padding] * 2,
             list(extra),
             [2, 2],
             [1, 1],

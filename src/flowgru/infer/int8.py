@@ -32,7 +32,7 @@ import torch.nn.functional as F
 from flowgru.errors import ConfigError
 from flowgru.infer.fuse import inference_copy
 from flowgru.model.encoder import _LAYERS, EncoderStream
-from flowgru.model.layers import Conv, tf_same_pad
+from flowgru.model.layers import Conv, tf_same_padding
 
 PERCENTILE = 99.99  # of each quantised conv's input over the calibration frames
 # Only the spatial (RGB) stream: its input is standardised per frame, so its activation ranges
@@ -94,10 +94,8 @@ class QuantConv(nn.Module):
 
     def forward(self, q: torch.Tensor) -> torch.Tensor:
         if self.same_padding:  # zero point 0: a zero byte is 0.0
-            k, s, d = self.kernel, self.stride[0], self.dilation[0]
-            top, bottom = tf_same_pad(q.shape[-2], k, s, d)
-            left, right = tf_same_pad(q.shape[-1], k, s, d)
-            q = F.pad(q, (left, right, top, bottom)).contiguous(memory_format=torch.channels_last)
+            pad = tf_same_padding(*q.shape[-2:], self.kernel, self.stride[0], self.dilation[0])
+            q = F.pad(q, pad).contiguous(memory_format=torch.channels_last)
         out_dtype = None if self.out_scale is not None else torch.bfloat16
         return torch.ops.onednn.qconv2d_pointwise(
             q,
@@ -143,9 +141,11 @@ class Int8EncoderStream(nn.Module):
 
 @torch.inference_mode()
 def calibrate(
-    model: nn.Module, sequence: Iterable[tuple[torch.Tensor, torch.Tensor | None]]
+    model: nn.Module,
+    sequence: Iterable[tuple[torch.Tensor, torch.Tensor | None]],
+    streams: tuple[str, ...] = ("rgb", "flow"),
 ) -> dict[str, list[float]]:
-    """Input scales of the quantised convs of each stream (``rgb``, ``flow``): the
+    """Input scales of the quantised convs of each of ``streams`` (``rgb``, ``flow``): the
     :data:`PERCENTILE` of each conv's input over ``sequence`` (frames N×3×H×W in [0, 1] with
     their backward flows, ``None`` for the first), / 255. ``model`` runs in float32, in eval
     mode (its mode is restored afterwards)."""
@@ -153,7 +153,7 @@ def calibrate(
     model.eval()
     peaks: dict[tuple[str, str], float] = {}
     hooks = []
-    for stream_name in ("rgb", "flow"):
+    for stream_name in streams:
         stream = getattr(model.encoder, stream_name)
         for name in QUANTISED:
 
@@ -176,7 +176,7 @@ def calibrate(
         model.train(was_training)
     if not peaks:
         raise ConfigError("int8 calibration saw no frame")
-    return {s: [max(peaks[(s, n)], 1e-6) / 255.0 for n in QUANTISED] for s in ("rgb", "flow")}
+    return {s: [max(peaks[(s, n)], 1e-6) / 255.0 for n in QUANTISED] for s in streams}
 
 
 def calibration_sequence(
@@ -214,7 +214,8 @@ def int8_copy(
     the bf16 copy."""
     if not int8_available(torch.device("cpu")):
         raise ConfigError("int8 needs PyTorch's oneDNN int8 convolutions (a CPU build with them)")
-    scales = calibrate(model, calibration if calibration is not None else default_calibration())
+    sequence = calibration if calibration is not None else default_calibration()
+    scales = calibrate(model, sequence, INT8_STREAMS)  # only the streams that go int8
     fast = inference_copy(model, torch.bfloat16)
     for name in INT8_STREAMS:
         stream = Int8EncoderStream(

@@ -22,6 +22,15 @@ def tf_same_pad(size: int, kernel: int, stride: int, dilation: int) -> tuple[int
     return total // 2, total - total // 2
 
 
+def tf_same_padding(
+    height: int, width: int, kernel: int, stride: int, dilation: int
+) -> tuple[int, int, int, int]:
+    """``F.pad`` amounts (left, right, top, bottom) of TF 'SAME' for a height×width input."""
+    top, bottom = tf_same_pad(height, kernel, stride, dilation)
+    left, right = tf_same_pad(width, kernel, stride, dilation)
+    return left, right, top, bottom
+
+
 class Conv(nn.Module):
     """k×k convolution (optionally dilated / strided) followed by an optional ReLU."""
 
@@ -47,9 +56,7 @@ class Conv(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.same_padding:
             k, s, d = self.conv.kernel_size[0], self.conv.stride[0], self.conv.dilation[0]
-            top, bottom = tf_same_pad(x.shape[-2], k, s, d)
-            left, right = tf_same_pad(x.shape[-1], k, s, d)
-            x = F.pad(x, (left, right, top, bottom))
+            x = F.pad(x, tf_same_padding(*x.shape[-2:], k, s, d))
         x = self.conv(x)
         if not self.relu:
             return x
