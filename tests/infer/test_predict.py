@@ -121,9 +121,9 @@ def test_stream_resizes_to_model_size_and_back(checkpoint):
     captured = []
     original = streamer.model.step
 
-    def spy(frame, prev, flow, state):
+    def spy(frame, prev, flow, state, prev_standardised=None):
         captured.append((tuple(frame.shape), None if flow is None else tuple(flow.shape)))
-        return original(frame, prev, flow, state)
+        return original(frame, prev, flow, state, prev_standardised)
 
     streamer.model.step = spy
     depths = [streamer(rgb) for rgb in _frames(2, 50, 30)]

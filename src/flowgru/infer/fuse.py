@@ -23,11 +23,13 @@ training). ``tests/infer/test_fuse.py`` checks that the copy's outputs equal the
 from __future__ import annotations
 
 import copy
+from collections.abc import Sequence
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from flowgru.model.decoder import Decoder
 from flowgru.model.layers import Conv, UpConv, tf_same_padding
 from flowgru.model.memory import FlowGuidedMemory
 
@@ -111,6 +113,12 @@ class FusedUpConv(nn.Module):
         self.layer = layer
 
     def forward(self, x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+        return self.uncropped(x, size)[..., : size[0], : size[1]]
+
+    def uncropped(self, x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+        """The output before the crop to ``size``, its rows and columns past ``size`` set to
+        zero: a stride-1 conv over it gives, inside ``size``, what it gives over the cropped
+        map with zero padding, and reads it without copying a cropped view first."""
         layer = self.layer
         x = _as_autocast_casts(x, layer.conv.weight)  # the state-derived h^t is float32
         if x.dtype != layer.conv.weight.dtype:
@@ -129,7 +137,36 @@ class FusedUpConv(nn.Module):
             [None],
             "",
         )
-        return y[..., : size[0], : size[1]]
+        return zero_past(y, size)
+
+
+def zero_past(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """``x`` with its rows from ``size[0]`` and columns from ``size[1]`` on set to zero."""
+    x[..., size[0] :, :].zero_()
+    x[..., : size[0], size[1] :].zero_()
+    return x
+
+
+class FusedDecoder(nn.Module):
+    """The :class:`~flowgru.model.decoder.Decoder` with Dconv2b reading Dconv2a's whole
+    output, zeroed past the frame size, instead of a cropped view that each conv would copy
+    (a full-resolution copy per frame); the depth is cropped at the end."""
+
+    def __init__(self, decoder: Decoder) -> None:
+        super().__init__()
+        self.up1, self.up2 = FusedUpConv(decoder.up1), FusedUpConv(decoder.up2)
+        self.conv1, self.conv2 = FusedConv(decoder.conv1), FusedConv(decoder.conv2)
+        self.output = decoder.output
+
+    def forward(
+        self, hidden: torch.Tensor, skips: Sequence[torch.Tensor], size: tuple[int, int]
+    ) -> torch.Tensor:
+        x = self.up1(hidden, tuple(skips[0].shape[-2:]))
+        x = self.conv1(torch.cat([x, *skips], dim=1))
+        x = self.conv2(self.up2.uncropped(x, size))  # exact inside size (see uncropped)
+        if self.output.kernel_size[0] > 1:  # a wider output conv reads past size too
+            x = zero_past(x, size)
+        return self.output(x)[..., : size[0], : size[1]]
 
 
 def _stacked(convs: list[nn.Conv2d]) -> nn.Conv2d:
@@ -180,7 +217,9 @@ class FusedGates(nn.Module):
 
 def _replace(module: nn.Module) -> None:
     for name, child in module.named_children():
-        if isinstance(child, Conv) and child.relu:
+        if isinstance(child, Decoder):
+            setattr(module, name, FusedDecoder(child))
+        elif isinstance(child, Conv) and child.relu:
             setattr(module, name, FusedConv(child))
         elif isinstance(child, UpConv):
             setattr(module, name, FusedUpConv(child))

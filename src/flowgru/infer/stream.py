@@ -275,6 +275,7 @@ class DepthStreamer:
         """Start a new sequence: forget the previous frame and the hidden state."""
         self._prev_rgb: np.ndarray | None = None
         self._prev_frame: torch.Tensor | None = None
+        self._prev_standardised: torch.Tensor | None = None  # of _prev_frame, eager only
         self._state: torch.Tensor | None = None
         self._flip = 0
         self._index = 0
@@ -380,7 +381,7 @@ class DepthStreamer:
         h, w = prepared.rgb.shape[:2]
         t1 = time.perf_counter()
         if prepared.cut:
-            self._prev_frame, self._state = None, None
+            self._prev_frame, self._state, self._prev_standardised = None, None, None
         # two frame buffers in turn: the previous frame stays valid while the next is filled
         buffer = self._into(self._frame_buffers[self._flip], prepared.small)
         self._frame_buffers[self._flip] = buffer
@@ -397,7 +398,10 @@ class DepthStreamer:
                 if checks is not None:  # validate once per sequence, on its first frame
                     net.check_inputs = first
                 try:
-                    depth, state, _ = net.step(frame, self._prev_frame, flow_t, self._state)
+                    depth, state, extras = net.step(
+                        frame, self._prev_frame, flow_t, self._state, self._prev_standardised
+                    )
+                    self._prev_standardised = extras["standardised"]  # reused next step
                 finally:
                     if checks is not None:
                         net.check_inputs = checks

@@ -173,6 +173,7 @@ class FlowGRU(nn.Module):
         prev_frame: torch.Tensor | None = None,
         flow: torch.Tensor | None = None,
         state: torch.Tensor | None = None,
+        prev_standardised: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, dict]:
         """Predict depth for frame t and carry the memory.
 
@@ -182,12 +183,17 @@ class FlowGRU(nn.Module):
                 The ``release_test`` recurrence ignores it (see below).
             flow: O^t, backward flow N×2×H×W in pixels; ``None`` means zero flow.
             state: what the previous step returned; ``None`` means zeros.
+            prev_standardised: ``extras["standardised"]`` of the step that ran on
+                ``prev_frame``: used instead of standardising ``prev_frame`` again (the same
+                values; a streamer saves one pass over a full-resolution frame per step).
 
         Returns:
             ``(depth, state, extras)``: depth N×1×H×W in metres (the raw regression), the
             state to pass to the next step, and ``extras`` with ``flows`` [R1, R2, R3],
             ``confidence`` M^t (1/4), ``hidden`` h^t (the state the depth is decoded from),
-            ``aligned`` M^t ⊙ W(·; R3^t), and the RGB pyramids ``images``/``prev_images``.
+            ``aligned`` M^t ⊙ W(·; R3^t), the RGB pyramids ``images``/``prev_images``, and
+            ``standardised``, the standardised frame t as the step used it (padded to a
+            multiple of 4), for the next step's ``prev_standardised``.
 
         ``config.recurrence`` decides what is carried:
 
@@ -217,7 +223,17 @@ class FlowGRU(nn.Module):
 
         value_range = self.config.standardise_range
         std = standardise(frame, value_range)
-        prev_std = std if self_previous else standardise(prev_frame, value_range)
+        if self_previous:
+            prev_std = std
+        elif prev_standardised is not None:
+            if prev_standardised.shape != std.shape:
+                raise InputError(
+                    f"prev_standardised must be {tuple(std.shape)} (the padded frame), got "
+                    f"{tuple(prev_standardised.shape)}"
+                )
+            prev_std = prev_standardised
+        else:
+            prev_std = standardise(prev_frame, value_range)
         flows = [flow]
         images, prev_images = [frame], [prev_frame]
         for _ in range(2):  # D(O)/2 and D(D(O))/4, with the frames at the same sizes
@@ -246,6 +262,7 @@ class FlowGRU(nn.Module):
             "confidence": confidence[quarter],
             "hidden": hidden[quarter],
             "aligned": aligned[quarter],
+            "standardised": std,
         }
         return depth, (aligned if test_pairing else hidden), extras
 

@@ -85,14 +85,19 @@ class FlowRefineNet(nn.Module):
         f3 = self.feat3(f2)
         scale = 0.5 if self.rescale_refined else 1.0
 
-        r1 = self.out1(torch.cat([self.residual1(f1), flows[0]], dim=1))
+        def head(residual: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
+            # the flow in the residual's dtype before the cat: under bf16 autocast the same
+            # values as casting the float32 cat for the conv, one float32 copy less
+            return torch.cat([residual, flow.to(residual.dtype)], dim=1)
+
+        r1 = self.out1(head(self.residual1(f1), flows[0]))
 
         def halved(r: torch.Tensor) -> torch.Tensor:  # (× 1 is skipped: it changes nothing)
             r = halve(r, self.downsample_mode)
             return r * scale if scale != 1.0 else r
 
         res2 = self.residual2(torch.cat([f2, halved(r1)], dim=1))
-        r2 = self.out2(torch.cat([res2, flows[1]], dim=1))
+        r2 = self.out2(head(res2, flows[1]))
         res3 = self.residual3(torch.cat([f3, halved(r2)], dim=1))
-        r3 = self.out3(torch.cat([res3, flows[2]], dim=1))
+        r3 = self.out3(head(res3, flows[2]))
         return [r1, r2, r3]
