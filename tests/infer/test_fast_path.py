@@ -13,6 +13,7 @@ import torch
 
 from flowgru.errors import ConfigError, DataError
 from flowgru.infer import stream as stream_mod
+from flowgru.infer.int8 import int8_available
 from flowgru.infer.sinks import DepthPngSink, NpySink
 from flowgru.infer.stream import DepthStreamer, StreamJob, resolve_precision, stream
 from flowgru.model import FlowGRU, ModelConfig
@@ -223,3 +224,25 @@ def test_overlapped_keyboard_interrupt_shuts_down(where):
     assert sink.ended == [False] and len(sink.written) <= 3
     assert _no_stage_threads()
     assert streamer.state is None  # reset for the next sequence
+
+
+# -- the thread count ----------------------------------------------------------------------
+@pytest.mark.parametrize("precision", ["bf16", "int8"])
+def test_outputs_do_not_depend_on_the_thread_count(precision):
+    """bf16 and int8 give the same bytes on 1, 2 or 3 threads: the overlapped stream may give
+    the network a core less than the sequential one (``stream._CoreSplit``)."""
+    if precision == "int8" and not int8_available(CPU):
+        pytest.skip("no oneDNN int8 convolutions on this build")
+    frames = _frames(4, 320, 128)  # large enough for the reductions to be split
+    threads = torch.get_num_threads()
+    model = load_model(None)
+    depths = {}
+    try:
+        for count in (1, 2, 3):
+            torch.set_num_threads(count)
+            streamer = DepthStreamer(model, precision=precision)
+            depths[count] = [streamer.step(f) for f in frames]
+    finally:
+        torch.set_num_threads(threads)
+    for count in (2, 3):
+        assert all(np.array_equal(a, b) for a, b in zip(depths[1], depths[count]))

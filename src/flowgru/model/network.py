@@ -31,11 +31,21 @@ def standardise(frame: torch.Tensor, value_range: float = 255.0, eps: float = 1e
 
     The release standardises I in [0, 255] (``value_range=255``); with ``value_range=1`` the
     1e-4 weighs 255² times more (the form the bundled models were trained with).
+
+    Both moments are summed row by row, then over the rows: a row's sum is one thread's work
+    and the rows' sum is small enough to stay on one, so the result does not depend on the
+    number of threads (one reduction over the whole frame is split between them, and its
+    rounding with it). Inference relies on this: the outputs are the same bytes whatever the
+    thread count.
     """
     frame = frame * value_range if value_range != 1 else frame
-    mean = frame.mean(dim=(1, 2, 3), keepdim=True)
-    var = frame.var(dim=(1, 2, 3), keepdim=True, unbiased=False)
-    return (frame - mean) / torch.sqrt(var + eps)
+    n, count = frame.shape[0], frame[0].numel()
+
+    def mean(x: torch.Tensor) -> torch.Tensor:
+        return (x.sum(dim=-1).reshape(n, -1).sum(dim=1) / count).reshape(n, 1, 1, 1)
+
+    centred = frame - mean(frame)
+    return centred / torch.sqrt(mean(centred * centred) + eps)
 
 
 @dataclass
