@@ -294,6 +294,7 @@ def time_stream(
                 "fps_end_to_end": round(times.fps, 3),
                 "ms_per_frame_wall": round(times.ms_per_frame("wall"), 3),
                 "ms_per_frame_stage": stages,
+                "network_threads": times.network_threads,  # overlapped: the kept core split
                 "cpu_ms_per_frame": {
                     name: round(1000.0 * seconds / times.frames, 3)
                     for name, seconds in zip(("process", "ffmpeg"), cpu[overlap])
@@ -522,7 +523,8 @@ def _stream_rows(args, streams, device, flow_params, results) -> None:
         print(
             f"end to end {model_name} @ {stream_size[0]}x{stream_size[1]}, {r['precision']}, "
             f"{args.stream_frames} frames: {ovl['fps_end_to_end']:.2f} fps overlapped, "
-            f"{seq['fps_end_to_end']:.2f} fps sequential; ms/frame "
+            f"{seq['fps_end_to_end']:.2f} fps sequential (network threads "
+            f"{ovl['network_threads']} / {seq['network_threads']}); ms/frame "
             + ", ".join(f"{k} {v:.1f}" for k, v in ovl["ms_per_frame_stage"].items())
             + "; CPU ms/frame "
             + ", ".join(f"{k} {v:.1f}" for k, v in ovl["cpu_ms_per_frame"].items())

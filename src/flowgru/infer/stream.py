@@ -56,6 +56,7 @@ from flowgru.choices import BACKENDS, PRECISION_CHOICES
 from flowgru.data.clips import resize_for_model, resize_prediction
 from flowgru.errors import ConfigError, DataError
 from flowgru.flow.backends import FlowBackend, get_backend
+from flowgru.infer.cores import CoreSplit
 from flowgru.infer.fuse import fusion_available, inference_copy
 from flowgru.infer.int8 import int8_available, int8_copy
 from flowgru.infer.omp import workers_yield_soon
@@ -155,6 +156,7 @@ class StageTimes:
     network_s: float = 0.0
     write_s: float = 0.0
     wall_s: float = 0.0
+    network_threads: int = 0  # torch threads of the network at the end (flowgru.infer.cores)
 
     def add(self, other: StageTimes) -> None:
         self.frames += other.frames
@@ -163,6 +165,7 @@ class StageTimes:
         self.network_s += other.network_s
         self.write_s += other.write_s
         self.wall_s += other.wall_s
+        self.network_threads = other.network_threads or self.network_threads
 
     def ms_per_frame(self, stage: str) -> float | None:
         if not self.frames:
@@ -268,6 +271,7 @@ class DepthStreamer:
         self._flow_buffer: torch.Tensor | None = None
         self.times = StageTimes()
         self.cuts: Any = None  # a flowgru.infer.cuts.Cuts: resets the state at shot cuts
+        self.core_split: Any = None  # the overlapped stream's flowgru.infer.cores.Split
         self.reset()
 
     # -- state ----------------------------------------------------------------------------
@@ -555,6 +559,9 @@ def stream(
     partial files; frames before a failure are written, as on the sequential path. With
     ``overlap`` reading + flow, the network and the sinks run in three threads joined by
     queues of ``queue_size`` frames (constant memory); the outputs are the same as without.
+    An overlapped bf16/int8 stream also tries giving the network one torch thread less (and
+    the flow one OpenCV thread) and keeps the faster split (:mod:`flowgru.infer.cores`); the
+    outputs do not depend on it, and the thread counts are restored at the end.
     ``overlap=None``: :func:`overlap_by_default`.
     Returns the timings of this sequence (also accumulated in ``streamer.times``).
     """
@@ -618,6 +625,7 @@ def _timed(frames: Iterator[Any], times: StageTimes) -> Iterator[Any]:
 
 
 def _run_sequential(streamer, job, sinks, times, progress, on_frame, queue_size) -> int:
+    times.network_threads = torch.get_num_threads()
     frames: Iterator[np.ndarray] = iter(job.frames())
     index = 0
     try:
@@ -661,6 +669,7 @@ def _run_overlapped(streamer, job, sinks, times, progress, on_frame, queue_size)
     producer = _Stage("flowgru-read-flow", read_and_flow, prepared_q, stop)
     writer_out: queue.Queue = queue.Queue()
     writer = _Stage("flowgru-write", write_all, writer_out, threading.Event())
+    split = CoreSplit.for_streamer(streamer)  # the network's threads: tried, the faster kept
     producer.start()
     writer.start()
     index = 0
@@ -672,6 +681,7 @@ def _run_overlapped(streamer, job, sinks, times, progress, on_frame, queue_size)
                 if item.error is not None:
                     raise item.error
                 break
+            split.before(index)
             depth = streamer.infer(item)
             result = FrameResult(job, index, item.rgb, depth)
             del item, depth
@@ -686,6 +696,7 @@ def _run_overlapped(streamer, job, sinks, times, progress, on_frame, queue_size)
             if not writer_out.empty():  # the writer stopped early: it failed
                 break
             del result
+            split.done(index)
             index += 1
     except BaseException as exc:
         error = exc
@@ -693,6 +704,10 @@ def _run_overlapped(streamer, job, sinks, times, progress, on_frame, queue_size)
             writer_stop.set()
         raise
     finally:
+        times.network_threads = torch.get_num_threads()
+        if split.choice is not None:  # later streams start with it
+            streamer.core_split = split.choice
+        split.restore()
         stop.set()
         while producer.is_alive():  # unblock a producer waiting on a full queue
             with contextlib.suppress(queue.Empty):

@@ -1,0 +1,119 @@
+"""How an overlapped stream shares the CPU cores between the network and the side stages.
+
+The overlapped stream (:func:`flowgru.infer.stream.stream`) decodes and computes flow in one
+thread, runs the network in another and writes in a third. The network's torch threads and
+the side threads compete for the cores. When the network is small (the bundled width-0.25
+model) the stream is faster if the side stages get a core of their own: the network one torch
+thread less, OpenCV (DIS flow) one thread. When the network is large (the full model) it
+needs every core. Measured on 2 cores, 640×272, in alternating segments of one process: the
+bundled model 21.5 against 20.0 fps, a width-0.5 model 13.9 against 15.0, the full model at
+960×320 3.5 against 5.2. Which split wins depends on the model, the frame size and the
+machine, so :class:`CoreSplit` tries each on the stream's own frames and keeps the faster.
+
+It changes only the speed. It runs where the outputs are the same bytes on any thread count
+(bf16 and int8, eager, on the CPU; ``tests/infer/test_fast_path.py``), and it puts the thread
+counts back when the stream ends.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from dataclasses import dataclass
+
+import cv2
+import torch
+
+WARM_FRAMES = 3  # frames before the first trial (start-up: allocations, first flows)
+TRIAL_FRAMES = 8  # frames per split tried; the first of each is the switch-over, not timed
+
+
+@dataclass(frozen=True)
+class Split:
+    """Threads of torch (the network) and of OpenCV (DIS flow in the read thread)."""
+
+    torch_threads: int
+    cv_threads: int
+
+    @classmethod
+    def current(cls) -> Split:
+        return cls(torch.get_num_threads(), cv2.getNumThreads())
+
+    def apply(self) -> None:
+        if torch.get_num_threads() != self.torch_threads:
+            torch.set_num_threads(self.torch_threads)
+        if cv2.getNumThreads() != self.cv_threads:
+            cv2.setNumThreads(self.cv_threads)
+
+
+def thread_invariant(streamer) -> bool:
+    """The streamer's outputs do not depend on the thread count (tested for these)."""
+    return (
+        streamer.device.type == "cpu"
+        and streamer.precision in ("bf16", "int8")
+        and streamer.backend_name == "eager"
+    )
+
+
+class CoreSplit:
+    """Tries each of ``options`` for ``trial`` frames after ``warm`` frames, then keeps the
+    one whose frames followed each other fastest (median interval between finished frames:
+    the stream's throughput, whichever stage limits it). Call :meth:`before` before the
+    network runs frame ``index``, :meth:`done` after it, :meth:`restore` at the end."""
+
+    def __init__(
+        self,
+        options: list[Split],
+        warm: int | None = None,
+        trial: int | None = None,
+        choice: Split | None = None,
+    ) -> None:
+        self.original = Split.current()
+        self.options = [] if choice is not None else options
+        self.warm = WARM_FRAMES if warm is None else warm
+        self.trial = max(2, TRIAL_FRAMES if trial is None else trial)
+        self.intervals: list[list[float]] = [[] for _ in self.options]
+        self.choice = choice  # known from an earlier stream, or set once the trials are over
+        self._last: float | None = None
+
+    @classmethod
+    def for_streamer(cls, streamer, **kwargs) -> CoreSplit:
+        """All threads, or one torch thread less and one OpenCV thread, where that changes
+        nothing but the speed; no options (nothing tried) otherwise. The streamer's earlier
+        choice (``streamer.core_split``, set by the overlapped stream) is used without trials."""
+        now = Split.current()
+        if not thread_invariant(streamer) or now.torch_threads < 2:
+            return cls([], **kwargs)
+        choice = getattr(streamer, "core_split", None)
+        if choice is not None and choice.torch_threads <= now.torch_threads:
+            return cls([], choice=choice, **kwargs)
+        return cls([now, Split(now.torch_threads - 1, 1)], **kwargs)
+
+    def _trial(self, index: int) -> int | None:
+        k = (index - self.warm) // self.trial
+        return k if index >= self.warm and k < len(self.options) else None
+
+    def before(self, index: int) -> None:
+        if not self.options:
+            if index == 0 and self.choice is not None:
+                self.choice.apply()
+            return
+        if index < self.warm or (index - self.warm) % self.trial:
+            return
+        k = (index - self.warm) // self.trial
+        if k < len(self.options):
+            self.options[k].apply()
+        elif k == len(self.options):
+            medians = [statistics.median(v) for v in self.intervals]
+            self.choice = self.options[medians.index(min(medians))]
+            self.choice.apply()
+
+    def done(self, index: int) -> None:
+        now = time.perf_counter()
+        k = self._trial(index)
+        if k is not None and self._last is not None and (index - self.warm) % self.trial:
+            self.intervals[k].append(now - self._last)
+        self._last = now
+
+    def restore(self) -> None:
+        self.original.apply()

@@ -1,0 +1,104 @@
+"""The overlapped stream's split of the cores (flowgru.infer.cores): the faster split is kept,
+the thread counts come back, and the outputs are the bytes of the sequential stream."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import pytest
+import torch
+
+from flowgru.infer import cores
+from flowgru.infer.cores import CoreSplit, Split
+from flowgru.infer.sinks import DepthPngSink
+from flowgru.infer.stream import DepthStreamer, StreamJob, stream, synthetic_frames
+from flowgru.model.checkpoint import load_model
+
+
+@pytest.fixture
+def two_threads():
+    """torch on 2 threads and OpenCV on 2 for the test (a split needs 2), then as before."""
+    before = Split.current()
+    Split(2, 2).apply()
+    yield
+    before.apply()
+
+
+def _run(split: CoreSplit, seconds: list[float], clock) -> None:
+    """Frames whose network steps take ``seconds`` in turn, as the overlapped loop calls."""
+    for index, dt in enumerate(seconds):
+        split.before(index)
+        clock.now += dt
+        split.done(index)
+
+
+class _Clock:
+    now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+@pytest.mark.parametrize(("slow", "kept"), [(1, 0), (0, 1)])
+def test_the_faster_split_is_kept_and_the_threads_come_back(monkeypatch, two_threads, slow, kept):
+    clock = _Clock()
+    monkeypatch.setattr(cores.time, "perf_counter", clock)
+    options = [Split(2, 2), Split(1, 1)]
+    split = CoreSplit(options, warm=2, trial=3)
+    seen = []
+    monkeypatch.setattr(Split, "apply", lambda self: seen.append(self))
+    # frames 0-1 warm, 2-4 option 0, 5-7 option 1, then the choice; the first frame of each
+    # trial (2 and 5) spans the switch: a spike there must not count
+    step = [0.05, 0.05, 9.0, 0.05, 0.05, 9.0, 0.05, 0.05, 0.05, 0.05]
+    for i in (3, 4) if slow == 0 else (6, 7):
+        step[i] = 0.08
+    _run(split, step, clock)
+    assert seen == [options[0], options[1], options[kept]]
+    assert split.choice == options[kept]
+    assert [len(v) for v in split.intervals] == [2, 2]
+    split.restore()
+    assert seen[-1] == split.original
+
+
+def test_only_where_the_outputs_do_not_depend_on_threads(two_threads):
+    model = load_model(None)
+    assert len(CoreSplit.for_streamer(DepthStreamer(model, precision="bf16")).options) == 2
+    assert CoreSplit.for_streamer(DepthStreamer(model, precision="fp32")).options == []
+    jit = DepthStreamer(model, precision="bf16", backend="jit")
+    assert CoreSplit.for_streamer(jit).options == []
+
+
+def test_split_stream_gives_the_sequential_bytes(monkeypatch, tmp_path, two_threads):
+    monkeypatch.setattr(cores, "WARM_FRAMES", 1)
+    monkeypatch.setattr(cores, "TRIAL_FRAMES", 2)
+    applied = []
+    original_apply = Split.apply
+    monkeypatch.setattr(Split, "apply", lambda self: (applied.append(self), original_apply(self)))
+    frames = list(synthetic_frames(8, 320, 128, seed=1, speed=3.0))
+    job = StreamJob("x", lambda: iter(frames), lambda i: Path("depth", f"{i:010d}.png"))
+    files = {}
+    for overlap in (False, True):
+        streamer = DepthStreamer(load_model(None), precision="bf16")
+        root = tmp_path / str(overlap)
+        times = stream(streamer, job, [DepthPngSink(root)], overlap=overlap)
+        files[overlap] = {p.relative_to(root): p.read_bytes() for p in root.rglob("*.png")}
+        assert times.network_threads in (1, 2)
+        if overlap:
+            assert streamer.core_split in (Split(2, 2), Split(1, 1))  # for later streams
+    assert Split(1, 1) in applied  # the stream ran frames on one torch thread
+    assert len(files[True]) == 8 and files[True] == files[False]
+    assert (torch.get_num_threads(), cv2.getNumThreads()) == (2, 2)  # restored
+
+
+def test_a_later_stream_starts_with_the_streamers_choice(monkeypatch, two_threads):
+    streamer = DepthStreamer(load_model(None), precision="bf16")
+    streamer.core_split = Split(1, 1)
+    split = CoreSplit.for_streamer(streamer)
+    assert split.options == [] and split.choice == Split(1, 1)
+    applied = []
+    monkeypatch.setattr(Split, "apply", lambda self: applied.append(self))
+    for index in range(30):
+        split.before(index)
+        split.done(index)
+    assert applied == [Split(1, 1)]  # at frame 0, no trials
