@@ -168,6 +168,8 @@ def _summary(o, streamer, settings, checkpoint, run, seconds: float) -> dict[str
         "device": str(device),
         "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
         "torch_threads": torch.get_num_threads(),
+        # the network's at the end: an overlapped stream may keep one less (infer/cores.py)
+        "network_threads": times.network_threads or None,
         "model": {
             "name": o.checkpoint or "flowgru",
             "path": str(checkpoint),
