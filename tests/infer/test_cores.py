@@ -45,18 +45,23 @@ def test_the_faster_split_is_kept_and_the_threads_come_back(monkeypatch, two_thr
     clock = _Clock()
     monkeypatch.setattr(cores.time, "perf_counter", clock)
     options = [Split(2, 2), Split(1, 1)]
-    split = CoreSplit(options, warm=2, trial=3)
+    split = CoreSplit(options, warm=2, trial=3, rounds=2)
     seen = []
     monkeypatch.setattr(Split, "apply", lambda self: seen.append(self))
-    # frames 0-1 warm, 2-4 option 0, 5-7 option 1, then the choice; the first frame of each
-    # trial (2 and 5) spans the switch: a spike there must not count
-    step = [0.05, 0.05, 9.0, 0.05, 0.05, 9.0, 0.05, 0.05, 0.05, 0.05]
-    for i in (3, 4) if slow == 0 else (6, 7):
+    # frames 0-1 warm; trials of 3 frames: 2-4 option 0, 5-7 option 1, 8-10 option 0,
+    # 11-13 option 1; then the choice. The first frame of each trial spans the switch: a
+    # spike there must not count
+    step = [0.05] * 16
+    for first in (2, 5, 8, 11):
+        step[first] = 9.0
+    slow_frames = {0: (3, 4, 9, 10), 1: (6, 7, 12, 13)}[slow]
+    for i in slow_frames:
         step[i] = 0.08
+    step[9] = 0.05 if slow == 0 else step[9]  # one fast frame in a slow trial: the median holds
     _run(split, step, clock)
-    assert seen == [options[0], options[1], options[kept]]
+    assert seen == [options[0], options[1], options[0], options[1], options[kept]]
     assert split.choice == options[kept]
-    assert [len(v) for v in split.intervals] == [2, 2]
+    assert [len(v) for v in split.intervals] == [4, 4]
     split.restore()
     assert seen[-1] == split.original
 
@@ -75,7 +80,7 @@ def test_split_stream_gives_the_sequential_bytes(monkeypatch, tmp_path, two_thre
     applied = []
     original_apply = Split.apply
     monkeypatch.setattr(Split, "apply", lambda self: (applied.append(self), original_apply(self)))
-    frames = list(synthetic_frames(8, 320, 128, seed=1, speed=3.0))
+    frames = list(synthetic_frames(12, 320, 128, seed=1, speed=3.0))  # 1 warm, 4 trials of 2
     job = StreamJob("x", lambda: iter(frames), lambda i: Path("depth", f"{i:010d}.png"))
     files = {}
     for overlap in (False, True):
@@ -87,7 +92,7 @@ def test_split_stream_gives_the_sequential_bytes(monkeypatch, tmp_path, two_thre
         if overlap:
             assert streamer.core_split in (Split(2, 2), Split(1, 1))  # for later streams
     assert Split(1, 1) in applied  # the stream ran frames on one torch thread
-    assert len(files[True]) == 8 and files[True] == files[False]
+    assert len(files[True]) == 12 and files[True] == files[False]
     assert (torch.get_num_threads(), cv2.getNumThreads()) == (2, 2)  # restored
 
 

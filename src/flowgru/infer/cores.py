@@ -25,7 +25,9 @@ import cv2
 import torch
 
 WARM_FRAMES = 3  # frames before the first trial (start-up: allocations, first flows)
-TRIAL_FRAMES = 8  # frames per split tried; the first of each is the switch-over, not timed
+TRIAL_FRAMES = 6  # frames per trial; the first of each is the switch-over, not timed
+ROUNDS = 2  # the splits are tried in turn this many times (A B A B): a change of load
+#             on a shared machine then weighs on each alike
 
 
 @dataclass(frozen=True)
@@ -56,10 +58,11 @@ def thread_invariant(streamer) -> bool:
 
 
 class CoreSplit:
-    """Tries each of ``options`` for ``trial`` frames after ``warm`` frames, then keeps the
-    one whose frames followed each other fastest (median interval between finished frames:
-    the stream's throughput, whichever stage limits it). Call :meth:`before` before the
-    network runs frame ``index``, :meth:`done` after it, :meth:`restore` at the end."""
+    """Tries each of ``options`` in turn for ``trial`` frames, ``rounds`` times, after
+    ``warm`` frames, then keeps the one whose frames followed each other fastest (median
+    interval between finished frames: the stream's throughput, whichever stage limits it).
+    Call :meth:`before` before the network runs frame ``index``, :meth:`done` after it,
+    :meth:`restore` at the end."""
 
     def __init__(
         self,
@@ -67,11 +70,13 @@ class CoreSplit:
         warm: int | None = None,
         trial: int | None = None,
         choice: Split | None = None,
+        rounds: int | None = None,
     ) -> None:
         self.original = Split.current()
         self.options = [] if choice is not None else options
         self.warm = WARM_FRAMES if warm is None else warm
         self.trial = max(2, TRIAL_FRAMES if trial is None else trial)
+        self.trials = len(self.options) * max(1, ROUNDS if rounds is None else rounds)
         self.intervals: list[list[float]] = [[] for _ in self.options]
         self.choice = choice  # known from an earlier stream, or set once the trials are over
         self._last: float | None = None
@@ -90,8 +95,9 @@ class CoreSplit:
         return cls([now, Split(now.torch_threads - 1, 1)], **kwargs)
 
     def _trial(self, index: int) -> int | None:
+        """The option frame ``index`` runs in a trial of, if it does."""
         k = (index - self.warm) // self.trial
-        return k if index >= self.warm and k < len(self.options) else None
+        return k % len(self.options) if index >= self.warm and k < self.trials else None
 
     def before(self, index: int) -> None:
         if not self.options:
@@ -101,9 +107,9 @@ class CoreSplit:
         if index < self.warm or (index - self.warm) % self.trial:
             return
         k = (index - self.warm) // self.trial
-        if k < len(self.options):
-            self.options[k].apply()
-        elif k == len(self.options):
+        if k < self.trials:
+            self.options[k % len(self.options)].apply()
+        elif k == self.trials:
             medians = [statistics.median(v) for v in self.intervals]
             self.choice = self.options[medians.index(min(medians))]
             self.choice.apply()
