@@ -109,17 +109,13 @@ def test_resize_for_model_rescales_flow():
     assert out.shape == (320, 960, 3) and out.dtype == np.uint8 and f.shape == (320, 960, 2)
     np.testing.assert_allclose(f[..., 0], 4.0 * 960 / 1242, rtol=1e-5)
     np.testing.assert_allclose(f[..., 1], 2.0 * 320 / 375, rtol=1e-5)
-    # area resize by an integer factor is the block mean, in both code paths
+    # area resize by an integer factor is the block mean; vectors halve with the size
     img = np.random.default_rng(1).random((8, 12, 3)).astype(np.float32)
     block = img.reshape(4, 2, 6, 2, 3).mean(axis=(1, 3))
-    np.testing.assert_allclose(resize_for_model(img, None, 4, 6)[0], block, atol=1e-6)
-    t_img = torch.from_numpy(img).permute(2, 0, 1)[None]
-    t_flow = torch.from_numpy(flow[:8, :12]).permute(2, 0, 1)[None].contiguous()
-    t_out, t_f = resize_for_model(t_img, t_flow, 4, 6)
-    np.testing.assert_allclose(t_out[0].permute(1, 2, 0).numpy(), block, atol=1e-6)
-    assert torch.allclose(t_f[0, 0], torch.tensor(2.0)) and torch.allclose(
-        t_f[0, 1], torch.tensor(1.0)
-    )
+    small, small_flow = resize_for_model(img, flow[:8, :12], 4, 6)
+    np.testing.assert_allclose(small, block, atol=1e-6)
+    np.testing.assert_allclose(small_flow[..., 0], 2.0)
+    np.testing.assert_allclose(small_flow[..., 1], 1.0)
 
 
 def test_resize_prediction_back():
@@ -127,5 +123,5 @@ def test_resize_prediction_back():
     back = resize_prediction(pred, 375, 1242)
     assert back.shape == (375, 1242)
     np.testing.assert_allclose(back, 7.5)
-    t = resize_prediction(torch.full((1, 1, 320, 960), 2.0), 375, 1242)
-    assert t.shape == (1, 1, 375, 1242) and torch.allclose(t, torch.tensor(2.0))
+    ramp = np.tile(np.arange(4, dtype=np.float32), (2, 1))  # half-pixel centres: 0.25 .. 2.75
+    np.testing.assert_allclose(resize_prediction(ramp, 2, 8)[0, 1:7], np.arange(1, 7) * 0.5 - 0.25)

@@ -29,7 +29,6 @@ from typing import Any, Protocol
 import cv2
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch.utils.data import Dataset
 
 from flowgru.data.sequence import Sequence
@@ -193,26 +192,11 @@ def cityscapes_clips(
 
 
 def resize_for_model(
-    frame: np.ndarray | torch.Tensor,
-    flow: np.ndarray | torch.Tensor | None,
-    height: int = 320,
-    width: int = 960,
-):
-    """Area-resize a frame and its flow to the model size, rescaling the flow vectors.
-
-    NumPy inputs are H×W×C (frame of any dtype, flow H×W×2) and resized with OpenCV's
-    ``INTER_AREA``; torch inputs are N×C×H×W and resized with ``F.interpolate(mode="area")``.
-    Flow u is multiplied by ``width / W`` and v by ``height / H``. Returns (frame, flow).
-    """
-    if isinstance(frame, torch.Tensor):
-        h, w = frame.shape[-2:]
-        out = F.interpolate(frame.float(), size=(height, width), mode="area")
-        if flow is None:
-            return out, None
-        assert isinstance(flow, torch.Tensor)
-        f = F.interpolate(flow.float(), size=(height, width), mode="area")
-        scale = torch.tensor([width / w, height / h], dtype=f.dtype, device=f.device)
-        return out, f * scale.view(1, 2, 1, 1)
+    frame: np.ndarray, flow: np.ndarray | None, height: int = 320, width: int = 960
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Area-resize an H×W×C frame (any dtype) and its H×W×2 flow to the model size with
+    OpenCV's ``INTER_AREA``, rescaling the flow vectors: u × ``width / W``, v × ``height / H``.
+    Returns (frame, flow)."""
     h, w = frame.shape[:2]
     out = cv2.resize(np.asarray(frame), (width, height), interpolation=cv2.INTER_AREA)
     if flow is None:
@@ -222,15 +206,9 @@ def resize_for_model(
     return out, f.astype(np.float32)
 
 
-def resize_prediction(
-    depth: np.ndarray | torch.Tensor, height: int, width: int
-) -> np.ndarray | torch.Tensor:
-    """Resize a predicted depth map back to the original frame size (bilinear, values kept).
-
-    NumPy: H×W; torch: N×1×H×W (half-pixel centres in both).
-    """
-    if isinstance(depth, torch.Tensor):
-        return F.interpolate(depth, size=(height, width), mode="bilinear", align_corners=False)
+def resize_prediction(depth: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Resize an H×W predicted depth map back to the frame size (bilinear, half-pixel
+    centres, values kept)."""
     return cv2.resize(
         np.asarray(depth, np.float32), (width, height), interpolation=cv2.INTER_LINEAR
     )

@@ -31,7 +31,7 @@ import torch.nn.functional as F
 
 from flowgru.errors import ConfigError
 from flowgru.infer.fuse import inference_copy
-from flowgru.model.encoder import _LAYERS, EncoderStream
+from flowgru.model.encoder import LAYERS, EncoderStream
 from flowgru.model.layers import Conv, tf_same_padding
 
 PERCENTILE = 99.99  # of each quantised conv's input over the calibration frames
@@ -40,7 +40,7 @@ PERCENTILE = 99.99  # of each quantised conv's input over the calibration frames
 # motion in the video (flow in pixels): calibrated statically on a drive, it put the depth of
 # a slow random-texture pan 4-10 % away from fp32 (the RGB stream alone: 0.6-1.4 %).
 INT8_STREAMS = ("rgb",)
-QUANTISED = [name for name, *_ in _LAYERS[1:]]  # Econv2a .. Econv8b of each stream
+QUANTISED = [name for name, *_ in LAYERS[1:]]  # Econv2a .. Econv8b of each stream
 
 
 def int8_available(device: torch.device) -> bool:

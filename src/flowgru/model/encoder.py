@@ -14,8 +14,9 @@ import torch.nn as nn
 
 from flowgru.model.layers import Conv, channels
 
-# (name, base in, base out, stride, dilation) for every layer after Econv1a.
-_LAYERS = [
+# (name, base in, base out, stride, dilation) for every layer after Econv1a (Table I;
+# flowgru.infer.int8 picks the layers it quantises from it).
+LAYERS = [
     ("conv1b", 32, 32, 1, 1),
     ("conv2a", 32, 64, 2, 1),
     ("conv2b", 64, 64, 1, 1),
@@ -48,7 +49,7 @@ class EncoderStream(nn.Module):
         c = lambda base: channels(base, width)  # noqa: E731
         same = same_padding
         self.conv1a = Conv(in_channels, c(32), 3, stride=2, same_padding=same)
-        for name, cin, cout, stride, dilation in _LAYERS:
+        for name, cin, cout, stride, dilation in LAYERS:
             self.add_module(
                 name, Conv(c(cin), c(cout), 3, stride=stride, dilation=dilation, same_padding=same)
             )
@@ -58,7 +59,7 @@ class EncoderStream(nn.Module):
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         skip = self.conv1b(self.conv1a(x))
         x = skip
-        for name, *_ in _LAYERS[1:]:
+        for name, *_ in LAYERS[1:]:
             x = getattr(self, name)(x)
         return x, skip
 
