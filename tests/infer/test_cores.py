@@ -68,7 +68,9 @@ def test_the_faster_split_is_kept_and_the_threads_come_back(monkeypatch, two_thr
 
 def test_only_where_the_outputs_do_not_depend_on_threads(two_threads):
     model = load_model(None)
-    assert len(CoreSplit.for_streamer(DepthStreamer(model, precision="bf16")).options) == 2
+    bf16 = CoreSplit.for_streamer(DepthStreamer(model, precision="bf16"))
+    assert len(bf16.options) == 2
+    bf16.restore()
     assert CoreSplit.for_streamer(DepthStreamer(model, precision="fp32")).options == []
     jit = DepthStreamer(model, precision="bf16", backend="jit")
     assert CoreSplit.for_streamer(jit).options == []
@@ -107,3 +109,20 @@ def test_a_later_stream_starts_with_the_streamers_choice(monkeypatch, two_thread
         split.before(index)
         split.done(index)
     assert applied == [Split(1, 1)]  # at frame 0, no trials
+    split.restore()
+
+
+def test_one_split_at_a_time_changes_the_threads(two_threads):
+    first = CoreSplit([Split(2, 2), Split(1, 1)], warm=0, trial=2)
+    second = CoreSplit([Split(2, 2), Split(1, 1)], warm=0, trial=2)
+    assert first.owner and not second.owner and second.options == []
+    first.before(0)
+    first.before(2)  # first's second trial: one thread
+    second.before(2)
+    second.restore()  # leaves first's split alone
+    assert torch.get_num_threads() == 1
+    first.restore()
+    assert (torch.get_num_threads(), cv2.getNumThreads()) == (2, 2)
+    third = CoreSplit([Split(2, 2), Split(1, 1)])
+    assert third.owner  # free again
+    third.restore()

@@ -18,6 +18,7 @@ counts back when the stream ends.
 from __future__ import annotations
 
 import statistics
+import threading
 import time
 from dataclasses import dataclass
 
@@ -28,6 +29,7 @@ WARM_FRAMES = 3  # frames before the first trial (start-up: allocations, first f
 TRIAL_FRAMES = 6  # frames per trial; the first of each is the switch-over, not timed
 ROUNDS = 2  # the splits are tried in turn this many times (A B A B): a change of load
 #             on a shared machine then weighs on each alike
+_OWNER = threading.Lock()  # the thread counts are the process's: one CoreSplit changes them
 
 
 @dataclass(frozen=True)
@@ -62,7 +64,8 @@ class CoreSplit:
     ``warm`` frames, then keeps the one whose frames followed each other fastest (median
     interval between finished frames: the stream's throughput, whichever stage limits it).
     Call :meth:`before` before the network runs frame ``index``, :meth:`done` after it,
-    :meth:`restore` at the end."""
+    :meth:`restore` at the end. While one CoreSplit changes the process's thread counts,
+    others (streams run at the same time in other threads) leave them alone."""
 
     def __init__(
         self,
@@ -73,6 +76,9 @@ class CoreSplit:
         rounds: int | None = None,
     ) -> None:
         self.original = Split.current()
+        self.owner = bool(options or choice) and _OWNER.acquire(blocking=False)
+        if not self.owner:
+            options, choice = [], None
         self.options = [] if choice is not None else options
         self.warm = WARM_FRAMES if warm is None else warm
         self.trial = max(2, TRIAL_FRAMES if trial is None else trial)
@@ -122,4 +128,7 @@ class CoreSplit:
         self._last = now
 
     def restore(self) -> None:
-        self.original.apply()
+        if self.owner:
+            self.original.apply()
+            self.owner = False
+            _OWNER.release()

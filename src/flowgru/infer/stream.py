@@ -669,11 +669,11 @@ def _run_overlapped(streamer, job, sinks, times, progress, on_frame, queue_size)
     producer = _Stage("flowgru-read-flow", read_and_flow, prepared_q, stop)
     writer_out: queue.Queue = queue.Queue()
     writer = _Stage("flowgru-write", write_all, writer_out, threading.Event())
-    split = CoreSplit.for_streamer(streamer)  # the network's threads: tried, the faster kept
     producer.start()
     writer.start()
     index = 0
     error: BaseException | None = None
+    split = CoreSplit.for_streamer(streamer)  # the network's threads: tried, the faster kept
     try:
         while True:
             item = _get(prepared_q, producer)
