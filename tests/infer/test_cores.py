@@ -110,6 +110,13 @@ def test_a_later_stream_starts_with_the_streamers_choice(monkeypatch, two_thread
         split.done(index)
     assert applied == [Split(1, 1)]  # at frame 0, no trials
     split.restore()
+    torch.set_num_threads(4)  # the threads changed since the choice: it is tried again
+    try:
+        again = CoreSplit.for_streamer(streamer)
+        assert again.options == [Split(4, 2), Split(3, 1)]
+        again.restore()
+    finally:
+        torch.set_num_threads(2)
 
 
 def test_one_split_at_a_time_changes_the_threads(two_threads):

@@ -95,8 +95,8 @@ class CoreSplit:
         now = Split.current()
         if not thread_invariant(streamer) or now.torch_threads < 2:
             return cls([], **kwargs)
-        choice = getattr(streamer, "core_split", None)
-        if choice is not None and choice.torch_threads <= now.torch_threads:
+        choice = getattr(streamer, "core_split", None)  # made with this many threads?
+        if choice is not None and now.torch_threads - choice.torch_threads in (0, 1):
             return cls([], choice=choice, **kwargs)
         return cls([now, Split(now.torch_threads - 1, 1)], **kwargs)
 
