@@ -39,10 +39,11 @@ def fusion_available(device: torch.device) -> bool:
     return device.type == "cpu" and torch.backends.mkldnn.is_available()
 
 
-def _as_autocast_casts(x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
-    """``x`` in the weight's dtype where autocast would cast it for this conv anyway (a
-    float32 input, autocast on in the weight's dtype): the same values, and the fused kernel
-    then applies. Padding zeros and the rounding commute, so casting before padding is exact."""
+def _autocast_input_dtype(x: torch.Tensor, weight: torch.Tensor) -> torch.dtype:
+    """The weight's dtype where autocast would cast ``x`` to it for this conv anyway (a
+    float32 input, autocast on in the weight's dtype), else ``x``'s own: casting first gives
+    the same values, and the fused kernel then applies. Padding zeros and the rounding
+    commute, so casting while padding is exact."""
     kind = x.device.type
     if (
         x.dtype == torch.float32
@@ -50,8 +51,8 @@ def _as_autocast_casts(x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
         and torch.is_autocast_enabled(kind)
         and torch.get_autocast_dtype(kind) == weight.dtype
     ):
-        return x.to(weight.dtype)
-    return x
+        return weight.dtype
+    return x.dtype
 
 
 class FusedConv(nn.Module):
@@ -67,9 +68,10 @@ class FusedConv(nn.Module):
         self.same_padding = layer.same_padding
         self._padded: torch.Tensor | None = None  # zero border, the input copied inside
 
-    def _pad(self, x: torch.Tensor) -> torch.Tensor:
-        """TF 'SAME' padding into a buffer kept from frame to frame: only its inside is
-        written, so its zero border is filled once (``F.pad`` fills a new tensor per call)."""
+    def _pad(self, x: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+        """TF 'SAME' padding into a ``dtype`` buffer kept from frame to frame: only its inside
+        is written (cast on the way), so its zero border is filled once (``F.pad`` fills a new
+        tensor per call)."""
         k, s, d = self.conv.kernel_size[0], self.conv.stride[0], self.conv.dilation[0]
         h, w = x.shape[-2:]
         last = x.is_contiguous(memory_format=torch.channels_last)
@@ -77,8 +79,8 @@ class FusedConv(nn.Module):
         left, right, top, bottom = tf_same_padding(h, w, k, s, d)
         shape = (*x.shape[:2], h + top + bottom, w + left + right)
         buffer = self._padded
-        if buffer is None or buffer.shape != shape or buffer.dtype != x.dtype:
-            buffer = torch.empty(shape, dtype=x.dtype, device=x.device, memory_format=fmt)
+        if buffer is None or buffer.shape != shape or buffer.dtype != dtype:
+            buffer = torch.empty(shape, dtype=dtype, device=x.device, memory_format=fmt)
             buffer.zero_()
             self._padded = buffer
         buffer[..., top : top + h, left : left + w].copy_(x)
@@ -86,9 +88,8 @@ class FusedConv(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         conv = self.conv
-        x = _as_autocast_casts(x, conv.weight)
-        if self.same_padding:
-            x = self._pad(x)
+        dtype = _autocast_input_dtype(x, conv.weight)
+        x = self._pad(x, dtype) if self.same_padding else x.to(dtype)
         if x.dtype != conv.weight.dtype:
             return F.relu(conv(x), inplace=True)
         return torch.ops.mkldnn._convolution_pointwise(
@@ -120,7 +121,7 @@ class FusedUpConv(nn.Module):
         zero: a stride-1 conv over it gives, inside ``size``, what it gives over the cropped
         map with zero padding, and reads it without copying a cropped view first."""
         layer = self.layer
-        x = _as_autocast_casts(x, layer.conv.weight)  # the state-derived h^t is float32
+        x = x.to(_autocast_input_dtype(x, layer.conv.weight))  # h^t is float32
         if x.dtype != layer.conv.weight.dtype:
             return layer(x, size)
         extra = layer.output_padding(x.shape[-2:], size)
@@ -203,8 +204,8 @@ class FusedGates(nn.Module):
     def gates(self, x: torch.Tensor, aligned: torch.Tensor) -> torch.Tensor:
         c = self.hidden_channels
         xs, hs = self.x_paths(x), self.h_paths(aligned)
-        update = torch.sigmoid(xs[:, :c] + hs[:, :c])  # z^t, eq. 2
-        reset = torch.sigmoid(xs[:, c : 2 * c] + hs[:, c:])  # r^t, eq. 3
+        both = torch.sigmoid(xs[:, : 2 * c] + hs)  # z^t and r^t (eqs. 2-3) in one pass
+        update, reset = both[:, :c], both[:, c:]
         pre = xs[:, 2 * c :] + self.memory.h_candidate(reset * aligned)
         # eq. 4; tanh through float32 gives the same bf16 values 2.3x faster on this CPU
         candidate = torch.tanh(pre.float()).to(pre.dtype)
