@@ -35,22 +35,16 @@ def main(argv: list[str] | None = None) -> int:
     from flowgru.infer.omp import bound_openmp_spinning
 
     bound_openmp_spinning()
-    import torch
 
+    from flowgru.infer.bench import bench_model
     from flowgru.infer.cores import Split
     from flowgru.infer.jobs import discover_jobs
     from flowgru.infer.sinks import DepthPngSink, VideoSink, h264_writer
     from flowgru.infer.stream import DepthStreamer, stream, synthetic_frames
-    from flowgru.model import FlowGRU, ModelConfig
-    from flowgru.model.checkpoint import load_model
     from flowgru.size import parse_size
 
     width, height = parse_size(args.size)
-    if args.model == "bundled":
-        model = load_model(None)
-    else:
-        torch.manual_seed(0)
-        model = FlowGRU(ModelConfig(width=float(args.model)))
+    model = bench_model(args.model)
     streamer = DepthStreamer(model, flow="dis", precision=args.precision)
     every = Split.current()
     less = Split(max(1, every.torch_threads - 1), 1)

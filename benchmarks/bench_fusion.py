@@ -33,17 +33,12 @@ def main(argv: list[str] | None = None) -> int:
     import numpy as np
     import torch
 
+    from flowgru.infer.bench import bench_model
     from flowgru.infer.stream import DepthStreamer, synthetic_frames
-    from flowgru.model import FlowGRU, ModelConfig
-    from flowgru.model.checkpoint import load_model
     from flowgru.size import parse_size
 
     width, height = parse_size(args.size)
-    if args.model == "bundled":
-        model = load_model(None)
-    else:
-        torch.manual_seed(0)
-        model = FlowGRU(ModelConfig(width=float(args.model)))
+    model = bench_model(args.model)
     paths = {
         "bf16 fused copy": DepthStreamer(model, precision="bf16"),
         "bf16 autocast on the model": DepthStreamer(model, precision="bf16"),

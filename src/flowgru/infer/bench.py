@@ -193,6 +193,18 @@ def _width(model: str) -> float | None:
         return None
 
 
+def bench_model(name: str, variant: str = "official"):
+    """The model a benchmark names: a width (``1``, ``0.25``: a seeded random model of that
+    width), ``bundled`` (the default checkpoint), a bundled name, a weights file or a TF
+    checkpoint."""
+    from flowgru.model.checkpoint import load_model
+
+    width = _width(name)
+    if width is not None:
+        return _model(width, variant)
+    return load_model(None if name == "bundled" else name)
+
+
 def _parse_stream(text: str) -> list[tuple[str, tuple[int, int]]]:
     from flowgru.errors import ConfigError
     from flowgru.size import parse_size
@@ -237,13 +249,8 @@ def time_stream(
     from flowgru.infer.jobs import discover_jobs
     from flowgru.infer.sinks import DepthPngSink, VideoSink, h264_writer
     from flowgru.infer.stream import DepthStreamer, StageTimes, stream, synthetic_frames
-    from flowgru.model.checkpoint import load_model
 
-    width = _width(model_name)
-    if width is not None:
-        model = _model(width, variant)  # a random official model of that width
-    else:  # the default checkpoint, a bundled name, a weights file or a TF checkpoint
-        model = load_model(None if model_name == "bundled" else model_name)
+    model = bench_model(model_name, variant)
     streamer = DepthStreamer(
         model,
         flow="dis",
