@@ -40,7 +40,8 @@ def main(argv: list[str] | None = None) -> int:
     from flowgru.infer.cores import Split
     from flowgru.infer.jobs import discover_jobs
     from flowgru.infer.sinks import DepthPngSink, VideoSink, h264_writer
-    from flowgru.infer.stream import DepthStreamer, stream, synthetic_frames
+    from flowgru.infer.stream import stream, synthetic_frames
+    from flowgru.infer.streamer import DepthStreamer
     from flowgru.size import parse_size
 
     width, height = parse_size(args.size)

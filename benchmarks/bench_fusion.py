@@ -34,7 +34,8 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from flowgru.infer.bench import bench_model
-    from flowgru.infer.stream import DepthStreamer, synthetic_frames
+    from flowgru.infer.stream import synthetic_frames
+    from flowgru.infer.streamer import DepthStreamer
     from flowgru.size import parse_size
 
     width, height = parse_size(args.size)

@@ -43,7 +43,8 @@ def main() -> int:
     from flowgru.evaluate.accuracy import frame_accuracy
     from flowgru.infer.export import OUTPUT_NAMES, export_onnx, onnx_session, quantize_int8
     from flowgru.infer.int8 import calibration_sequence, int8_copy
-    from flowgru.infer.stream import DepthStreamer, synthetic_frames
+    from flowgru.infer.stream import synthetic_frames
+    from flowgru.infer.streamer import DepthStreamer
     from flowgru.model.checkpoint import load_model
     from flowgru.size import parse_size
 

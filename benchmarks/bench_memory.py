@@ -55,8 +55,9 @@ def main(argv: list[str] | None = None) -> int:
 
     from flowgru.infer.jobs import discover_jobs
     from flowgru.infer.sinks import DepthPngSink, VideoSink
-    from flowgru.infer.stream import DepthStreamer, StreamJob, synthetic_frames
+    from flowgru.infer.stream import StreamJob, synthetic_frames
     from flowgru.infer.stream import stream as run_stream
+    from flowgru.infer.streamer import DepthStreamer
     from flowgru.model import FlowGRU, ModelConfig
     from flowgru.size import parse_size
 

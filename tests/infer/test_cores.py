@@ -12,7 +12,8 @@ import torch
 from flowgru.infer import cores
 from flowgru.infer.cores import CoreSplit, Split
 from flowgru.infer.sinks import DepthPngSink
-from flowgru.infer.stream import DepthStreamer, StreamJob, stream, synthetic_frames
+from flowgru.infer.stream import StreamJob, stream, synthetic_frames
+from flowgru.infer.streamer import DepthStreamer
 from flowgru.model.checkpoint import load_model
 
 

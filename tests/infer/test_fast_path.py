@@ -13,9 +13,11 @@ import torch
 
 from flowgru.errors import ConfigError, DataError
 from flowgru.infer import stream as stream_mod
+from flowgru.infer import streamer as streamer_mod
 from flowgru.infer.int8 import int8_available
 from flowgru.infer.sinks import DepthPngSink, NpySink
-from flowgru.infer.stream import DepthStreamer, StreamJob, resolve_precision, stream
+from flowgru.infer.stream import StreamJob, stream
+from flowgru.infer.streamer import DepthStreamer, resolve_precision
 from flowgru.model import FlowGRU, ModelConfig
 from flowgru.model.checkpoint import load_model
 
@@ -54,7 +56,7 @@ def _no_stage_threads() -> bool:
     ],
 )
 def test_precision_auto_follows_cpu_flags(monkeypatch, flags, expected):
-    monkeypatch.setattr(stream_mod, "cpu_flags", lambda: frozenset(flags))
+    monkeypatch.setattr(streamer_mod, "cpu_flags", lambda: frozenset(flags))
     assert resolve_precision("auto", CPU) == expected
     assert resolve_precision("fp32", CPU) == "fp32" and resolve_precision("bf16", CPU) == "bf16"
     streamer = DepthStreamer(_tiny_model(), precision="auto")

@@ -11,7 +11,8 @@ from flowgru.infer.fuse import (
     fusion_available,
     inference_copy,
 )
-from flowgru.infer.stream import DepthStreamer, synthetic_frames
+from flowgru.infer.stream import synthetic_frames
+from flowgru.infer.streamer import DepthStreamer
 from flowgru.model import FlowGRU, ModelConfig
 from flowgru.model.layers import Conv
 

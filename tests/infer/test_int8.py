@@ -8,7 +8,8 @@ import torch.nn.functional as F
 
 from flowgru.errors import ConfigError
 from flowgru.infer import int8
-from flowgru.infer.stream import DepthStreamer, resolve_precision, synthetic_frames
+from flowgru.infer.stream import synthetic_frames
+from flowgru.infer.streamer import DepthStreamer, resolve_precision
 from flowgru.model import FlowGRU, ModelConfig
 from flowgru.model.checkpoint import load_model
 from flowgru.model.layers import Conv

@@ -16,13 +16,8 @@ from flowgru.cli import main
 from flowgru.depth_io import read_depth_png
 from flowgru.errors import CheckpointError, DataError
 from flowgru.flow.backends import get_backend
-from flowgru.infer.stream import (
-    DepthStreamer,
-    StreamJob,
-    resolve_precision,
-    stream,
-    synthetic_frames,
-)
+from flowgru.infer.stream import StreamJob, stream, synthetic_frames
+from flowgru.infer.streamer import DepthStreamer, resolve_precision
 from flowgru.model import FlowGRU, ModelConfig
 from flowgru.model.checkpoint import load_model, save_weights
 from flowgru.viz import DepthColouriser

@@ -77,7 +77,8 @@ class _NetworkCase:
     """One network row: a streamer (or an onnxruntime session) and its prepared frames."""
 
     def __init__(self, width, variant, precision, backend, size, device, frames) -> None:
-        from flowgru.infer.stream import DepthStreamer, synthetic_frames
+        from flowgru.infer.stream import synthetic_frames
+        from flowgru.infer.streamer import DepthStreamer
 
         self.width, self.variant, self.backend = width, variant, backend
         model = _model(width, variant)
@@ -248,7 +249,8 @@ def time_stream(
     sequential and overlapped, in ``segments`` alternating segments."""
     from flowgru.infer.jobs import discover_jobs
     from flowgru.infer.sinks import DepthPngSink, VideoSink, h264_writer
-    from flowgru.infer.stream import DepthStreamer, StageTimes, stream, synthetic_frames
+    from flowgru.infer.stream import stream, synthetic_frames
+    from flowgru.infer.streamer import DepthStreamer, StageTimes
 
     model = bench_model(model_name, variant)
     streamer = DepthStreamer(
@@ -316,7 +318,7 @@ def time_stream(
 
 
 def _host() -> dict[str, Any]:
-    from flowgru.infer.stream import cpu_flags
+    from flowgru.infer.streamer import cpu_flags
 
     name = platform.processor() or platform.machine()
     try:
@@ -346,8 +348,9 @@ def run_bench(args) -> dict[str, Any]:
     import torch
 
     from flowgru.atomic import write_text
+    from flowgru.choices import BACKENDS, PRECISION_CHOICES
     from flowgru.errors import ConfigError
-    from flowgru.infer.stream import BACKENDS, PRECISION_CHOICES, resolve_device
+    from flowgru.infer.streamer import resolve_device
     from flowgru.size import parse_size
 
     size = parse_size(args.size)

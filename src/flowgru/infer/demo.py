@@ -41,7 +41,8 @@ def render_drive(out: Path, seed: int, frames: int, size: tuple[int, int]):
 def predict_sequence(model, size, seq, pred_root: Path, flow: str = "dis") -> None:
     """Depth PNGs of every frame of ``seq`` under ``pred_root`` (the ``predict`` engine)."""
     from flowgru.infer.sinks import DepthPngSink
-    from flowgru.infer.stream import DepthStreamer, StreamJob, stream
+    from flowgru.infer.stream import StreamJob, stream
+    from flowgru.infer.streamer import DepthStreamer
 
     job = StreamJob(
         seq.key,

@@ -51,7 +51,7 @@ def video_path(out: Path, jobs: list, job) -> Path:
 
 def _streamer(o: PredictOptions):
     """The model, the streamer and the settings a resumed run must match."""
-    from flowgru.infer.stream import DepthStreamer, resolve_device
+    from flowgru.infer.streamer import DepthStreamer, resolve_device
     from flowgru.model.checkpoint import checkpoint_digest, load_model, resolve_checkpoint
     from flowgru.size import parse_size
 
@@ -94,7 +94,8 @@ def predict(o: PredictOptions) -> dict[str, Any]:
 
     from flowgru.atomic import remove_orphans
     from flowgru.infer.sinks import DepthPngSink, NpySink, VideoSink, write_summary
-    from flowgru.infer.stream import StageTimes, stream
+    from flowgru.infer.stream import stream
+    from flowgru.infer.streamer import StageTimes
 
     out = Path(o.out)
     job_lib.check_out_folder(out)

@@ -24,7 +24,8 @@ def validate(model, cfg: Config, device: torch.device, precision: str = "fp32") 
     from flowgru.data.groundtruth import list_sequences
     from flowgru.evaluate.runner import aggregate
     from flowgru.evaluate.sink import ScoreSink
-    from flowgru.infer.stream import DepthStreamer, StreamJob, stream
+    from flowgru.infer.stream import StreamJob, stream
+    from flowgru.infer.streamer import DepthStreamer
 
     v = cfg.val
     sequences = list_sequences(v.root)
