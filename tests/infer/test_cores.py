@@ -102,15 +102,15 @@ def test_split_stream_gives_the_sequential_bytes(monkeypatch, tmp_path, two_thre
 def test_a_later_stream_starts_with_the_streamers_choice(monkeypatch, two_threads):
     streamer = DepthStreamer(load_model(None), precision="bf16")
     streamer.core_split = Split(1, 1)
-    split = CoreSplit.for_streamer(streamer)
-    assert split.options == [] and split.choice == Split(1, 1)
+    split = CoreSplit.for_streamer(streamer, every=40)
+    assert split.choice == Split(1, 1)
     applied = []
     monkeypatch.setattr(Split, "apply", lambda self: applied.append(self))
-    for index in range(30):
+    for index in range(40):
         split.before(index)
         split.done(index)
-    assert applied == [Split(1, 1)]  # at frame 0, no trials
     split.restore()
+    assert applied == [Split(1, 1), split.original]  # at frame 0; no trials before 40
     torch.set_num_threads(4)  # the threads changed since the choice: it is tried again
     try:
         again = CoreSplit.for_streamer(streamer)
@@ -134,3 +134,20 @@ def test_one_split_at_a_time_changes_the_threads(two_threads):
     third = CoreSplit([Split(2, 2), Split(1, 1)])
     assert third.owner  # free again
     third.restore()
+
+
+def test_the_trials_run_again_later_and_may_change_the_choice(monkeypatch, two_threads):
+    clock = _Clock()
+    monkeypatch.setattr(cores.time, "perf_counter", clock)
+    options = [Split(2, 2), Split(1, 1)]
+    split = CoreSplit(options, warm=0, trial=3, rounds=1, every=10)
+    seen = []
+    monkeypatch.setattr(Split, "apply", lambda self: seen.append(self))
+    # trials 0-2 (option 0) and 3-5 (option 1), choice at 6; again at 16: 16-18, 19-21, 22
+    step = [0.05] * 24
+    step[1] = step[2] = 0.09  # option 0 slow at first: option 1 kept
+    step[20] = step[21] = 0.09  # option 1 slow later: option 0 kept
+    _run(split, step, clock)
+    assert seen == [options[0], options[1], options[1], options[0], options[1], options[0]]
+    assert split.choice == options[0]
+    split.restore()

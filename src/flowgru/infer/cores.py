@@ -7,8 +7,9 @@ model) the stream is faster if the side stages get a core of their own: the netw
 thread less, OpenCV (DIS flow) one thread. When the network is large (the full model) it
 needs every core. Measured on 2 cores, 640×272, in alternating segments of one process: the
 bundled model 21.5 against 20.0 fps, a width-0.5 model 13.9 against 15.0, the full model at
-960×320 3.5 against 5.2. Which split wins depends on the model, the frame size and the
-machine, so :class:`CoreSplit` tries each on the stream's own frames and keeps the faster.
+960×320 3.5 against 5.2. Which split wins depends on the model, the frame size, the machine
+and its load, so :class:`CoreSplit` tries each on the stream's own frames, keeps the faster,
+and tries again every ``EVERY_FRAMES`` frames.
 
 It changes only the speed. It runs where the outputs are the same bytes on any thread count
 (bf16 and int8, eager, on the CPU; ``tests/infer/test_fast_path.py``), and it puts the thread
@@ -29,6 +30,7 @@ WARM_FRAMES = 3  # frames before the first trial (start-up: allocations, first f
 TRIAL_FRAMES = 6  # frames per trial; the first of each is the switch-over, not timed
 ROUNDS = 2  # the splits are tried in turn this many times (A B A B): a change of load
 #             on a shared machine then weighs on each alike
+EVERY_FRAMES = 500  # the trials run again this many frames after a choice: the load changes
 _OWNER = threading.Lock()  # the thread counts are the process's: one CoreSplit changes them
 
 
@@ -62,10 +64,12 @@ def thread_invariant(streamer) -> bool:
 class CoreSplit:
     """Tries each of ``options`` in turn for ``trial`` frames, ``rounds`` times, after
     ``warm`` frames, then keeps the one whose frames followed each other fastest (median
-    interval between finished frames: the stream's throughput, whichever stage limits it).
-    Call :meth:`before` before the network runs frame ``index``, :meth:`done` after it,
-    :meth:`restore` at the end. While one CoreSplit changes the process's thread counts,
-    others (streams run at the same time in other threads) leave them alone."""
+    interval between finished frames: the stream's throughput, whichever stage limits it),
+    and tries again ``every`` frames later. With a ``choice`` known from an earlier stream it
+    starts with that and tries first after ``every`` frames. Call :meth:`before` before the
+    network runs frame ``index``, :meth:`done` after it, :meth:`restore` at the end. While one
+    CoreSplit changes the process's thread counts, others (streams run at the same time in
+    other threads) leave them alone."""
 
     def __init__(
         self,
@@ -74,57 +78,63 @@ class CoreSplit:
         trial: int | None = None,
         choice: Split | None = None,
         rounds: int | None = None,
+        every: int | None = None,
     ) -> None:
         self.original = Split.current()
-        self.owner = bool(options or choice) and _OWNER.acquire(blocking=False)
-        if not self.owner:
-            options, choice = [], None
-        self.options = [] if choice is not None else options
-        self.warm = WARM_FRAMES if warm is None else warm
+        self.owner = bool(options) and _OWNER.acquire(blocking=False)
+        self.options = options if self.owner else []
         self.trial = max(2, TRIAL_FRAMES if trial is None else trial)
         self.trials = len(self.options) * max(1, ROUNDS if rounds is None else rounds)
+        self.every = max(1, EVERY_FRAMES if every is None else every)
+        self.choice = choice if self.owner else None  # kept from the last trials
+        warm = WARM_FRAMES if warm is None else warm
+        self._start = warm if self.choice is None else self.every  # of the next trials
         self.intervals: list[list[float]] = [[] for _ in self.options]
-        self.choice = choice  # known from an earlier stream, or set once the trials are over
         self._last: float | None = None
 
     @classmethod
     def for_streamer(cls, streamer, **kwargs) -> CoreSplit:
         """All threads, or one torch thread less and one OpenCV thread, where that changes
         nothing but the speed; no options (nothing tried) otherwise. The streamer's earlier
-        choice (``streamer.core_split``, set by the overlapped stream) is used without trials."""
+        choice (``streamer.core_split``, set by the overlapped stream) starts the stream, and
+        the trials run only ``every`` frames in."""
         now = Split.current()
         if not thread_invariant(streamer) or now.torch_threads < 2:
             return cls([], **kwargs)
         choice = getattr(streamer, "core_split", None)  # made with this many threads?
-        if choice is not None and now.torch_threads - choice.torch_threads in (0, 1):
-            return cls([], choice=choice, **kwargs)
-        return cls([now, Split(now.torch_threads - 1, 1)], **kwargs)
+        if choice is not None and now.torch_threads - choice.torch_threads not in (0, 1):
+            choice = None
+        return cls([now, Split(now.torch_threads - 1, 1)], choice=choice, **kwargs)
 
     def _trial(self, index: int) -> int | None:
-        """The option frame ``index`` runs in a trial of, if it does."""
-        k = (index - self.warm) // self.trial
-        return k % len(self.options) if index >= self.warm and k < self.trials else None
+        """The trial frame ``index`` runs in (counted from the present round of trials)."""
+        offset = index - self._start
+        return offset // self.trial if 0 <= offset < self.trials * self.trial else None
 
     def before(self, index: int) -> None:
         if not self.options:
-            if index == 0 and self.choice is not None:
-                self.choice.apply()
             return
-        if index < self.warm or (index - self.warm) % self.trial:
+        if index == 0 and self.choice is not None:
+            self.choice.apply()
+        offset = index - self._start
+        if offset < 0 or offset % self.trial:
             return
-        k = (index - self.warm) // self.trial
+        k = offset // self.trial
+        if k == 0:
+            self.intervals = [[] for _ in self.options]
         if k < self.trials:
             self.options[k % len(self.options)].apply()
         elif k == self.trials:
             medians = [statistics.median(v) for v in self.intervals]
             self.choice = self.options[medians.index(min(medians))]
             self.choice.apply()
+            self._start = index + self.every
 
     def done(self, index: int) -> None:
         now = time.perf_counter()
         k = self._trial(index)
-        if k is not None and self._last is not None and (index - self.warm) % self.trial:
-            self.intervals[k].append(now - self._last)
+        if k is not None and self._last is not None and (index - self._start) % self.trial:
+            self.intervals[k % len(self.options)].append(now - self._last)
         self._last = now
 
     def restore(self) -> None:
