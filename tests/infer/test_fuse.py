@@ -42,26 +42,28 @@ def _steps(model, frames, flows):
 
 
 @pytest.mark.parametrize(
-    "overrides",
+    ("overrides", "hw"),
     [
-        {"variant": "official", "width": 0.25},
-        {"variant": "official", "width": 0.25, "recurrence": "release_test"},
-        {"variant": "paper", "width": 0.25},
-        {"variant": "official", "width": 0.25, "memory": "convgru"},
+        ({"variant": "official", "width": 0.25}, (46, 70)),
+        ({"variant": "official", "width": 0.25}, (48, 72)),  # no padding: the last rows count
+        ({"variant": "official", "width": 0.25, "recurrence": "release_test"}, (46, 70)),
+        ({"variant": "paper", "width": 0.25}, (46, 70)),
+        ({"variant": "official", "width": 0.25, "memory": "convgru"}, (46, 70)),
+        ({"variant": "official", "width": 0.25, "decoder_kernel": 5, "output_kernel": 5}, (48, 72)),
     ],
-    ids=["official", "release-test-recurrence", "paper", "convgru"],
+    ids=["official", "official-4n", "release-test-recurrence", "paper", "convgru", "same-k5-4n"],
 )
-def test_bf16_copy_is_bit_identical_to_autocast_on_the_model(overrides):
+def test_bf16_copy_is_bit_identical_to_autocast_on_the_model(overrides, hw):
     model = _model(**overrides)
     fast = inference_copy(model, torch.bfloat16)
     fused = [m for m in fast.modules() if isinstance(m, (FusedConv, FusedUpConv))]
     assert len(fused) >= 30  # the encoder's, refine's and decoder's conv + ReLU layers
     assert isinstance(fast.memory, FusedGates)  # the gates' convs stacked
     g = torch.Generator().manual_seed(1)
-    size = (1, 3, 46, 70)  # not a multiple of 4: the network pads, stride-2 convs pad 'SAME'
+    size = (1, 3, *hw)  # 46×70: the network pads to 48×72, stride-2 convs pad 'SAME'
     frames = [torch.rand(size, generator=g).contiguous(memory_format=torch.channels_last)]
     frames += [f.roll(2, dims=-1) for f in frames * 2]
-    flows = [None] + [torch.randn(1, 2, 46, 70, generator=g) for _ in range(2)]
+    flows = [None] + [torch.randn(1, 2, *hw, generator=g) for _ in range(2)]
     expected, got = _steps(model, frames, flows), _steps(fast, frames, flows)
     for a, b in zip(expected, got):
         assert torch.equal(a, b)
