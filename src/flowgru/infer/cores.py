@@ -11,6 +11,11 @@ bundled model 21.5 against 20.0 fps, a width-0.5 model 13.9 against 15.0, the fu
 and its load, so :class:`CoreSplit` tries each on the stream's own frames, keeps the faster,
 and tries again every ``EVERY_FRAMES`` frames.
 
+``cv2.setNumThreads`` is called from the network's thread while the read thread may be inside
+DIS. OpenCV's pthreads pool (the backend of the opencv-python wheels) reconfigures itself under
+the lock that a running job holds. A stress run on this machine saw no failure and no changed
+result: 8,292 switches during 730 DIS calls and 3,441 area resizes in two other threads.
+
 It changes only the speed. It runs where the outputs are the same bytes on any thread count
 (bf16 and int8, eager, on the CPU; ``tests/infer/test_fast_path.py``), and it puts the thread
 counts back when the stream ends.
