@@ -151,3 +151,37 @@ def test_the_trials_run_again_later_and_may_change_the_choice(monkeypatch, two_t
     assert seen == [options[0], options[1], options[1], options[0], options[1], options[0]]
     assert split.choice == options[0]
     split.restore()
+
+
+def test_opencv_threads_may_change_while_dis_runs_in_another_thread(two_threads):
+    """What CoreSplit does between frames: the read thread's DIS keeps its results."""
+    import threading
+    import time
+
+    import numpy as np
+
+    first, second = (
+        cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in synthetic_frames(2, 320, 128, seed=1)
+    )
+    expected = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM).calc(
+        second, first, None
+    )
+    stop, results = threading.Event(), []
+
+    def flows() -> None:
+        dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+        while not stop.is_set():
+            results.append(np.array_equal(dis.calc(second, first, None), expected))
+
+    worker = threading.Thread(target=flows)
+    worker.start()
+    try:
+        end, switches = time.perf_counter() + 1.0, 0
+        while time.perf_counter() < end:
+            Split(2, 1 + switches % 2).apply()
+            switches += 1
+            time.sleep(0.001)
+    finally:
+        stop.set()
+        worker.join()
+    assert switches > 100 and len(results) > 5 and all(results)
