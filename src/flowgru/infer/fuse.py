@@ -13,7 +13,11 @@ Costs of the eager bf16 step that the copy removes without changing a single out
   CPU backend calls) gives the same values as the conv followed by an in-place ReLU, one pass
   over each activation less. A float32 input (the standardised frame, h^t for Dconv1a) is cast
   to bf16 first, which is what autocast does for the conv anyway.
-* **small things**: TF 'SAME' padding into kept zero-bordered buffers (no fill per frame), and
+* **copies of cropped views**: Dconv2b reads Dconv2a's whole output with the rows and columns
+  past the frame size zeroed (:class:`FusedDecoder`), which is what its zero padding would
+  have read, instead of a cropped view that the conv copied first.
+* **small things**: TF 'SAME' padding into kept zero-bordered buffers (no fill per frame, a
+  float32 input cast on the way in), one add and one sigmoid for both gates of eqs. 2-3, and
   eq. 4's tanh through float32 (the same bf16 values; the bf16 kernel is 2.3× slower here).
 
 :func:`inference_copy` returns such a copy; the model passed in is left as it is (it may go on
