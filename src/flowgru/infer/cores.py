@@ -17,8 +17,9 @@ the lock that a running job holds. A stress run on this machine saw no failure a
 result: 8,292 switches during 730 DIS calls and 3,441 area resizes in two other threads.
 
 It changes only the speed. It runs where the outputs are the same bytes on any thread count
-(bf16 and int8, eager, on the CPU; ``tests/infer/test_fast_path.py``), and it puts the thread
-counts back when the stream ends.
+(bf16 and int8, eager, on the CPU; ``tests/infer/test_fast_path.py``, which checks it on the
+machine it runs on: 1, 2 and 3 threads), and it puts the thread counts back when the stream
+ends. ``--no-overlap`` (``stream(overlap=False)``) keeps the thread counts fixed throughout.
 """
 
 from __future__ import annotations
