@@ -59,6 +59,31 @@ def _autocast_input_dtype(x: torch.Tensor, weight: torch.Tensor) -> torch.dtype:
     return x.dtype
 
 
+class SamePadBuffer:
+    """TF 'SAME' padding into a buffer kept from frame to frame: only its inside is written
+    (cast to ``dtype`` on the way), so its zero border is filled once (``F.pad`` fills a new
+    tensor per call). The buffer takes the input's memory format; it is not module state."""
+
+    def __init__(self, kernel: int, stride: int, dilation: int) -> None:
+        self.kernel, self.stride, self.dilation = kernel, stride, dilation
+        self.buffer: torch.Tensor | None = None  # zero border, the input copied inside
+
+    def __call__(self, x: torch.Tensor, dtype: torch.dtype | None = None) -> torch.Tensor:
+        dtype = x.dtype if dtype is None else dtype
+        h, w = x.shape[-2:]
+        last = x.is_contiguous(memory_format=torch.channels_last)
+        fmt = torch.channels_last if last else torch.contiguous_format
+        left, right, top, bottom = tf_same_padding(h, w, self.kernel, self.stride, self.dilation)
+        shape = (*x.shape[:2], h + top + bottom, w + left + right)
+        buffer = self.buffer
+        if buffer is None or buffer.shape != shape or buffer.dtype != dtype:
+            buffer = torch.empty(shape, dtype=dtype, device=x.device, memory_format=fmt)
+            buffer.zero_()
+            self.buffer = buffer
+        buffer[..., top : top + h, left : left + w].copy_(x)
+        return buffer
+
+
 class FusedConv(nn.Module):
     """A :class:`~flowgru.model.layers.Conv` (with ReLU) as one oneDNN conv + ReLU call.
 
@@ -70,25 +95,8 @@ class FusedConv(nn.Module):
         super().__init__()
         self.conv = layer.conv
         self.same_padding = layer.same_padding
-        self._padded: torch.Tensor | None = None  # zero border, the input copied inside
-
-    def _pad(self, x: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
-        """TF 'SAME' padding into a ``dtype`` buffer kept from frame to frame: only its inside
-        is written (cast on the way), so its zero border is filled once (``F.pad`` fills a new
-        tensor per call)."""
         k, s, d = self.conv.kernel_size[0], self.conv.stride[0], self.conv.dilation[0]
-        h, w = x.shape[-2:]
-        last = x.is_contiguous(memory_format=torch.channels_last)
-        fmt = torch.channels_last if last else torch.contiguous_format
-        left, right, top, bottom = tf_same_padding(h, w, k, s, d)
-        shape = (*x.shape[:2], h + top + bottom, w + left + right)
-        buffer = self._padded
-        if buffer is None or buffer.shape != shape or buffer.dtype != dtype:
-            buffer = torch.empty(shape, dtype=dtype, device=x.device, memory_format=fmt)
-            buffer.zero_()
-            self._padded = buffer
-        buffer[..., top : top + h, left : left + w].copy_(x)
-        return buffer
+        self._pad = SamePadBuffer(k, s, d)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         conv = self.conv

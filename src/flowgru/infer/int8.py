@@ -27,12 +27,11 @@ from collections.abc import Iterable
 import numpy as np
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 
 from flowgru.errors import ConfigError
-from flowgru.infer.fuse import inference_copy
+from flowgru.infer.fuse import SamePadBuffer, inference_copy
 from flowgru.model.encoder import LAYERS, EncoderStream
-from flowgru.model.layers import Conv, tf_same_padding
+from flowgru.model.layers import Conv
 
 PERCENTILE = 99.99  # of each quantised conv's input over the calibration frames
 # Only the spatial (RGB) stream: its input is standardised per frame, so its activation ranges
@@ -73,6 +72,7 @@ class QuantConv(nn.Module):
         q_weight = torch.clamp(torch.round(weight / w_scales.view(-1, 1, 1, 1).float()), -128, 127)
         self.stride, self.padding = list(conv.stride), list(conv.padding)
         self.dilation, self.kernel = list(conv.dilation), conv.kernel_size[0]
+        self.pad = SamePadBuffer(self.kernel, self.stride[0], self.dilation[0])
         self.same_padding = layer.same_padding
         self.in_scale, self.out_scale = float(in_scale), out_scale
         self.register_buffer("w_scales", w_scales)
@@ -94,8 +94,7 @@ class QuantConv(nn.Module):
 
     def forward(self, q: torch.Tensor) -> torch.Tensor:
         if self.same_padding:  # zero point 0: a zero byte is 0.0
-            pad = tf_same_padding(*q.shape[-2:], self.kernel, self.stride[0], self.dilation[0])
-            q = F.pad(q, pad).contiguous(memory_format=torch.channels_last)
+            q = self.pad(q)
         out_dtype = None if self.out_scale is not None else torch.bfloat16
         return torch.ops.onednn.qconv2d_pointwise(
             q,
