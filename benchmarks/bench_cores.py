@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import itertools
 import json
 import shutil
 import statistics
@@ -36,11 +35,10 @@ def main(argv: list[str] | None = None) -> int:
 
     bound_openmp_spinning()
 
-    from flowgru.infer.bench import bench_model
+    from flowgru.infer.bench import bench_model, synthetic_video_job
     from flowgru.infer.cores import Split
-    from flowgru.infer.jobs import discover_jobs
-    from flowgru.infer.sinks import DepthPngSink, VideoSink, h264_writer
-    from flowgru.infer.stream import stream, synthetic_frames
+    from flowgru.infer.sinks import DepthPngSink, VideoSink
+    from flowgru.infer.stream import stream
     from flowgru.infer.streamer import DepthStreamer
     from flowgru.size import parse_size
 
@@ -58,15 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     fps: dict[str, list[float]] = {name: [] for name in configs}
     chosen = None  # CoreSplit's choice, once its trials have run
     with tempfile.TemporaryDirectory() as tmp:
-        video = Path(tmp, "input.mp4")
-        writer = h264_writer(video, width, height, 10.0, 8.0)
-        for rgb in synthetic_frames(args.segment, width, height, seed=3):
-            writer.send(rgb.tobytes())
-        writer.close()
-        (job,) = discover_jobs(video, ("image_02",))[1]
-        segment = dataclasses.replace(
-            job, frames=lambda: itertools.islice(iter(job.frames()), args.segment)
-        )
+        segment = synthetic_video_job(tmp, width, height, args.segment, args.segment)
         for _ in range(max(1, args.frames // args.segment)):
             for name, (overlap, split) in configs.items():
                 every.apply()

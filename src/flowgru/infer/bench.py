@@ -233,6 +233,22 @@ def _cpu_seconds() -> tuple[float, float]:
     return own.ru_utime + own.ru_stime, children.ru_utime + children.ru_stime
 
 
+def synthetic_video_job(folder: str | os.PathLike, width: int, height: int, frames: int, take: int):
+    """A random-texture pan of ``frames`` frames encoded as ``folder/input.mp4`` (H.264, as a
+    user's video is read) and its job, each run of which reads the first ``take`` frames."""
+    from flowgru.infer.jobs import discover_jobs
+    from flowgru.infer.sinks import h264_writer
+    from flowgru.infer.stream import synthetic_frames
+
+    video = Path(folder, "input.mp4")
+    writer = h264_writer(video, width, height, 10.0, 8.0)
+    for rgb in synthetic_frames(frames, width, height, seed=3):
+        writer.send(rgb.tobytes())
+    writer.close()
+    (job,) = discover_jobs(video, ("image_02",))[1]
+    return dataclasses.replace(job, frames=lambda: itertools.islice(iter(job.frames()), take))
+
+
 def time_stream(
     model_name: str,
     size: tuple[int, int],
@@ -247,9 +263,8 @@ def time_stream(
 ) -> dict[str, Any]:
     """End to end as ``flowgru predict VIDEO --out DIR`` runs it: ``frames`` frames each
     sequential and overlapped, in ``segments`` alternating segments."""
-    from flowgru.infer.jobs import discover_jobs
-    from flowgru.infer.sinks import DepthPngSink, VideoSink, h264_writer
-    from flowgru.infer.stream import stream, synthetic_frames
+    from flowgru.infer.sinks import DepthPngSink, VideoSink
+    from flowgru.infer.stream import stream
     from flowgru.infer.streamer import DepthStreamer, StageTimes
 
     model = bench_model(model_name, variant)
@@ -271,18 +286,10 @@ def time_stream(
         "video_preset": video_preset,
     }
     with tempfile.TemporaryDirectory() as tmp:
-        video = Path(tmp, "input.mp4")
-        writer = h264_writer(video, size[0], size[1], 10.0, 8.0)
-        for rgb in synthetic_frames(frames, *size, seed=3):
-            writer.send(rgb.tobytes())
-        writer.close()
-        (job,) = discover_jobs(video, ("image_02",))[1]
         # sequential and overlapped alternate, segment by segment, so that a change of load
         # on a shared machine hits both alike; each segment is a sequence of its own
         per_segment = max(2, -(-frames // segments))
-        segment = dataclasses.replace(
-            job, frames=lambda: itertools.islice(iter(job.frames()), per_segment)
-        )
+        segment = synthetic_video_job(tmp, size[0], size[1], frames, per_segment)
         totals = {False: StageTimes(), True: StageTimes()}
         cpu = {False: [0.0, 0.0], True: [0.0, 0.0]}  # seconds: this process, ffmpeg children
         for k in range(segments):
