@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import statistics
 
 import pytest
 import torch
@@ -46,6 +47,7 @@ def test_bench_peak_efficiency_stream_and_onnx(tmp_path, capsys):
     assert all(0 < r["efficiency"] and r["frames"] == 2 for r in data["network"])
     for r in data["network"]:  # the best peak call is at least its median: the ratio is lower
         assert r["efficiency"] <= r["efficiency_median"]
+        assert r["efficiency_paired"] > 0  # each frame against the probe burst before it
     (run,) = data["stream"]
     assert run["frames"] == 4 and data["fps_end_to_end"] == run["overlapped"]["fps_end_to_end"]
     assert run["sequential"]["frames"] == run["overlapped"]["frames"] >= 4
@@ -90,3 +92,31 @@ def test_bench_int8_rows_and_peak(tmp_path):
     rows = {r["precision"]: r for r in data["network"]}
     assert set(rows) == {"bf16", "int8"}
     assert rows["int8"]["efficiency_reference"] == "int8 conv peak"
+
+
+def test_paired_efficiency_is_the_median_of_per_frame_ratios():
+    """efficiency_paired: frame i's FLOP rate over the probe rate measured just before it,
+    median over frames; the other two figures use the median frame against the peak."""
+    from types import SimpleNamespace
+
+    from flowgru.infer.bench import _report_network
+
+    flops = 6e9
+    case = SimpleNamespace(
+        width=1.0,
+        variant="official",
+        params=1,
+        precision="bf16",
+        backend="eager",
+        session=None,
+        streamer=SimpleNamespace(channels_last=True),
+        samples=[100.0, 200.0, 300.0],  # ms: 60, 30 and 20 GFLOP/s
+        probe_rates=[60e9, 60e9, 20e9],  # a loaded host for the last frame, as for its probe
+    )
+    peak = {"bf16": {"tflops": 0.1, "tflops_median": 0.05}, "fp32": {}}
+    results = {"peak": peak, "network": []}
+    _report_network([case], {1.0: flops}, (8, 8), results)
+    (row,) = results["network"]
+    assert row["efficiency_paired"] == pytest.approx(statistics.median([1.0, 0.5, 1.0]))
+    assert row["efficiency"] == pytest.approx(30e9 / 0.1e12)  # the median frame, 200 ms
+    assert row["efficiency_median"] == pytest.approx(30e9 / 0.05e12)

@@ -13,6 +13,9 @@ shared machine hits all of them alike):
   precision (its best call over all rounds: the conservative figure), and
   ``efficiency_median`` the same against the peak conv's median call (one statistic for both:
   on a shared host the best call of a 20 ms conv is a lucky outlier a 200 ms step never gets);
+  ``efficiency_paired`` pairs each timed frame with a burst of the peak conv run just before
+  it (its best of 3 calls), so that both see the same load, and takes the median over frames
+  of frame rate / burst rate (the frames are as fast with or without the burst before them);
 * ``flow``: the backward-flow backend per frame;
 * ``stream``: end to end, as ``flowgru predict VIDEO`` runs it (H.264 decoding, DIS flow,
   network, PNG + side-by-side video writing) over ``--stream-frames`` frames of a random-texture
@@ -96,6 +99,7 @@ class _NetworkCase:
         prepared = [self.streamer.prepare(f) for f in synthetic_frames(frames + 1, *size, seed=1)]
         self.first, self.prepared = prepared[0], prepared[1:]
         self.samples: list[float] = []
+        self.probe_rates: list[float] = []  # FLOP/s of the probe conv just before each sample
         self.session = None
         self._i = 0
         if backend.startswith("onnxruntime"):
@@ -415,11 +419,19 @@ def run_bench(args) -> dict[str, Any]:
     return results
 
 
+PROBE_BURST = 3  # probe conv calls before each timed network frame (efficiency_paired)
+
+
+def _peak_key(precision: str, peaks) -> str:
+    """The peak a network row is measured against: its own precision's, else fp32's."""
+    return precision if precision in peaks else "fp32"
+
+
 def _network_rows(args, size, widths, precisions, backends, device, onnx, results) -> None:
     """The conv peak and the network rows, interleaved round by round."""
     import torch
 
-    from flowgru.infer.perf import conv_peak, largest_conv, model_flops
+    from flowgru.infer.perf import ConvProbe, conv_peak, largest_conv, model_flops
 
     # the reference: the full model's own largest conv, and every width's FLOPs
     reference = largest_conv(_model(1.0, args.variant), *size)
@@ -454,15 +466,21 @@ def _network_rows(args, size, widths, precisions, backends, device, onnx, result
             case.once()
 
     peaks: dict[str, list[dict]] = {p: [] for p in peak_precisions}
+    probes = {p: ConvProbe(reference, p, device) for p in peak_precisions}
     print(
         f"network, {size[0]}x{size[1]}, {device} ({torch.get_num_threads()} threads), "
         f"{args.rounds} interleaved rounds:"
     )
     for _ in range(args.rounds):
         for p in peak_precisions:
-            peaks[p].append(conv_peak(reference, p, device=device))
+            peaks[p].append(conv_peak(reference, p, device=device, probe=probes[p]))
         for case in cases:
-            case.samples += [case.once() for _ in range(args.frames)]
+            probe = probes[_peak_key(case.precision, probes)]
+            for _ in range(args.frames):  # each frame right after a burst of the probe conv
+                case.probe_rates.append(
+                    reference.flops / min(probe.time_call() for _ in range(PROBE_BURST))
+                )
+                case.samples.append(case.once())
     results["peak"] = {}
     for p, runs in peaks.items():
         best = max(r["tflops"] for r in runs)
@@ -489,8 +507,11 @@ def _report_network(cases, flops, size, results) -> None:
     for case in cases:
         stats = _stats(case.samples)
         flop = flops[case.width]
-        peak_key = case.precision if case.precision in results["peak"] else "fp32"
+        peak_key = _peak_key(case.precision, results["peak"])
         achieved = flop / (stats["ms_per_frame_median"] / 1000.0)
+        paired = [  # each frame against the probe's best call of the burst just before it
+            (flop / (ms / 1000.0)) / rate for ms, rate in zip(case.samples, case.probe_rates)
+        ]
         row = {
             "width": case.width,
             "variant": case.variant,
@@ -507,6 +528,7 @@ def _report_network(cases, flops, size, results) -> None:
             "efficiency_median": round(
                 achieved / (results["peak"][peak_key]["tflops_median"] * 1e12), 6
             ),
+            "efficiency_paired": round(statistics.median(paired), 6),
             "efficiency_reference": f"{peak_key} conv peak",
         }
         results["network"].append(row)
@@ -514,7 +536,8 @@ def _report_network(cases, flops, size, results) -> None:
             f"  width {case.width:g} ({case.params:,} params, {flop / 1e9:.1f} GFLOP) "
             f"{case.precision} {case.backend}: {stats['ms_per_frame_median']:.1f} ms, "
             f"{achieved / 1e12:.3f} TFLOP/s = {100 * row['efficiency']:.0f} % of {peak_key} peak "
-            f"({100 * row['efficiency_median']:.0f} % of its median)"
+            f"({100 * row['efficiency_median']:.0f} % of its median, "
+            f"{100 * row['efficiency_paired']:.0f} % of the calls beside each frame)"
         )
         sys.stdout.flush()
 

@@ -106,53 +106,69 @@ def _int8_conv(shape: ConvShape, x: torch.Tensor, w: torch.Tensor):
     return lambda: quantised(q)
 
 
+class ConvProbe:
+    """One convolution of ``shape``, built once, to time alone: in ``precision`` ``fp32`` or
+    ``bf16`` (autocast, as the streamer runs it; the conv alone, no fused ReLU assumed), or
+    ``int8`` (oneDNN's uint8 × int8 conv with ReLU, bf16 output: ``flowgru.infer.int8``).
+    :meth:`time_call` gives one call's seconds, ``shape.flops`` its FLOPs."""
+
+    def __init__(
+        self,
+        shape: ConvShape,
+        precision: str,
+        device: torch.device | str = "cpu",
+        channels_last: bool = True,
+    ) -> None:
+        self.shape, self.precision = shape, precision
+        self.device = device = torch.device(device)
+        fmt = torch.channels_last if channels_last else torch.contiguous_format
+        g = torch.Generator().manual_seed(0)
+        x = torch.randn(shape.batch, shape.in_channels, shape.height, shape.width, generator=g)
+        w = torch.randn(
+            shape.out_channels, shape.in_channels, shape.kernel, shape.kernel, generator=g
+        )
+        b = torch.zeros(shape.out_channels)
+        x, w, b = x.to(device).contiguous(memory_format=fmt), w.to(device), b.to(device)
+        w = w.contiguous(memory_format=fmt)
+        if precision == "int8":
+            self._call = _int8_conv(shape, x, w)
+        else:
+            self._call = lambda: F.conv2d(x, w, b, shape.stride, shape.padding, shape.dilation)
+
+    def _context(self):
+        if self.precision == "bf16":
+            return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
+    def time_call(self) -> float:
+        """Seconds of one call (the device synchronised)."""
+        with torch.inference_mode(), self._context():
+            t0 = time.perf_counter()
+            self._call()
+            if self.device.type == "cuda":
+                torch.cuda.synchronize(self.device)
+            return time.perf_counter() - t0
+
+
 def conv_peak(
     shape: ConvShape,
     precision: str,
     seconds: float = 0.3,
     device: torch.device | str = "cpu",
     channels_last: bool = True,
+    probe: ConvProbe | None = None,
 ) -> dict:
-    """TFLOP/s of one convolution of ``shape`` (bias, ReLU fused by oneDNN is not assumed:
-    the conv alone), ``precision`` ``fp32`` or ``bf16`` (autocast, as the streamer runs it),
-    or ``int8`` (oneDNN's uint8 × int8 conv with ReLU, bf16 output: ``flowgru.infer.int8``;
-    TOP/s).
+    """TFLOP/s of one convolution of ``shape`` in ``precision`` (:class:`ConvProbe`; int8:
+    TOP/s), or of ``probe`` where given.
 
     Runs for about ``seconds`` after two warm-up calls; returns the best and median rates.
     """
-    device = torch.device(device)
-    fmt = torch.channels_last if channels_last else torch.contiguous_format
-    g = torch.Generator().manual_seed(0)
-    x = torch.randn(shape.batch, shape.in_channels, shape.height, shape.width, generator=g)
-    w = torch.randn(shape.out_channels, shape.in_channels, shape.kernel, shape.kernel, generator=g)
-    b = torch.zeros(shape.out_channels)
-    x, w, b = x.to(device).contiguous(memory_format=fmt), w.to(device), b.to(device)
-    w = w.contiguous(memory_format=fmt)
-    autocast = (
-        torch.autocast(device_type=device.type, dtype=torch.bfloat16)
-        if precision == "bf16"
-        else contextlib.nullcontext()
-    )
+    probe = probe or ConvProbe(shape, precision, device, channels_last)
+    probe.time_call(), probe.time_call()
     samples: list[float] = []
-    if precision == "int8":
-        call = _int8_conv(shape, x, w)
-    else:
-
-        def call() -> None:
-            F.conv2d(x, w, b, shape.stride, shape.padding, shape.dilation)
-
-    def once() -> float:
-        t0 = time.perf_counter()
-        call()
-        if device.type == "cuda":
-            torch.cuda.synchronize(device)
-        return time.perf_counter() - t0
-
-    with torch.inference_mode(), autocast:
-        once(), once()
-        start = time.perf_counter()
-        while time.perf_counter() - start < seconds or len(samples) < 3:
-            samples.append(once())
+    start = time.perf_counter()
+    while time.perf_counter() - start < seconds or len(samples) < 3:
+        samples.append(probe.time_call())
     samples.sort()
     return {
         "precision": precision,
