@@ -96,6 +96,32 @@ def test_fused_conv_applies_the_relu_and_casts_a_float32_input_as_autocast_would
     assert torch.equal(direct, expected)
 
 
+@pytest.mark.parametrize("relu", [True, False], ids=["relu", "linear"])
+def test_packed_weight_follows_the_input_size_and_the_weight(relu):
+    """A conv keeps its weight packed for the last input size: another size, or weights
+    changed in place, give a new packing (the numbers of the plain conv, not stale ones)."""
+    torch.manual_seed(0)
+    layer = Conv(8, 16, 3, relu=relu).eval()
+    fused = FusedConv(inference_copy(layer, torch.bfloat16))
+    plain = inference_copy(layer, torch.bfloat16, fuse=False)
+    g = torch.Generator().manual_seed(2)
+
+    def check(h: int, w: int) -> None:
+        x = torch.randn(1, 8, h, w, generator=g).contiguous(memory_format=torch.channels_last)
+        with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+            expected, got = plain(x), fused(x.bfloat16())
+        assert torch.equal(got, expected)
+        assert (got < 0).any() != relu  # a linear layer keeps its negative values
+
+    check(12, 20)
+    check(12, 20)  # the kept packing
+    check(16, 24)  # another input size: packed again
+    with torch.no_grad():
+        for conv in (fused.conv, plain.conv):
+            conv.weight.mul_(-2.0)
+    check(16, 24)  # the same size, new weights
+
+
 def test_bf16_streamer_runs_a_fused_copy_with_the_models_numbers():
     model = _model(width=0.25)
     streamer = DepthStreamer(model, precision="bf16")

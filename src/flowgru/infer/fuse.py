@@ -13,6 +13,11 @@ Costs of the eager bf16 step that the copy removes without changing a single out
   CPU backend calls) gives the same values as the conv followed by an in-place ReLU, one pass
   over each activation less. A float32 input (the standardised frame, h^t for Dconv1a) is cast
   to bf16 first, which is what autocast does for the conv anyway.
+* **weight reorders**: oneDNN computes from weights in a blocked layout; given plain weights,
+  it reorders them on every call (2-5 % of a conv's time here). Each conv keeps its weight
+  reordered for the input size it last saw (:class:`PackedWeight`), and the convs without a
+  ReLU (the gates', the refine heads', the depth output) take the same oneDNN call with no
+  post-op: the same values.
 * **copies of cropped views**: Dconv2b reads Dconv2a's whole output with the rows and columns
   past the frame size zeroed (:class:`FusedDecoder`), which is what its zero padding would
   have read, instead of a cropped view that the conv copied first.
@@ -84,8 +89,76 @@ class SamePadBuffer:
         return buffer
 
 
+class PackedWeight:
+    """A conv's weight in oneDNN's blocked layout for one input size, made on first use and
+    kept until the input size (or the weight, by its version counter) changes: oneDNN
+    reorders a plain weight on every call otherwise. Not module state: a deep copy of the
+    module makes its own."""
+
+    def __init__(self, conv: nn.Conv2d | nn.ConvTranspose2d) -> None:
+        self.conv = conv
+        self._key: tuple | None = None
+        self._packed: torch.Tensor | None = None
+
+    def __call__(self, x: torch.Tensor, *layout) -> torch.Tensor:
+        """The packed weight for input ``x``; ``layout`` is the op's padding, (output padding
+        for a transposed conv,) stride and dilation lists."""
+        weight = self.conv.weight
+        key = (tuple(x.shape), weight._version, weight.data_ptr(), *map(tuple, layout))
+        if key != self._key:
+            groups, size = self.conv.groups, list(x.shape)
+            if isinstance(self.conv, nn.ConvTranspose2d):
+                pack = torch.ops.mkldnn._reorder_convolution_transpose_weight
+            else:
+                pack = torch.ops.mkldnn._reorder_convolution_weight
+            self._packed, self._key = pack(weight, *layout, groups, size), key
+        return self._packed
+
+    def __deepcopy__(self, memo) -> PackedWeight:
+        return PackedWeight(copy.deepcopy(self.conv, memo))
+
+
+def conv_pointwise(
+    conv: nn.Conv2d, packed: PackedWeight, x: torch.Tensor, padding: list[int], relu: bool
+) -> torch.Tensor:
+    """``conv`` of ``x`` (same dtype as its weight) with ``padding``, + ReLU if ``relu``, as
+    one oneDNN call on the packed weight."""
+    stride, dilation = list(conv.stride), list(conv.dilation)
+    return torch.ops.mkldnn._convolution_pointwise(
+        x,
+        packed(x, padding, stride, dilation),
+        conv.bias,
+        padding,
+        stride,
+        dilation,
+        conv.groups,
+        "relu" if relu else "none",
+        [None] if relu else [],
+        "",
+    )
+
+
+class PointwiseConv(nn.Module):
+    """An ``nn.Conv2d`` (symmetric padding, no activation) as one oneDNN call on a packed
+    weight; a float32 input under autocast is cast first, as autocast would."""
+
+    def __init__(self, conv: nn.Conv2d) -> None:
+        super().__init__()
+        self.conv = conv
+        self.kernel_size = conv.kernel_size
+        self._packed = PackedWeight(conv)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        conv = self.conv
+        x = x.to(_autocast_input_dtype(x, conv.weight))
+        if x.dtype != conv.weight.dtype or not isinstance(conv.padding, tuple):
+            return conv(x)
+        return conv_pointwise(conv, self._packed, x, list(conv.padding), relu=False)
+
+
 class FusedConv(nn.Module):
-    """A :class:`~flowgru.model.layers.Conv` (with ReLU) as one oneDNN conv + ReLU call.
+    """A :class:`~flowgru.model.layers.Conv` as one oneDNN call: conv + ReLU (or the conv
+    alone for a linear layer) on a packed weight.
 
     A float32 input under autocast (the first conv of a stream sees the standardised frame)
     is cast first, as autocast would; any other dtype mismatch falls back to the plain conv.
@@ -94,28 +167,20 @@ class FusedConv(nn.Module):
     def __init__(self, layer: Conv) -> None:
         super().__init__()
         self.conv = layer.conv
+        self.relu = layer.relu
         self.same_padding = layer.same_padding
         k, s, d = self.conv.kernel_size[0], self.conv.stride[0], self.conv.dilation[0]
         self._pad = SamePadBuffer(k, s, d)
+        self._packed = PackedWeight(self.conv)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         conv = self.conv
         dtype = _autocast_input_dtype(x, conv.weight)
         x = self._pad(x, dtype) if self.same_padding else x.to(dtype)
         if x.dtype != conv.weight.dtype:
-            return F.relu(conv(x), inplace=True)
-        return torch.ops.mkldnn._convolution_pointwise(
-            x,
-            conv.weight,
-            conv.bias,
-            list(conv.padding),
-            list(conv.stride),
-            list(conv.dilation),
-            conv.groups,
-            "relu",
-            [None],
-            "",
-        )
+            x = conv(x)
+            return F.relu(x, inplace=True) if self.relu else x
+        return conv_pointwise(conv, self._packed, x, list(conv.padding), self.relu)
 
 
 class FusedUpConv(nn.Module):
@@ -124,6 +189,7 @@ class FusedUpConv(nn.Module):
     def __init__(self, layer: UpConv) -> None:
         super().__init__()
         self.layer = layer
+        self._packed = PackedWeight(layer.conv)
 
     def forward(self, x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
         return self.uncropped(x, size)[..., : size[0], : size[1]]
@@ -136,15 +202,16 @@ class FusedUpConv(nn.Module):
         x = x.to(_autocast_input_dtype(x, layer.conv.weight))  # h^t is float32
         if x.dtype != layer.conv.weight.dtype:
             return layer(x, size)
-        extra = layer.output_padding(x.shape[-2:], size)
+        extra = list(layer.output_padding(x.shape[-2:], size))
+        padding, stride, dilation = [layer.padding] * 2, [2, 2], [1, 1]
         y = torch.ops.mkldnn._convolution_transpose_pointwise(
             x,
-            layer.conv.weight,
+            self._packed(x, padding, extra, stride, dilation),
             layer.conv.bias,
-            [layer.padding] * 2,
-            list(extra),
-            [2, 2],
-            [1, 1],
+            padding,
+            extra,
+            stride,
+            dilation,
             1,
             "relu",
             [None],
@@ -169,7 +236,7 @@ class FusedDecoder(nn.Module):
         super().__init__()
         self.up1, self.up2 = FusedUpConv(decoder.up1), FusedUpConv(decoder.up2)
         self.conv1, self.conv2 = FusedConv(decoder.conv1), FusedConv(decoder.conv2)
-        self.output = decoder.output
+        self.output = PointwiseConv(decoder.output)
 
     def forward(
         self, hidden: torch.Tensor, skips: Sequence[torch.Tensor], size: tuple[int, int]
@@ -207,8 +274,11 @@ class FusedGates(nn.Module):
         super().__init__()
         self.memory = memory
         self.hidden_channels = memory.hidden_channels
-        self.x_paths = _stacked([memory.x_update, memory.x_reset, memory.x_candidate])
-        self.h_paths = _stacked([memory.h_update, memory.h_reset])
+        self.x_paths = PointwiseConv(
+            _stacked([memory.x_update, memory.x_reset, memory.x_candidate])
+        )
+        self.h_paths = PointwiseConv(_stacked([memory.h_update, memory.h_reset]))
+        self.h_candidate = PointwiseConv(memory.h_candidate)
 
     def align(self, *args, **kwargs) -> tuple[torch.Tensor, torch.Tensor]:
         return self.memory.align(*args, **kwargs)
@@ -218,7 +288,7 @@ class FusedGates(nn.Module):
         xs, hs = self.x_paths(x), self.h_paths(aligned)
         both = torch.sigmoid(xs[:, : 2 * c] + hs)  # z^t and r^t (eqs. 2-3) in one pass
         update, reset = both[:, :c], both[:, c:]
-        pre = xs[:, 2 * c :] + self.memory.h_candidate(reset * aligned)
+        pre = xs[:, 2 * c :] + self.h_candidate(reset * aligned)
         # eq. 4; tanh through float32 gives the same bf16 values 2.3x faster on this CPU
         candidate = torch.tanh(pre.float()).to(pre.dtype)
         return (1 - update) * aligned + update * candidate  # h^t, eq. 5
@@ -232,7 +302,7 @@ def _replace(module: nn.Module) -> None:
     for name, child in module.named_children():
         if isinstance(child, Decoder):
             setattr(module, name, FusedDecoder(child))
-        elif isinstance(child, Conv) and child.relu:
+        elif isinstance(child, Conv):
             setattr(module, name, FusedConv(child))
         elif isinstance(child, UpConv):
             setattr(module, name, FusedUpConv(child))
