@@ -47,7 +47,7 @@ def test_bench_peak_efficiency_stream_and_onnx(tmp_path, capsys):
     assert all(0 < r["efficiency"] and r["frames"] == 2 for r in data["network"])
     for r in data["network"]:  # the best peak call is at least its median: the ratio is lower
         assert r["efficiency"] <= r["efficiency_median"]
-        assert r["efficiency_paired"] > 0  # each frame against the probe burst before it
+        assert r["efficiency_paired"] > 0  # present; its formula: the test below
     (run,) = data["stream"]
     assert run["frames"] == 4 and data["fps_end_to_end"] == run["overlapped"]["fps_end_to_end"]
     assert run["sequential"]["frames"] == run["overlapped"]["frames"] >= 4

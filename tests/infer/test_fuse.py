@@ -114,12 +114,30 @@ def test_packed_weight_follows_the_input_size_and_the_weight(relu):
         assert (got < 0).any() != relu  # a linear layer keeps its negative values
 
     check(12, 20)
-    check(12, 20)  # the kept packing
-    check(16, 24)  # another input size: packed again
+    first = fused._packed._packed
+    check(12, 20)
+    assert fused._packed._packed is first  # kept for the same size
+    check(16, 24)  # another input size: packed again (oneDNN may choose another layout)
+    assert fused._packed._packed is not first
     with torch.no_grad():
         for conv in (fused.conv, plain.conv):
             conv.weight.mul_(-2.0)
     check(16, 24)  # the same size, new weights
+
+
+def test_a_copy_made_in_inference_mode_runs():
+    """Weights made under inference_mode are inference tensors (no version counter)."""
+    model = _model(width=0.25)
+    with torch.inference_mode():
+        streamer = DepthStreamer(model, precision="bf16")
+        fast = inference_copy(model, torch.bfloat16)
+    assert any(torch.is_inference(p) for p in fast.parameters())
+    frames = list(synthetic_frames(2, 64, 48, seed=4))
+    assert all(np.isfinite(streamer(f)).all() for f in frames)
+    x = torch.rand(1, 3, 48, 64).contiguous(memory_format=torch.channels_last)
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+        depth, _, _ = fast.step(x, None, None, None)
+    assert depth.shape == (1, 1, 48, 64)
 
 
 def test_bf16_streamer_runs_a_fused_copy_with_the_models_numbers():

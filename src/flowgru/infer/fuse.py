@@ -91,9 +91,11 @@ class SamePadBuffer:
 
 class PackedWeight:
     """A conv's weight in oneDNN's blocked layout for one input size, made on first use and
-    kept until the input size (or the weight, by its version counter) changes: oneDNN
-    reorders a plain weight on every call otherwise. Not module state: a deep copy of the
-    module makes its own."""
+    kept until the input size or the weight changes: oneDNN reorders a plain weight on every
+    call otherwise. A weight change is seen by its storage and its version counter, so an
+    in-place change through ``.data`` (which bypasses the counter) or of an inference tensor
+    (which has none) is not: the inference copy's weights are meant to stay as made. Not
+    module state: a deep copy of the module makes its own."""
 
     def __init__(self, conv: nn.Conv2d | nn.ConvTranspose2d) -> None:
         self.conv = conv
@@ -104,7 +106,8 @@ class PackedWeight:
         """The packed weight for input ``x``; ``layout`` is the op's padding, (output padding
         for a transposed conv,) stride and dilation lists."""
         weight = self.conv.weight
-        key = (tuple(x.shape), weight._version, weight.data_ptr(), *map(tuple, layout))
+        version = None if torch.is_inference(weight) else weight._version
+        key = (tuple(x.shape), version, weight.data_ptr(), *map(tuple, layout))
         if key != self._key:
             groups, size = self.conv.groups, list(x.shape)
             if isinstance(self.conv, nn.ConvTranspose2d):
