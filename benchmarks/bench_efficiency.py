@@ -2,9 +2,10 @@
 network frame of the streamer (bf16, the full official model by default) follows ``--calls``
 calls of the probe conv (the model's largest conv, alone, as ``flowgru bench`` times it), and
 the script prints the median over frames of frame FLOP rate / best probe call for the last
-1, 3 (``flowgru bench``'s ``efficiency_paired``), ... calls before each frame, then the median
-frame against the best and the median of all probe calls (``efficiency`` and
-``efficiency_median`` of ``flowgru bench`` take those two statistics over its rounds).
+1, 3, 6 and ``--calls`` calls before each frame (``flowgru bench``'s ``efficiency_paired`` is
+the last-3 figure of a 3-call burst), then the median frame against the best and the median
+of all these probe calls (``flowgru bench``'s ``efficiency`` and ``efficiency_median`` take
+those two statistics over its rounds' 0.3 s probe windows instead).
 
     python benchmarks/bench_efficiency.py [--model 1] [--size 960x320] [--frames 30] [--calls 10]
 """
@@ -38,7 +39,10 @@ def main(argv: list[str] | None = None) -> int:
     from flowgru.infer.perf import ConvProbe, largest_conv, model_flops
     from flowgru.size import parse_size
 
-    width = float(args.model)
+    try:
+        width = float(args.model)
+    except ValueError:
+        parser.error(f"--model must be a width such as 1 or 0.25, got {args.model!r}")
     size = parse_size(args.size)
     reference = largest_conv(_model(1.0, "official"), *size)
     flops = model_flops(_model(width, "official"), *size)
