@@ -16,7 +16,6 @@ import argparse
 import json
 import statistics
 import sys
-from pathlib import Path
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -35,7 +34,8 @@ def main(argv: list[str] | None = None) -> int:
 
     bound_openmp_spinning()
 
-    from flowgru.infer.bench import _model, _NetworkCase
+    from flowgru.atomic import write_text
+    from flowgru.infer.bench import _model, _NetworkCase, paired_efficiency
     from flowgru.infer.perf import ConvProbe, largest_conv, model_flops
     from flowgru.size import parse_size
 
@@ -56,9 +56,9 @@ def main(argv: list[str] | None = None) -> int:
         calls = [probe.time_call() for _ in range(args.calls)]
         frames.append((case.once() / 1000.0, calls))
 
-    def paired(last: int) -> float:
-        ratios = [(flops / t) / (reference.flops / min(c[-last:])) for t, c in frames]
-        return statistics.median(ratios)
+    def paired(last: int) -> float:  # flowgru bench's statistic, on the last calls
+        rates = [reference.flops / min(calls[-last:]) for _, calls in frames]
+        return paired_efficiency(flops, [t for t, _ in frames], rates)
 
     lasts = sorted({1, min(3, args.calls), min(6, args.calls), args.calls})
     frame_s = statistics.median(t for t, _ in frames)
@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
         f"against their median: {100 * median:.1f} %"
     )
     if args.json:
-        Path(args.json).write_text(json.dumps(results, indent=2) + "\n")
+        write_text(args.json, json.dumps(results, indent=2) + "\n")
     return 0
 
 

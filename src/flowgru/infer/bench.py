@@ -422,6 +422,14 @@ def run_bench(args) -> dict[str, Any]:
 PROBE_BURST = 3  # probe conv calls before each timed network frame (efficiency_paired)
 
 
+def paired_efficiency(flops: float, frame_seconds, probe_rates) -> float:
+    """Median over frames of a frame's FLOP rate (``flops`` in ``frame_seconds[i]``) over the
+    probe conv's rate measured beside it (``probe_rates[i]``, FLOP/s): ``efficiency_paired``."""
+    return statistics.median(
+        (flops / seconds) / rate for seconds, rate in zip(frame_seconds, probe_rates, strict=True)
+    )
+
+
 def _peak_key(precision: str, peaks) -> str:
     """The peak a network row is measured against: its own precision's, else fp32's."""
     return precision if precision in peaks else "fp32"
@@ -509,9 +517,6 @@ def _report_network(cases, flops, size, results) -> None:
         flop = flops[case.width]
         peak_key = _peak_key(case.precision, results["peak"])
         achieved = flop / (stats["ms_per_frame_median"] / 1000.0)
-        paired = [  # each frame against the probe's best call of the burst just before it
-            (flop / (ms / 1000.0)) / rate for ms, rate in zip(case.samples, case.probe_rates)
-        ]
         row = {
             "width": case.width,
             "variant": case.variant,
@@ -528,7 +533,10 @@ def _report_network(cases, flops, size, results) -> None:
             "efficiency_median": round(
                 achieved / (results["peak"][peak_key]["tflops_median"] * 1e12), 6
             ),
-            "efficiency_paired": round(statistics.median(paired), 6),
+            "efficiency_paired": round(  # each frame against the probe burst before it
+                paired_efficiency(flop, [ms / 1000.0 for ms in case.samples], case.probe_rates),
+                6,
+            ),
             "efficiency_reference": f"{peak_key} conv peak",
         }
         results["network"].append(row)
