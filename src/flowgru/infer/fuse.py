@@ -148,7 +148,6 @@ class PointwiseConv(nn.Module):
     def __init__(self, conv: nn.Conv2d) -> None:
         super().__init__()
         self.conv = conv
-        self.kernel_size = conv.kernel_size
         self._packed = PackedWeight(conv)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -247,7 +246,7 @@ class FusedDecoder(nn.Module):
         x = self.up1(hidden, tuple(skips[0].shape[-2:]))
         x = self.conv1(torch.cat([x, *skips], dim=1))
         x = self.conv2(self.up2.uncropped(x, size))  # exact inside size (see uncropped)
-        if self.output.kernel_size[0] > 1:  # a wider output conv reads past size too
+        if self.output.conv.kernel_size[0] > 1:  # a wider output conv reads past size too
             x = zero_past(x, size)
         return self.output(x)[..., : size[0], : size[1]]
 
