@@ -120,3 +120,36 @@ def test_paired_efficiency_is_the_median_of_per_frame_ratios():
     assert row["efficiency_paired"] == pytest.approx(statistics.median([1.0, 0.5, 1.0]))
     assert row["efficiency"] == pytest.approx(30e9 / 0.1e12)  # the median frame, 200 ms
     assert row["efficiency_median"] == pytest.approx(30e9 / 0.05e12)
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_conv_probe_times_the_conv_alone_on_inputs_of_its_dtype(precision):
+    """The probe's output is the conv of its shape, and nothing in its timed call casts: its
+    input is already in the compute dtype (an autocast call on a float32 input timed a cast of
+    the input and the weight too, and understated the peak)."""
+    import torch.nn.functional as F
+    from torch.utils._python_dispatch import TorchDispatchMode
+
+    from flowgru.infer.perf import ConvProbe, ConvShape
+
+    shape = ConvShape(1, 16, 12, 20, 24, 3, 1, 2, 2, 2 * 24 * 12 * 20 * 16 * 9)
+    probe = ConvProbe(shape, precision)
+    dtype = torch.bfloat16 if precision == "bf16" else torch.float32
+
+    class Ops(TorchDispatchMode):
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            called.append(str(func))
+            return func(*args, **(kwargs or {}))
+
+    called: list[str] = []
+    out = probe()
+    with Ops():
+        probe.time_call()
+    assert len(called) == 1 and "conv" in called[0], called  # one op: the conv, no cast
+    assert out.dtype == dtype and out.shape == (1, 24, 12, 20)
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(1, 16, 12, 20, generator=g)
+    w = torch.randn(24, 16, 3, 3, generator=g)
+    expected = F.conv2d(x.to(dtype).double(), w.to(dtype).double(), padding=2, dilation=2)
+    tolerance = 0.05 if precision == "bf16" else 1e-4  # bf16 output rounding: 2^-8 relative
+    assert torch.allclose(out.double(), expected, rtol=tolerance, atol=tolerance)

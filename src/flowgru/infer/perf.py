@@ -10,13 +10,11 @@ against (network FLOPs / network time / conv peak).
 
 from __future__ import annotations
 
-import contextlib
 import time
 from dataclasses import asdict, dataclass
 
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 
 
 @dataclass(frozen=True)
@@ -107,10 +105,14 @@ def _int8_conv(shape: ConvShape, x: torch.Tensor, w: torch.Tensor):
 
 
 class ConvProbe:
-    """One convolution of ``shape``, built once, to time alone: in ``precision`` ``fp32`` or
-    ``bf16`` (autocast, as the streamer runs it; the conv alone, no fused ReLU assumed), or
-    ``int8`` (oneDNN's uint8 × int8 conv with ReLU, bf16 output: ``flowgru.infer.int8``).
-    :meth:`time_call` gives one call's seconds, ``shape.flops`` its FLOPs."""
+    """One convolution of ``shape``, built once, to time alone at its best: in ``precision``
+    ``fp32``, ``bf16`` or ``int8`` (oneDNN's uint8 × int8 conv with ReLU, bf16 output:
+    ``flowgru.infer.int8``). Input, weight and bias are made in the compute dtype beforehand,
+    as the network's inner convs get them (an autocast call on a float32 input would time a
+    cast of the input and the weight too: ~15 % of this conv here); on the CPU the bf16 weight
+    is kept in oneDNN's blocked layout, as the inference copy keeps its own
+    (``flowgru.infer.fuse.PackedWeight``). :meth:`time_call` gives one call's seconds,
+    :meth:`__call__` the output, ``shape.flops`` its FLOPs."""
 
     def __init__(
         self,
@@ -119,30 +121,44 @@ class ConvProbe:
         device: torch.device | str = "cpu",
         channels_last: bool = True,
     ) -> None:
+        from flowgru.infer.fuse import PackedWeight, conv_pointwise
+
         self.shape, self.precision = shape, precision
         self.device = device = torch.device(device)
         fmt = torch.channels_last if channels_last else torch.contiguous_format
         g = torch.Generator().manual_seed(0)
         x = torch.randn(shape.batch, shape.in_channels, shape.height, shape.width, generator=g)
-        w = torch.randn(
-            shape.out_channels, shape.in_channels, shape.kernel, shape.kernel, generator=g
+        conv = nn.Conv2d(
+            shape.in_channels,
+            shape.out_channels,
+            shape.kernel,
+            shape.stride,
+            shape.padding,
+            shape.dilation,
         )
-        b = torch.zeros(shape.out_channels)
-        x, w, b = x.to(device).contiguous(memory_format=fmt), w.to(device), b.to(device)
-        w = w.contiguous(memory_format=fmt)
+        with torch.no_grad():
+            conv.weight.copy_(torch.randn(conv.weight.shape, generator=g))
+            conv.bias.zero_()
         if precision == "int8":
-            self._call = _int8_conv(shape, x, w)
+            self._call = _int8_conv(shape, x.contiguous(memory_format=fmt), conv.weight)
+            return
+        dtype = torch.bfloat16 if precision == "bf16" else torch.float32
+        conv = conv.to(device, dtype).to(memory_format=fmt).requires_grad_(False)
+        x = x.to(device, dtype).contiguous(memory_format=fmt)
+        if dtype == torch.bfloat16 and device.type == "cpu" and channels_last:
+            packed, padding = PackedWeight(conv), [shape.padding] * 2
+            self._call = lambda: conv_pointwise(conv, packed, x, padding, relu=False)
         else:
-            self._call = lambda: F.conv2d(x, w, b, shape.stride, shape.padding, shape.dilation)
+            self._call = lambda: conv(x)
 
-    def _context(self):
-        if self.precision == "bf16":
-            return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)
-        return contextlib.nullcontext()
+    def __call__(self) -> torch.Tensor:
+        """The conv's output."""
+        with torch.inference_mode():
+            return self._call()
 
     def time_call(self) -> float:
         """Seconds of one call (the device synchronised)."""
-        with torch.inference_mode(), self._context():
+        with torch.inference_mode():
             t0 = time.perf_counter()
             self._call()
             if self.device.type == "cuda":
