@@ -8,8 +8,10 @@ from flowgru.infer.fuse import (
     FusedConv,
     FusedGates,
     FusedUpConv,
+    batch_to_space,
     fusion_available,
     inference_copy,
+    space_to_batch,
 )
 from flowgru.infer.stream import synthetic_frames
 from flowgru.infer.streamer import DepthStreamer
@@ -58,6 +60,7 @@ def test_bf16_copy_is_bit_identical_to_autocast_on_the_model(overrides, hw):
     fast = inference_copy(model, torch.bfloat16)
     fused = [m for m in fast.modules() if isinstance(m, (FusedConv, FusedUpConv))]
     assert len(fused) >= 30  # the encoder's, refine's and decoder's conv + ReLU layers
+    assert sum(getattr(m, "undilated", False) for m in fused) == 4  # Econv6a, 7a of each stream
     assert isinstance(fast.memory, FusedGates)  # the gates' convs stacked
     g = torch.Generator().manual_seed(1)
     size = (1, 3, *hw)  # 46×70: the network pads to 48×72, stride-2 convs pad 'SAME'
@@ -94,6 +97,37 @@ def test_fused_conv_applies_the_relu_and_casts_a_float32_input_as_autocast_would
     assert (expected == 0).any() and (expected > 0).any()
     assert torch.equal(cast, expected)
     assert torch.equal(direct, expected)
+
+
+def test_space_to_batch_is_undone_by_batch_to_space():
+    x = (
+        torch.arange(2 * 3 * 8 * 12.0)
+        .reshape(2, 3, 8, 12)
+        .contiguous(memory_format=torch.channels_last)
+    )
+    batch = space_to_batch(x, 4)
+    assert batch.shape == (32, 3, 2, 3) and batch.is_contiguous(memory_format=torch.channels_last)
+    assert torch.equal(batch[(1 * 4 + 2) * 4 + 3], x[1, :, 2::4, 3::4])  # image 1, offset (2, 3)
+    assert torch.equal(batch_to_space(batch, 4), x)
+
+
+@pytest.mark.parametrize("hw", [(32, 48), (20, 37), (5, 9)], ids=["multiple", "padded", "small"])
+@pytest.mark.parametrize("relu", [True, False], ids=["relu", "linear"])
+def test_a_dilated_conv_run_undilated_on_sub_grids_gives_the_same_values(hw, relu):
+    torch.manual_seed(0)
+    layer = Conv(24, 40, 3, dilation=16, relu=relu).eval()
+    with torch.no_grad():
+        layer.conv.bias.add_(0.1)
+    fused = FusedConv(inference_copy(layer, torch.bfloat16))
+    assert fused.undilated
+    x = torch.randn(2, 24, *hw).relu().contiguous(memory_format=torch.channels_last)
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+        expected = layer(x)
+        got = [fused(x), fused(x)]  # the second from the kept zero-padded buffer
+    assert (expected != 0).all() if not relu else ((expected == 0).any() and (expected > 0).any())
+    for y in got:
+        assert y.shape == expected.shape and y.is_contiguous(memory_format=torch.channels_last)
+        assert torch.equal(y, expected)
 
 
 @pytest.mark.parametrize("relu", [True, False], ids=["relu", "linear"])

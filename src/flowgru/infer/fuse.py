@@ -18,6 +18,9 @@ Costs of the eager bf16 step that the copy removes without changing a single out
   reordered for the input size it last saw (:class:`PackedWeight`), and the convs without a
   ReLU (the gates', the refine heads', the depth output) take the same oneDNN call with no
   post-op: the same values.
+* **oneDNN's dilated kernel**: the dilation-16 convs run undilated on the 256 sub-grids of
+  every 16th pixel as one batch (:class:`FusedConv`; the same products summed, 1.1-1.2× on
+  these layers here).
 * **copies of cropped views**: Dconv2b reads Dconv2a's whole output with the rows and columns
   past the frame size zeroed (:class:`FusedDecoder`), which is what its zero padding would
   have read, instead of a cropped view that the conv copied first.
@@ -122,11 +125,17 @@ class PackedWeight:
 
 
 def conv_pointwise(
-    conv: nn.Conv2d, packed: PackedWeight, x: torch.Tensor, padding: list[int], relu: bool
+    conv: nn.Conv2d,
+    packed: PackedWeight,
+    x: torch.Tensor,
+    padding: list[int],
+    relu: bool,
+    dilation: list[int] | None = None,
 ) -> torch.Tensor:
-    """``conv`` of ``x`` (same dtype as its weight) with ``padding``, + ReLU if ``relu``, as
-    one oneDNN call on the packed weight."""
-    stride, dilation = list(conv.stride), list(conv.dilation)
+    """``conv`` of ``x`` (same dtype as its weight) with ``padding`` (and ``dilation`` where
+    given, else the conv's), + ReLU if ``relu``, as one oneDNN call on the packed weight."""
+    stride = list(conv.stride)
+    dilation = list(conv.dilation) if dilation is None else dilation
     return torch.ops.mkldnn._convolution_pointwise(
         x,
         packed(x, padding, stride, dilation),
@@ -139,6 +148,27 @@ def conv_pointwise(
         [None] if relu else [],
         "",
     )
+
+
+SPACE_TO_BATCH_DILATION = 16  # the dilation from which FusedConv runs a conv undilated
+
+
+def space_to_batch(x: torch.Tensor, d: int) -> torch.Tensor:
+    """N×C×H×W channels-last (H, W multiples of ``d``) → its d² sub-grids of every d-th pixel
+    (row offset i, column offset j at batch index (n·d + i)·d + j), channels-last."""
+    n, c, h, w = x.shape
+    grid = x.permute(0, 2, 3, 1).reshape(n, h // d, d, w // d, d, c)
+    batch = grid.permute(0, 2, 4, 1, 3, 5).reshape(n * d * d, h // d, w // d, c)
+    return batch.permute(0, 3, 1, 2)
+
+
+def batch_to_space(y: torch.Tensor, d: int) -> torch.Tensor:
+    """The inverse of :func:`space_to_batch`."""
+    nd, c, h, w = y.shape
+    n = nd // (d * d)
+    grid = y.permute(0, 2, 3, 1).reshape(n, d, d, h, w, c)
+    space = grid.permute(0, 3, 1, 4, 2, 5).reshape(n, h * d, w * d, c)
+    return space.permute(0, 3, 1, 2)
 
 
 class PointwiseConv(nn.Module):
@@ -164,6 +194,11 @@ class FusedConv(nn.Module):
 
     A float32 input under autocast (the first conv of a stream sees the standardised frame)
     is cast first, as autocast would; any other dtype mismatch falls back to the plain conv.
+    A stride-1 conv dilated by ``d`` ≥ :data:`SPACE_TO_BATCH_DILATION` (the encoder's Econv6a
+    and Econv7a, d = 16) runs undilated on the d² sub-grids of every d-th pixel, batched
+    (:func:`space_to_batch`; the map zero-padded to multiples of d first, which is what its
+    zero padding reads there): each output is the same sum of the same products, and oneDNN's
+    dilated kernel runs these shapes at ~60 % of its undilated rate here.
     """
 
     def __init__(self, layer: Conv) -> None:
@@ -174,6 +209,17 @@ class FusedConv(nn.Module):
         k, s, d = self.conv.kernel_size[0], self.conv.stride[0], self.conv.dilation[0]
         self._pad = SamePadBuffer(k, s, d)
         self._packed = PackedWeight(self.conv)
+        padding = self.conv.padding
+        self.undilated = (
+            s == 1
+            and d >= SPACE_TO_BATCH_DILATION
+            and self.conv.dilation == (d, d)
+            and isinstance(padding, tuple)
+            and padding[0] == padding[1]
+            and padding[0] % d == 0
+            and not self.same_padding
+        )
+        self._grid_buffer: torch.Tensor | None = None  # the input zero-padded to multiples of d
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         conv = self.conv
@@ -182,7 +228,30 @@ class FusedConv(nn.Module):
         if x.dtype != conv.weight.dtype:
             x = conv(x)
             return F.relu(x, inplace=True) if self.relu else x
+        if self.undilated and x.is_contiguous(memory_format=torch.channels_last):
+            return self._space_to_batch(x)
         return conv_pointwise(conv, self._packed, x, list(conv.padding), self.relu)
+
+    def _space_to_batch(self, x: torch.Tensor) -> torch.Tensor:
+        d = self.conv.dilation[0]
+        h, w = x.shape[-2:]
+        size = (-(-h // d) * d, -(-w // d) * d)
+        if size != (h, w):  # zero rows and columns below and right, kept from frame to frame
+            buffer = self._grid_buffer
+            if buffer is None or buffer.shape != (*x.shape[:2], *size) or buffer.dtype != x.dtype:
+                buffer = x.new_zeros(*x.shape[:2], *size).contiguous(
+                    memory_format=torch.channels_last
+                )
+                self._grid_buffer = buffer
+            buffer[..., :h, :w].copy_(x)
+            x = buffer
+        padding = [self.conv.padding[0] // d] * 2
+        batch = space_to_batch(x, d)
+        y = conv_pointwise(self.conv, self._packed, batch, padding, self.relu, dilation=[1, 1])
+        y = batch_to_space(y, d)
+        if size != (h, w):
+            y = y[..., :h, :w].contiguous(memory_format=torch.channels_last)
+        return y
 
 
 class FusedUpConv(nn.Module):
