@@ -12,6 +12,7 @@ import torch
 import torch.nn as nn
 
 from flowgru.model.layers import Conv, channels
+from flowgru.ops.cat import cat_channels
 from flowgru.ops.pyramid import halve
 
 
@@ -87,8 +88,9 @@ class FlowRefineNet(nn.Module):
 
         def head(residual: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
             # the flow in the residual's dtype before the cat: under bf16 autocast the same
-            # values as casting the float32 cat for the conv, one float32 copy less
-            return torch.cat([residual, flow.to(residual.dtype)], dim=1)
+            # values as casting the float32 cat for the conv, one float32 copy less; two
+            # 2-channel maps: a cat word by word (flowgru.ops.cat)
+            return cat_channels([residual, flow.to(residual.dtype)])
 
         r1 = self.out1(head(self.residual1(f1), flows[0]))
 
