@@ -125,15 +125,20 @@ def test_paired_efficiency_is_the_median_of_per_frame_ratios():
 @pytest.mark.parametrize("precision", ["fp32", "bf16"])
 def test_conv_probe_times_the_conv_alone_on_inputs_of_its_dtype(precision):
     """The probe's output is the conv of its shape, and nothing in its timed call casts: its
-    input is already in the compute dtype (an autocast call on a float32 input timed a cast of
-    the input and the weight too, and understated the peak)."""
+    input is already in the compute dtype (an autocast call on a float32 input timed casts of
+    the input, weight and bias too, and understated the peak). A bf16 probe takes the fused
+    copy's oneDNN call on a packed weight where the copy fuses; the global random state is left
+    as it is."""
     import torch.nn.functional as F
     from torch.utils._python_dispatch import TorchDispatchMode
 
+    from flowgru.infer.fuse import fusion_available
     from flowgru.infer.perf import ConvProbe, ConvShape
 
     shape = ConvShape(1, 16, 12, 20, 24, 3, 1, 2, 2, 2 * 24 * 12 * 20 * 16 * 9)
+    state = torch.get_rng_state()
     probe = ConvProbe(shape, precision)
+    assert torch.equal(torch.get_rng_state(), state)
     dtype = torch.bfloat16 if precision == "bf16" else torch.float32
 
     class Ops(TorchDispatchMode):
@@ -146,6 +151,8 @@ def test_conv_probe_times_the_conv_alone_on_inputs_of_its_dtype(precision):
     with Ops():
         probe.time_call()
     assert len(called) == 1 and "conv" in called[0], called  # one op: the conv, no cast
+    if precision == "bf16" and fusion_available(torch.device("cpu")):
+        assert "_convolution_pointwise" in called[0]  # the packed weight, as the copy runs it
     assert out.dtype == dtype and out.shape == (1, 24, 12, 20)
     g = torch.Generator().manual_seed(0)
     x = torch.randn(1, 16, 12, 20, generator=g)

@@ -11,6 +11,7 @@ from flowgru.infer.fuse import (
     batch_to_space,
     fusion_available,
     inference_copy,
+    onednn_uses_amx,
     space_to_batch,
 )
 from flowgru.infer.stream import synthetic_frames
@@ -19,7 +20,8 @@ from flowgru.model import FlowGRU, ModelConfig
 from flowgru.model.layers import Conv
 
 pytestmark = pytest.mark.skipif(
-    not fusion_available(torch.device("cpu")), reason="oneDNN is not available in this build"
+    not fusion_available(torch.device("cpu")),
+    reason="oneDNN's bf16 convolutions are not available in this build or on this CPU",
 )
 
 
@@ -52,15 +54,25 @@ def _steps(model, frames, flows):
         ({"variant": "paper", "width": 0.25}, (46, 70)),
         ({"variant": "official", "width": 0.25, "memory": "convgru"}, (46, 70)),
         ({"variant": "official", "width": 0.25, "decoder_kernel": 5, "output_kernel": 5}, (48, 72)),
+        ({"variant": "official", "width": 1.0}, (64, 128)),  # the full model's channels
     ],
-    ids=["official", "official-4n", "release-test-recurrence", "paper", "convgru", "same-k5-4n"],
+    ids=[
+        "official",
+        "official-4n",
+        "release-test-recurrence",
+        "paper",
+        "convgru",
+        "same-k5-4n",
+        "full-width",
+    ],
 )
 def test_bf16_copy_is_bit_identical_to_autocast_on_the_model(overrides, hw):
     model = _model(**overrides)
     fast = inference_copy(model, torch.bfloat16)
     fused = [m for m in fast.modules() if isinstance(m, (FusedConv, FusedUpConv))]
     assert len(fused) >= 30  # the encoder's, refine's and decoder's conv + ReLU layers
-    assert sum(getattr(m, "undilated", False) for m in fused) == 4  # Econv6a, 7a of each stream
+    undilated = sum(getattr(m, "undilated", False) for m in fused)
+    assert undilated == (4 if onednn_uses_amx() else 0)  # Econv6a, 7a of each stream
     assert isinstance(fast.memory, FusedGates)  # the gates' convs stacked
     g = torch.Generator().manual_seed(1)
     size = (1, 3, *hw)  # 46×70: the network pads to 48×72, stride-2 convs pad 'SAME'
@@ -111,6 +123,10 @@ def test_space_to_batch_is_undone_by_batch_to_space():
     assert torch.equal(batch_to_space(batch, 4), x)
 
 
+amx = pytest.mark.skipif(not onednn_uses_amx(), reason="undilated convs run on AMX only")
+
+
+@amx
 @pytest.mark.parametrize("hw", [(32, 48), (20, 37), (5, 9)], ids=["multiple", "padded", "small"])
 @pytest.mark.parametrize("relu", [True, False], ids=["relu", "linear"])
 def test_a_dilated_conv_run_undilated_on_sub_grids_gives_the_same_values(hw, relu):
@@ -128,6 +144,26 @@ def test_a_dilated_conv_run_undilated_on_sub_grids_gives_the_same_values(hw, rel
     for y in got:
         assert y.shape == expected.shape and y.is_contiguous(memory_format=torch.channels_last)
         assert torch.equal(y, expected)
+
+
+@pytest.mark.parametrize(
+    ("layer", "sizes"),
+    [
+        (lambda: Conv(8, 8, 3, dilation=16), [(30, 20), (20, 20), (30, 20)]),  # pad to 32 × 32
+        (lambda: Conv(8, 8, 3, stride=2, same_padding=True), [(6, 6), (5, 5), (6, 6)]),  # 7 × 7
+    ],
+    ids=["undilated", "same-pad"],
+)
+def test_a_kept_pad_buffer_is_zeroed_again_for_a_new_input_size(layer, sizes):
+    """Two input sizes can pad to one buffer shape: the border left by the larger input must
+    not be read as padding for the smaller one."""
+    torch.manual_seed(0)
+    layer = layer().eval()
+    fused = FusedConv(inference_copy(layer, torch.bfloat16))
+    for hw in sizes:
+        x = (torch.rand(1, 8, *hw) + 1).contiguous(memory_format=torch.channels_last)
+        with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+            assert torch.equal(fused(x), layer(x)), hw
 
 
 @pytest.mark.parametrize("relu", [True, False], ids=["relu", "linear"])

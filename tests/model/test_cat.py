@@ -53,3 +53,14 @@ def test_the_gradient_flows_through_the_fallback():
     a, b = _map(2, dtype=torch.float32).requires_grad_(), _map(2, dtype=torch.float32, seed=1)
     cat_channels([a, b])[:, :2].sum().backward()
     assert torch.equal(a.grad, torch.ones_like(a))
+
+
+def test_a_compiled_graph_takes_torch_cat():
+    """Under torch.compile the word path (storage offsets, dtype views) would break the graph:
+    the traced function takes torch.cat and still gives its values."""
+    compiler = getattr(torch, "compiler", None)
+    if getattr(compiler, "is_compiling", None) is None:
+        pytest.skip("torch.compiler.is_compiling needs torch 2.3")
+    maps = [_map(2), _map(2, seed=1)]
+    traced = torch.compile(cat_channels, backend="eager", fullgraph=True)
+    assert torch.equal(traced(maps), torch.cat(maps, dim=1))

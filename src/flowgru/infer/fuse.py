@@ -18,9 +18,10 @@ Costs of the eager bf16 step that the copy removes without changing a single out
   reordered for the input size it last saw (:class:`PackedWeight`), and the convs without a
   ReLU (the gates', the refine heads', the depth output) take the same oneDNN call with no
   post-op: the same values.
-* **oneDNN's dilated kernel**: the dilation-16 convs run undilated on the 256 sub-grids of
-  every 16th pixel as one batch (:class:`FusedConv`; the same products summed, 1.1-1.2× on
-  these layers here).
+* **oneDNN's dilated kernel**: where oneDNN runs on AMX, the dilation-16 convs run undilated
+  on the 256 sub-grids of every 16th pixel as one batch (:class:`FusedConv`; the same
+  products summed in the same order there, 1.1-1.2× on these layers; oneDNN's AVX-512 kernels
+  sum them in another order, so the copy keeps the dilated conv on CPUs without AMX).
 * **copies of cropped views**: Dconv2b reads Dconv2a's whole output with the rows and columns
   past the frame size zeroed (:class:`FusedDecoder`), which is what its zero padding would
   have read, instead of a cropped view that the conv copied first.
@@ -35,6 +36,7 @@ training). ``tests/infer/test_fuse.py`` checks that the copy's outputs equal the
 from __future__ import annotations
 
 import copy
+import os
 from collections.abc import Sequence
 
 import torch
@@ -47,8 +49,23 @@ from flowgru.model.memory import FlowGuidedMemory
 
 
 def fusion_available(device: torch.device) -> bool:
-    """oneDNN's fused convolutions exist on this build and the model runs on the CPU."""
-    return device.type == "cpu" and torch.backends.mkldnn.is_available()
+    """oneDNN's fused bf16 convolutions exist on this build and CPU (they need AVX-512), and
+    the model runs on the CPU."""
+    return (
+        device.type == "cpu"
+        and torch.backends.mkldnn.is_available()
+        and torch.ops.mkldnn._is_mkldnn_bf16_supported()
+    )
+
+
+def onednn_uses_amx() -> bool:
+    """oneDNN runs bf16 convs on AMX tiles here: the CPU has them, and no ``ONEDNN_MAX_CPU_ISA``
+    (or ``DNNL_MAX_CPU_ISA``) caps oneDNN below AMX."""
+    cap = (os.environ.get("ONEDNN_MAX_CPU_ISA") or os.environ.get("DNNL_MAX_CPU_ISA") or "").upper()
+    if cap and cap != "ALL" and "AMX" not in cap:
+        return False
+    is_amx = getattr(torch.cpu, "_is_amx_tile_supported", None)
+    return bool(is_amx and is_amx())
 
 
 def _autocast_input_dtype(x: torch.Tensor, weight: torch.Tensor) -> torch.dtype:
@@ -67,29 +84,45 @@ def _autocast_input_dtype(x: torch.Tensor, weight: torch.Tensor) -> torch.dtype:
     return x.dtype
 
 
-class SamePadBuffer:
-    """TF 'SAME' padding into a buffer kept from frame to frame: only its inside is written
-    (cast to ``dtype`` on the way), so its zero border is filled once (``F.pad`` fills a new
-    tensor per call). The buffer takes the input's memory format; it is not module state."""
+class PadBuffer:
+    """Zero padding into a buffer kept from frame to frame: only its inside is written (cast
+    to ``dtype`` on the way), so its zero border is filled once (``F.pad`` fills a new tensor
+    per call), and again when the input's size changes (two sizes can pad to one shape, at
+    other offsets). The buffer takes the input's memory format; it is not module state."""
 
-    def __init__(self, kernel: int, stride: int, dilation: int) -> None:
-        self.kernel, self.stride, self.dilation = kernel, stride, dilation
+    def __init__(self) -> None:
         self.buffer: torch.Tensor | None = None  # zero border, the input copied inside
+        self._key: tuple | None = None  # what the border was made for
 
-    def __call__(self, x: torch.Tensor, dtype: torch.dtype | None = None) -> torch.Tensor:
+    def pad(
+        self, x: torch.Tensor, pads: tuple[int, int, int, int], dtype: torch.dtype | None = None
+    ) -> torch.Tensor:
+        """``x`` padded by ``pads`` = (left, right, top, bottom) zero columns and rows."""
         dtype = x.dtype if dtype is None else dtype
         h, w = x.shape[-2:]
+        left, right, top, bottom = pads
         last = x.is_contiguous(memory_format=torch.channels_last)
         fmt = torch.channels_last if last else torch.contiguous_format
-        left, right, top, bottom = tf_same_padding(h, w, self.kernel, self.stride, self.dilation)
-        shape = (*x.shape[:2], h + top + bottom, w + left + right)
-        buffer = self.buffer
-        if buffer is None or buffer.shape != shape or buffer.dtype != dtype:
+        key = (tuple(x.shape), pads, dtype, fmt, x.device)
+        if self.buffer is None or key != self._key:
+            shape = (*x.shape[:2], h + top + bottom, w + left + right)
             buffer = torch.empty(shape, dtype=dtype, device=x.device, memory_format=fmt)
-            buffer.zero_()
-            self.buffer = buffer
-        buffer[..., top : top + h, left : left + w].copy_(x)
-        return buffer
+            self.buffer, self._key = buffer.zero_(), key
+        self.buffer[..., top : top + h, left : left + w].copy_(x)
+        return self.buffer
+
+
+class SamePadBuffer(PadBuffer):
+    """TF 'SAME' padding (:func:`~flowgru.model.layers.tf_same_padding`) into a kept buffer."""
+
+    def __init__(self, kernel: int, stride: int, dilation: int) -> None:
+        super().__init__()
+        self.kernel, self.stride, self.dilation = kernel, stride, dilation
+
+    def __call__(self, x: torch.Tensor, dtype: torch.dtype | None = None) -> torch.Tensor:
+        h, w = x.shape[-2:]
+        pads = tf_same_padding(h, w, self.kernel, self.stride, self.dilation)
+        return self.pad(x, pads, dtype)
 
 
 class PackedWeight:
@@ -150,7 +183,10 @@ def conv_pointwise(
     )
 
 
-SPACE_TO_BATCH_DILATION = 16  # the dilation from which FusedConv runs a conv undilated
+# The dilation from which FusedConv runs a conv undilated on sub-grids: from 16 it is faster
+# (the encoder's 128→128 d16: 4.27 → 3.55 ms, 128→256 d16: 6.66 → 5.96 ms); d = 2, 4, 8 run
+# 1.5-1.9× slower that way (docs/performance.md, run K).
+SPACE_TO_BATCH_DILATION = 16
 
 
 def space_to_batch(x: torch.Tensor, d: int) -> torch.Tensor:
@@ -194,11 +230,12 @@ class FusedConv(nn.Module):
 
     A float32 input under autocast (the first conv of a stream sees the standardised frame)
     is cast first, as autocast would; any other dtype mismatch falls back to the plain conv.
-    A stride-1 conv dilated by ``d`` ≥ :data:`SPACE_TO_BATCH_DILATION` (the encoder's Econv6a
-    and Econv7a, d = 16) runs undilated on the d² sub-grids of every d-th pixel, batched
-    (:func:`space_to_batch`; the map zero-padded to multiples of d first, which is what its
-    zero padding reads there): each output is the same sum of the same products, and oneDNN's
-    dilated kernel runs these shapes at ~60 % of its undilated rate here.
+    Where oneDNN runs on AMX, a stride-1 conv dilated by ``d`` ≥
+    :data:`SPACE_TO_BATCH_DILATION` (the encoder's Econv6a and Econv7a, d = 16) runs undilated
+    on the d² sub-grids of every d-th pixel, batched (:func:`space_to_batch`; the map
+    zero-padded to multiples of d first, which is what its zero padding reads there). Each
+    output is the same sum of the same products, and oneDNN's AMX kernel adds them in the same
+    order (bit-identical, tested); its AVX-512 kernels do not (2-360 values of a map differ).
     """
 
     def __init__(self, layer: Conv) -> None:
@@ -211,7 +248,8 @@ class FusedConv(nn.Module):
         self._packed = PackedWeight(self.conv)
         padding = self.conv.padding
         self.undilated = (
-            s == 1
+            onednn_uses_amx()
+            and s == 1
             and d >= SPACE_TO_BATCH_DILATION
             and self.conv.dilation == (d, d)
             and isinstance(padding, tuple)
@@ -219,7 +257,7 @@ class FusedConv(nn.Module):
             and padding[0] % d == 0
             and not self.same_padding
         )
-        self._grid_buffer: torch.Tensor | None = None  # the input zero-padded to multiples of d
+        self._grid = PadBuffer()  # the input zero-padded to multiples of d
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         conv = self.conv
@@ -229,22 +267,15 @@ class FusedConv(nn.Module):
             x = conv(x)
             return F.relu(x, inplace=True) if self.relu else x
         if self.undilated and x.is_contiguous(memory_format=torch.channels_last):
-            return self._space_to_batch(x)
+            return self._undilated(x)
         return conv_pointwise(conv, self._packed, x, list(conv.padding), self.relu)
 
-    def _space_to_batch(self, x: torch.Tensor) -> torch.Tensor:
+    def _undilated(self, x: torch.Tensor) -> torch.Tensor:
         d = self.conv.dilation[0]
         h, w = x.shape[-2:]
         size = (-(-h // d) * d, -(-w // d) * d)
-        if size != (h, w):  # zero rows and columns below and right, kept from frame to frame
-            buffer = self._grid_buffer
-            if buffer is None or buffer.shape != (*x.shape[:2], *size) or buffer.dtype != x.dtype:
-                buffer = x.new_zeros(*x.shape[:2], *size).contiguous(
-                    memory_format=torch.channels_last
-                )
-                self._grid_buffer = buffer
-            buffer[..., :h, :w].copy_(x)
-            x = buffer
+        if size != (h, w):  # zero rows and columns below and right
+            x = self._grid.pad(x, (0, size[1] - w, 0, size[0] - h))
         padding = [self.conv.padding[0] // d] * 2
         batch = space_to_batch(x, d)
         y = conv_pointwise(self.conv, self._packed, batch, padding, self.relu, dilation=[1, 1])

@@ -96,7 +96,10 @@ def _int8_conv(shape: ConvShape, x: torch.Tensor, w: torch.Tensor):
     from flowgru.infer.int8 import QuantConv, quantise
     from flowgru.model.layers import Conv
 
-    layer = Conv(shape.in_channels, shape.out_channels, shape.kernel, shape.stride, shape.dilation)
+    with torch.random.fork_rng(devices=[]):  # the layer's init draws from the global state
+        layer = Conv(
+            shape.in_channels, shape.out_channels, shape.kernel, shape.stride, shape.dilation
+        )
     with torch.no_grad():
         layer.conv.weight.copy_(w)
     quantised = QuantConv(layer, 4.0 / 255, None)
@@ -108,11 +111,12 @@ class ConvProbe:
     """One convolution of ``shape``, built once, to time alone at its best: in ``precision``
     ``fp32``, ``bf16`` or ``int8`` (oneDNN's uint8 × int8 conv with ReLU, bf16 output:
     ``flowgru.infer.int8``). Input, weight and bias are made in the compute dtype beforehand,
-    as the network's inner convs get them (an autocast call on a float32 input would time a
-    cast of the input and the weight too: ~15 % of this conv here); on the CPU the bf16 weight
-    is kept in oneDNN's blocked layout, as the inference copy keeps its own
-    (``flowgru.infer.fuse.PackedWeight``). :meth:`time_call` gives one call's seconds,
-    :meth:`__call__` the output, ``shape.flops`` its FLOPs."""
+    as the network's inner convs get them (an autocast call on a float32 input also times the
+    casts of input, weight and bias: 12.07 against 9.92 ms for the full model's largest conv
+    here); where the inference copy fuses bf16 convs (``flowgru.infer.fuse.fusion_available``),
+    the bf16 weight is kept in oneDNN's blocked layout as the copy keeps its own
+    (``PackedWeight``). :meth:`time_call` gives one call's seconds, :meth:`__call__` the
+    output, ``shape.flops`` its FLOPs. The global random state is left as it is."""
 
     def __init__(
         self,
@@ -121,14 +125,15 @@ class ConvProbe:
         device: torch.device | str = "cpu",
         channels_last: bool = True,
     ) -> None:
-        from flowgru.infer.fuse import PackedWeight, conv_pointwise
+        from flowgru.infer.fuse import PackedWeight, conv_pointwise, fusion_available
 
         self.shape, self.precision = shape, precision
         self.device = device = torch.device(device)
         fmt = torch.channels_last if channels_last else torch.contiguous_format
         g = torch.Generator().manual_seed(0)
         x = torch.randn(shape.batch, shape.in_channels, shape.height, shape.width, generator=g)
-        conv = nn.Conv2d(
+        conv = nn.utils.skip_init(
+            nn.Conv2d,
             shape.in_channels,
             shape.out_channels,
             shape.kernel,
@@ -145,7 +150,7 @@ class ConvProbe:
         dtype = torch.bfloat16 if precision == "bf16" else torch.float32
         conv = conv.to(device, dtype).to(memory_format=fmt).requires_grad_(False)
         x = x.to(device, dtype).contiguous(memory_format=fmt)
-        if dtype == torch.bfloat16 and device.type == "cpu" and channels_last:
+        if dtype == torch.bfloat16 and fusion_available(device) and channels_last:
             packed, padding = PackedWeight(conv), [shape.padding] * 2
             self._call = lambda: conv_pointwise(conv, packed, x, padding, relu=False)
         else:

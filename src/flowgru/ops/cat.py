@@ -2,8 +2,8 @@
 
 ``torch.cat(maps, dim=1)`` of channels-last maps copies each pixel's run of channels with a
 ``memcpy`` of its own: for the refine network's 2-channel bf16 maps at full resolution, that is
-four bytes per call (1.13 ms for two 960×320 maps here). :func:`cat_channels` copies runs of
-one 4- or 8-byte word as such words, in strided element-wise copies (0.20 ms for those two).
+four bytes per call (1.19 ms for two 960×320 maps here). :func:`cat_channels` copies runs of
+one 4- or 8-byte word as such words, in strided element-wise copies (0.19 ms for those two).
 Longer runs stay with ``torch.cat``, which is as fast or faster for them (a 32-channel bf16
 run: 0.48 against 0.52 ms; the refine input's 8- and 12-byte float32 runs: 2.08 against 2.31).
 """
@@ -17,13 +17,20 @@ import torch
 _WORDS = {8: torch.int64, 4: torch.int32}
 
 
+def _compiling() -> bool:
+    check = getattr(getattr(torch, "compiler", None), "is_compiling", None)  # torch >= 2.3
+    return bool(check and check())
+
+
 def _word(maps: Sequence[torch.Tensor]) -> int | None:
     """The bytes of each map's channels where they are one 4- or 8-byte word, the same for
     every map, innermost (channels-last, or a strided view of one) and word-aligned, and no
-    gradient is needed; else None."""
+    gradient is needed and no graph is being compiled; else None."""
     first = maps[0]
     word = first.shape[1] * first.element_size() if first.dim() == 4 else 0
     if word not in _WORDS or (torch.is_grad_enabled() and any(m.requires_grad for m in maps)):
+        return None
+    if _compiling():  # a graph being traced: torch.cat (its storage offsets break the graph)
         return None
     for m in maps:
         if m.dim() != 4 or m.dtype != first.dtype or m.device != first.device:
