@@ -160,3 +160,23 @@ def test_conv_probe_times_the_conv_alone_on_inputs_of_its_dtype(precision):
     expected = F.conv2d(x.to(dtype).double(), w.to(dtype).double(), padding=2, dilation=2)
     tolerance = 0.05 if precision == "bf16" else 1e-4  # bf16 output rounding: 2^-8 relative
     assert torch.allclose(out.double(), expected, rtol=tolerance, atol=tolerance)
+
+
+def test_int8_conv_probe_runs_the_int8_encoders_conv():
+    """The int8 probe is the int8 encoder's conv (uint8 × int8, ReLU, bf16 out), made from the
+    same seeded weights, and leaves the global random state as it is."""
+    from flowgru.infer.perf import ConvProbe, ConvShape
+
+    shape = ConvShape(1, 16, 12, 20, 24, 3, 1, 1, 1, 2 * 24 * 12 * 20 * 16 * 9)
+    state = torch.get_rng_state()
+    probe = ConvProbe(shape, "int8")
+    assert torch.equal(torch.get_rng_state(), state)
+    out = probe()
+    assert out.shape == (1, 24, 12, 20) and out.dtype == torch.bfloat16
+    g = torch.Generator().manual_seed(0)  # the probe's input and weight, in float
+    x = torch.randn(1, 16, 12, 20, generator=g).clamp(0, 4)  # uint8 at 4/255 saturates at 4
+    w = torch.randn(24, 16, 3, 3, generator=g)
+    expected = torch.nn.functional.conv2d(x, w, padding=1).relu()
+    error = (out.float() - expected).abs().max() / expected.abs().max()
+    assert error < 0.03, error  # int8 weights and uint8 inputs: ~1 % here
+    assert probe.time_call() > 0
