@@ -53,6 +53,7 @@ def _steps(model, frames, flows):
         ({"variant": "official", "width": 0.25, "recurrence": "release_test"}, (46, 70)),
         ({"variant": "paper", "width": 0.25}, (46, 70)),
         ({"variant": "official", "width": 0.25, "memory": "convgru"}, (46, 70)),
+        ({"variant": "official", "width": 0.25, "confidence": False}, (46, 70)),
         ({"variant": "official", "width": 0.25, "decoder_kernel": 5, "output_kernel": 5}, (48, 72)),
         ({"variant": "official", "width": 1.0}, (64, 128)),  # the full model's channels
     ],
@@ -62,6 +63,7 @@ def _steps(model, frames, flows):
         "release-test-recurrence",
         "paper",
         "convgru",
+        "no-confidence",
         "same-k5-4n",
         "full-width",
     ],
@@ -83,6 +85,22 @@ def test_bf16_copy_is_bit_identical_to_autocast_on_the_model(overrides, hw):
     for a, b in zip(expected, got):
         assert torch.equal(a, b)
     assert (expected[0] != expected[3]).any()  # the frames differ, so the check means something
+
+
+@pytest.mark.parametrize("confidence", [True, False], ids=["confidence", "no-confidence"])
+def test_the_gates_align_a_channels_last_state_into_a_channels_last_map(confidence):
+    model = _model(width=0.25, confidence=confidence)
+    gates = inference_copy(model, torch.bfloat16).memory
+    g = torch.Generator().manual_seed(5)
+    last = torch.channels_last
+    hidden = torch.randn(1, 16, 12, 18, generator=g).contiguous(memory_format=last)
+    flow = (3 * torch.randn(1, 2, 12, 18, generator=g)).contiguous(memory_format=last)
+    frame, prev = (torch.randn(1, 3, 12, 18, generator=g) for _ in range(2))
+    expected = model.memory.align(hidden, flow, frame, prev)
+    got = gates.align(hidden, flow, frame, prev)
+    assert not expected[0].is_contiguous(memory_format=last)  # grid_sample's NCHW map
+    assert got[0].is_contiguous(memory_format=last)
+    assert torch.equal(got[0], expected[0]) and torch.equal(got[1], expected[1])
 
 
 def test_the_original_model_is_left_as_it_is():

@@ -45,7 +45,10 @@ import torch.nn.functional as F
 
 from flowgru.model.decoder import Decoder
 from flowgru.model.layers import Conv, UpConv, tf_same_padding
-from flowgru.model.memory import FlowGuidedMemory
+from flowgru.model.memory import FlowGuidedMemory, matching_confidence
+from flowgru.ops.warp import backward_warp
+
+_LAST = torch.channels_last
 
 
 def fusion_available(device: torch.device) -> bool:
@@ -382,18 +385,40 @@ class FusedGates(nn.Module):
         self.h_paths = PointwiseConv(_stacked([memory.h_update, memory.h_reset]))
         self.h_candidate = PointwiseConv(memory.h_candidate)
 
-    def align(self, *args, **kwargs) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.memory.align(*args, **kwargs)
+    def align(
+        self,
+        hidden: torch.Tensor,
+        flow: torch.Tensor,
+        frame: torch.Tensor,
+        prev_frame: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The memory's eqs. 1 and 6, h̄ written channels-last where the state is: the CPU
+        ``grid_sample`` returns an NCHW map, which the gates' convs and products would
+        otherwise read across layouts. The same values (the product writes them in another
+        order)."""
+        memory = self.memory
+        if memory.mode != "flowgru" or not hidden.is_contiguous(memory_format=_LAST):
+            return memory.align(hidden, flow, frame, prev_frame)
+        warped = backward_warp(hidden, flow)
+        if not memory.use_confidence:
+            return warped.contiguous(memory_format=_LAST), torch.ones_like(hidden[:, :1])
+        warped_prev = backward_warp(prev_frame, flow)
+        confidence = matching_confidence(frame, warped_prev, memory.epsilon, memory.reduce)
+        aligned = torch.empty_like(hidden, memory_format=_LAST)
+        return torch.mul(confidence, warped, out=aligned), confidence  # eq. 1
 
     def gates(self, x: torch.Tensor, aligned: torch.Tensor) -> torch.Tensor:
         c = self.hidden_channels
         xs, hs = self.x_paths(x), self.h_paths(aligned)
         both = torch.sigmoid(xs[:, : 2 * c] + hs)  # z^t and r^t (eqs. 2-3) in one pass
         update, reset = both[:, :c], both[:, c:]
-        pre = xs[:, 2 * c :] + self.h_candidate(reset * aligned)
+        # r ⊙ h̄ and eq. 5 with the bf16 gates cast to float32 first (exact): the products
+        # then run on one dtype, in place
+        pre = xs[:, 2 * c :] + self.h_candidate(reset.float().mul_(aligned))
         # eq. 4; tanh through float32 gives the same bf16 values 2.3x faster on this CPU
         candidate = torch.tanh(pre.float()).to(pre.dtype)
-        return (1 - update) * aligned + update * candidate  # h^t, eq. 5
+        kept = (1 - update).float().mul_(aligned)
+        return kept.add_((update * candidate).float())  # h^t, eq. 5
 
     def forward(self, x, hidden, flow, frame, prev_frame) -> tuple[torch.Tensor, torch.Tensor]:
         aligned, confidence = self.align(hidden, flow, frame, prev_frame)
