@@ -40,7 +40,8 @@ def _steps(model, frames, flows):
         for frame, flow in zip(frames, flows):
             depth, state, extras = model.step(frame, prev, flow, state)
             state = state.float()
-            outputs += [depth.float(), state, extras["confidence"].float()]
+            r3 = extras["flows"][2].float()
+            outputs += [depth.float(), state, extras["confidence"].float(), r3]
             prev = frame
     return outputs
 
@@ -84,7 +85,11 @@ def test_bf16_copy_is_bit_identical_to_autocast_on_the_model(overrides, hw):
     expected, got = _steps(model, frames, flows), _steps(fast, frames, flows)
     for a, b in zip(expected, got):
         assert torch.equal(a, b)
-    assert (expected[0] != expected[3]).any()  # the frames differ, so the check means something
+    assert (expected[0] != expected[4]).any()  # the frames differ, so the check means something
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+        _, _, extras = fast.step(frames[1], frames[0], flows[1], None)
+    if model.config.downsample == "subsample":  # R3 alone: R1, R2 at the pixels R3 needs
+        assert extras["flows"][:2] == [None, None]
 
 
 @pytest.mark.parametrize("confidence", [True, False], ids=["confidence", "no-confidence"])
@@ -127,6 +132,21 @@ def test_fused_conv_applies_the_relu_and_casts_a_float32_input_as_autocast_would
     assert (expected == 0).any() and (expected > 0).any()
     assert torch.equal(cast, expected)
     assert torch.equal(direct, expected)
+
+
+@pytest.mark.parametrize("hw", [(320, 960), (46, 70), (13, 19)], ids=["full", "small", "odd"])
+def test_a_subsampled_fused_head_gives_every_second_pixel_of_the_conv(hw):
+    torch.manual_seed(0)
+    layer = Conv(4, 2, 3, relu=False).eval()
+    with torch.no_grad():
+        layer.conv.bias.add_(0.1)
+    fused = FusedConv(inference_copy(layer, torch.bfloat16))
+    x = torch.randn(1, 4, *hw).contiguous(memory_format=torch.channels_last)
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+        expected = layer(x)[..., ::2, ::2]
+        got = [fused.subsampled(x), fused.subsampled(x.bfloat16())]
+    for y in got:
+        assert y.dtype == torch.bfloat16 and torch.equal(y, expected)
 
 
 def test_space_to_batch_is_undone_by_batch_to_space():

@@ -46,6 +46,7 @@ import torch.nn.functional as F
 from flowgru.model.decoder import Decoder
 from flowgru.model.layers import Conv, UpConv, tf_same_padding
 from flowgru.model.memory import FlowGuidedMemory, matching_confidence
+from flowgru.model.refine import FlowRefineNet
 from flowgru.ops.warp import backward_warp
 
 _LAST = torch.channels_last
@@ -167,10 +168,12 @@ def conv_pointwise(
     padding: list[int],
     relu: bool,
     dilation: list[int] | None = None,
+    stride: list[int] | None = None,
 ) -> torch.Tensor:
-    """``conv`` of ``x`` (same dtype as its weight) with ``padding`` (and ``dilation`` where
-    given, else the conv's), + ReLU if ``relu``, as one oneDNN call on the packed weight."""
-    stride = list(conv.stride)
+    """``conv`` of ``x`` (same dtype as its weight) with ``padding`` (and ``dilation`` and
+    ``stride`` where given, else the conv's), + ReLU if ``relu``, as one oneDNN call on the
+    packed weight."""
+    stride = list(conv.stride) if stride is None else stride
     dilation = list(conv.dilation) if dilation is None else dilation
     return torch.ops.mkldnn._convolution_pointwise(
         x,
@@ -261,6 +264,7 @@ class FusedConv(nn.Module):
             and not self.same_padding
         )
         self._grid = PadBuffer()  # the input zero-padded to multiples of d
+        self._subsampled = PackedWeight(self.conv)  # packed for the stride-2 call
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         conv = self.conv
@@ -272,6 +276,20 @@ class FusedConv(nn.Module):
         if self.undilated and x.is_contiguous(memory_format=torch.channels_last):
             return self._undilated(x)
         return conv_pointwise(conv, self._packed, x, list(conv.padding), self.relu)
+
+    def subsampled(self, x: torch.Tensor) -> torch.Tensor:
+        """:meth:`~flowgru.model.layers.Conv.subsampled`: the output at every 2nd pixel from
+        the top-left, as one stride-2 call (the same values: oneDNN sums each output the same
+        way, tested)."""
+        conv = self.conv
+        if self.same_padding or conv.stride != (1, 1) or not isinstance(conv.padding, tuple):
+            raise ValueError("subsampled() needs a stride-1 conv with symmetric padding")
+        x = x.to(_autocast_input_dtype(x, conv.weight))
+        if x.dtype != conv.weight.dtype:
+            y = F.conv2d(x, conv.weight, conv.bias, 2, conv.padding, conv.dilation, conv.groups)
+            return F.relu(y, inplace=True) if self.relu else y
+        padding = list(conv.padding)
+        return conv_pointwise(conv, self._subsampled, x, padding, self.relu, stride=[2, 2])
 
     def _undilated(self, x: torch.Tensor) -> torch.Tensor:
         d = self.conv.dilation[0]
@@ -445,11 +463,15 @@ def inference_copy(
     """A copy of ``model`` for inference: the weights and biases of its convolutions in
     ``dtype`` (``torch.bfloat16`` for bf16 autocast; every other parameter stays float32) and,
     with ``fuse``, conv + ReLU as single oneDNN calls (CPU only). Same memory format and
-    device as ``model``; in eval mode."""
+    device as ``model``; in eval mode. Its refine network computes R3 alone (R1 and R2 only
+    where the next scale reads them: ``FlowRefineNet.last_only``), so the step's
+    ``extras["flows"]`` are [None, None, R3]; depth, state and the rest are unchanged."""
     fast = copy.deepcopy(model).eval()
     for module in fast.modules():
         if isinstance(module, (nn.Conv2d, nn.ConvTranspose2d)):
             module.to(dtype)
+        elif isinstance(module, FlowRefineNet):
+            module.last_only = True  # the memory warps with R3 alone
     if fuse:
         _replace(fast)
     return fast

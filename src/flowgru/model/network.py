@@ -200,7 +200,8 @@ class FlowGRU(nn.Module):
 
         Returns:
             ``(depth, state, extras)``: depth N×1×H×W in metres (the raw regression), the
-            state to pass to the next step, and ``extras`` with ``flows`` [R1, R2, R3],
+            state to pass to the next step, and ``extras`` with ``flows`` [R1, R2, R3] (R1
+            and R2 None where the refine network computes R3 alone, ``last_only``),
             ``confidence`` M^t (1/4), ``hidden`` h^t (the state the depth is decoded from),
             ``aligned`` M^t ⊙ W(·; R3^t), the RGB pyramids ``images``/``prev_images``, and
             ``standardised``, the standardised frame t as the step used it (padded to a
@@ -262,8 +263,11 @@ class FlowGRU(nn.Module):
         hidden = self.memory.gates(x, aligned)
         depth = self.decoder(hidden, skips, frame.shape[-2:])[..., :h, :w]
 
-        def crop(maps: list[torch.Tensor]) -> list[torch.Tensor]:  # undo the padding
-            return [m[..., : -(-h // 2**i), : -(-w // 2**i)] for i, m in enumerate(maps)]
+        def crop(maps: list[torch.Tensor | None]) -> list[torch.Tensor | None]:  # the padding
+            return [
+                None if m is None else m[..., : -(-h // 2**i), : -(-w // 2**i)]
+                for i, m in enumerate(maps)
+            ]
 
         quarter = (slice(None), slice(None), slice(0, -(-h // 4)), slice(0, -(-w // 4)))
         extras = {

@@ -53,6 +53,8 @@ class FlowRefineNet(nn.Module):
         self.out1 = Conv(4, 2, 3, relu=False)  # R1
         self.out2 = Conv(4, 2, 3, relu=False)  # R2
         self.out3 = Conv(4, 2, 3, relu=False)  # R3
+        # only R3 is wanted (inference: the memory warps with R3 alone); see forward
+        self.last_only = False
 
     @torch.no_grad()
     def start_as_identity(self) -> None:
@@ -76,7 +78,9 @@ class FlowRefineNet(nn.Module):
         """Refine the input flow pyramid ``flows = [O, D(O)/2, D(D(O))/4]``.
 
         ``frame``/``prev_frame`` are the standardised frames at full resolution. Returns
-        [R1, R2, R3].
+        [R1, R2, R3]; with ``last_only`` and ``downsample="subsample"``, [None, None, R3]:
+        R1 and R2 are then computed only at the pixels the next scale reads (every 2nd from
+        the top-left, as stride-2 convs: the same values), the rest of them not at all.
         """
         inputs = [flows[0], frame, prev_frame]
         if self.with_difference:
@@ -92,14 +96,20 @@ class FlowRefineNet(nn.Module):
             # 2-channel maps: a cat word by word (flowgru.ops.cat)
             return cat_channels([residual, flow.to(residual.dtype)])
 
-        r1 = self.out1(head(self.residual1(f1), flows[0]))
+        last_only = self.last_only and self.downsample_mode == "subsample"
 
-        def halved(r: torch.Tensor) -> torch.Tensor:  # (× 1 is skipped: it changes nothing)
-            r = halve(r, self.downsample_mode)
-            return r * scale if scale != 1.0 else r
+        def refined(out: Conv, x: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor]:
+            """R_i = out(x), and down(R_i) for the next scale's head."""
+            if last_only:
+                r, down = None, out.subsampled(x)
+            else:
+                r = out(x)
+                down = halve(r, self.downsample_mode)
+            return r, (down * scale if scale != 1.0 else down)  # (× 1 changes nothing)
 
-        res2 = self.residual2(torch.cat([f2, halved(r1)], dim=1))
-        r2 = self.out2(head(res2, flows[1]))
-        res3 = self.residual3(torch.cat([f3, halved(r2)], dim=1))
+        r1, down1 = refined(self.out1, head(self.residual1(f1), flows[0]))
+        res2 = self.residual2(torch.cat([f2, down1], dim=1))
+        r2, down2 = refined(self.out2, head(res2, flows[1]))
+        res3 = self.residual3(torch.cat([f3, down2], dim=1))
         r3 = self.out3(head(res3, flows[2]))
         return [r1, r2, r3]
