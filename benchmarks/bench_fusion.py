@@ -27,9 +27,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", default=None, help="write the figures here")
     args = parser.parse_args(argv)
 
+    from flowgru.infer.heap import keep_freed_memory
     from flowgru.infer.omp import bound_openmp_spinning
 
     bound_openmp_spinning()
+
+    keep_freed_memory()
     import numpy as np
     import torch
 

@@ -37,9 +37,12 @@ def drives(count: int, frames: int, width: int, height: int, seed: int):
 
 
 def main() -> int:
+    from flowgru.infer.heap import keep_freed_memory
     from flowgru.infer.omp import bound_openmp_spinning
 
     bound_openmp_spinning()
+
+    keep_freed_memory()
     from flowgru.evaluate.accuracy import frame_accuracy
     from flowgru.infer.export import OUTPUT_NAMES, export_onnx, onnx_session, quantize_int8
     from flowgru.infer.int8 import calibration_sequence, int8_copy

@@ -72,9 +72,12 @@ def one(precision: str, bptt: int, steps: int, data: str, clip: int | None) -> d
 
 
 def main() -> int:
+    from flowgru.infer.heap import keep_freed_memory
     from flowgru.infer.omp import bound_openmp_spinning
 
     bound_openmp_spinning()  # the subprocesses inherit it: workers spin briefly, then sleep
+    keep_freed_memory()  # in each process (main() runs in the subprocesses too)
+
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=4, help="timed steps per measurement")
     p.add_argument("--threads", type=int, default=2)

@@ -85,9 +85,11 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    from flowgru.infer.heap import keep_freed_memory
     from flowgru.infer.omp import bound_openmp_spinning
 
     bound_openmp_spinning()  # before torch loads: OpenMP workers spin briefly, then sleep
+    keep_freed_memory()  # a step reuses the blocks of the step before: no page faults
     from flowgru.infer.bench import run_bench
 
     run_bench(args)

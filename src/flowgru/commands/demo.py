@@ -29,7 +29,9 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     from flowgru.infer import demo
+    from flowgru.infer.heap import keep_freed_memory
 
+    keep_freed_memory()  # a step reuses the blocks of the step before: no page faults
     start = time.perf_counter()
     out: Path = args.out
     models = {label: demo.bundled(name) for label, name in demo.MODELS}

@@ -127,9 +127,11 @@ def _video_options(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from flowgru.infer.heap import keep_freed_memory
     from flowgru.infer.omp import bound_openmp_spinning
 
     bound_openmp_spinning()  # before torch loads: OpenMP workers spin briefly, then sleep
+    keep_freed_memory()  # a step reuses the blocks of the step before: no page faults
     from flowgru.infer.predict import PredictOptions, predict
 
     options = PredictOptions(

@@ -40,9 +40,11 @@ def register(subparsers, name: str = "train", help_text: str | None = None) -> N
 
 
 def run(args: argparse.Namespace) -> int:
+    from flowgru.infer.heap import keep_freed_memory
     from flowgru.infer.omp import bound_openmp_spinning
 
     bound_openmp_spinning()  # before torch loads: OpenMP workers spin briefly, then sleep
+    keep_freed_memory()  # a step reuses the blocks of the step before: no page faults
     from flowgru.train.config import dump_config, load_config
 
     cfg = load_config(args.config, args.overrides)

@@ -25,6 +25,14 @@ Costs of the eager bf16 step that the copy removes without changing a single out
 * **copies of cropped views**: Dconv2b reads Dconv2a's whole output with the rows and columns
   past the frame size zeroed (:class:`FusedDecoder`), which is what its zero padding would
   have read, instead of a cropped view that the conv copied first.
+* **the gates' layouts**: the CPU ``grid_sample`` returns an NCHW map, so the warped state
+  h̄ of eq. 1 is written channels-last by the confidence product (:class:`FusedGates`), and
+  r ⊙ h̄ and eq. 5 multiply float32 copies of the bf16 gates in place (the promotion autocast
+  would do inside each mixed-dtype op; the same values).
+* **R3 alone**: the memory warps with R3 only, so the refine network computes R1 and R2 only
+  at the pixels the next scale subsamples, as stride-2 convs
+  (:attr:`~flowgru.model.refine.FlowRefineNet.last_only`); the step's ``extras["flows"]``
+  are then [None, None, R3].
 * **small things**: TF 'SAME' padding into kept zero-bordered buffers (no fill per frame, a
   float32 input cast on the way in), one add and one sigmoid for both gates of eqs. 2-3, and
   eq. 4's tanh through float32 (the same bf16 values; the bf16 kernel is 2.3× slower here).
