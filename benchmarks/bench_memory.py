@@ -53,6 +53,7 @@ def write_video(path: Path, frames, size: tuple[int, int], fps: float = 10.0) ->
 def main(argv: list[str] | None = None) -> int:
     import torch
 
+    from flowgru.infer.heap import keep_freed_memory
     from flowgru.infer.jobs import discover_jobs
     from flowgru.infer.sinks import DepthPngSink, VideoSink
     from flowgru.infer.stream import StreamJob, synthetic_frames
@@ -61,6 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     from flowgru.model import FlowGRU, ModelConfig
     from flowgru.size import parse_size
 
+    keep_freed_memory()  # as flowgru predict: the process keeps its peak heap for reuse
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=10000)
     parser.add_argument("--size", default="128x64", help="frame size WxH (128x64)")
