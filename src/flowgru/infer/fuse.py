@@ -53,9 +53,8 @@ import torch.nn.functional as F
 
 from flowgru.model.decoder import Decoder
 from flowgru.model.layers import Conv, UpConv, tf_same_padding
-from flowgru.model.memory import FlowGuidedMemory, matching_confidence
+from flowgru.model.memory import FlowGuidedMemory
 from flowgru.model.refine import FlowRefineNet
-from flowgru.ops.warp import backward_warp
 
 _LAST = torch.channels_last
 
@@ -411,27 +410,12 @@ class FusedGates(nn.Module):
         self.h_paths = PointwiseConv(_stacked([memory.h_update, memory.h_reset]))
         self.h_candidate = PointwiseConv(memory.h_candidate)
 
-    def align(
-        self,
-        hidden: torch.Tensor,
-        flow: torch.Tensor,
-        frame: torch.Tensor,
-        prev_frame: torch.Tensor,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """The memory's eqs. 1 and 6, h̄ written channels-last where the state is: the CPU
-        ``grid_sample`` returns an NCHW map, which the gates' convs and products would
-        otherwise read across layouts. The same values (the product writes them in another
-        order)."""
-        memory = self.memory
-        if memory.mode != "flowgru" or not hidden.is_contiguous(memory_format=_LAST):
-            return memory.align(hidden, flow, frame, prev_frame)
-        warped = backward_warp(hidden, flow)
-        if not memory.use_confidence:
-            return warped.contiguous(memory_format=_LAST), torch.ones_like(hidden[:, :1])
-        warped_prev = backward_warp(prev_frame, flow)
-        confidence = matching_confidence(frame, warped_prev, memory.epsilon, memory.reduce)
-        aligned = torch.empty_like(hidden, memory_format=_LAST)
-        return torch.mul(confidence, warped, out=aligned), confidence  # eq. 1
+    def align(self, hidden: torch.Tensor, *args: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The memory's eqs. 1 and 6, h̄ written in the state's memory format: the CPU
+        ``grid_sample`` returns NCHW, which the gates' convs and products would otherwise read
+        across layouts (the same values)."""
+        last = hidden.is_contiguous(memory_format=_LAST)
+        return self.memory.align(hidden, *args, memory_format=_LAST if last else None)
 
     def gates(self, x: torch.Tensor, aligned: torch.Tensor) -> torch.Tensor:
         c = self.hidden_channels

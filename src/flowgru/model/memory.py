@@ -29,6 +29,10 @@ def matching_confidence(
     return torch.exp(-epsilon * dist)  # eq. 6
 
 
+def _in_format(x: torch.Tensor, memory_format: torch.memory_format | None) -> torch.Tensor:
+    return x if memory_format is None else x.contiguous(memory_format=memory_format)
+
+
 class FlowGuidedMemory(nn.Module):
     """The flow-guided ConvGRU.
 
@@ -71,10 +75,13 @@ class FlowGuidedMemory(nn.Module):
         flow: torch.Tensor,
         frame: torch.Tensor,
         prev_frame: torch.Tensor,
+        memory_format: torch.memory_format | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Eq. 1 and 6: the previous state aligned to frame t, and the confidence M^t.
 
         ``flow`` is R_3^t; ``frame``/``prev_frame`` are I_3^t, I_3^{t-1} (standardised, 1/4).
+        ``memory_format``: that of the warped state (the CPU ``grid_sample`` returns NCHW);
+        without autograd the confidence product writes it so, with no copy of its own.
         """
         ones = torch.ones_like(hidden[:, :1])
         if self.mode == "none":
@@ -83,11 +90,14 @@ class FlowGuidedMemory(nn.Module):
             return hidden, ones
         warped = backward_warp(hidden, flow)
         if not self.use_confidence:
-            return warped, ones
+            return _in_format(warped, memory_format), ones
         confidence = matching_confidence(
             frame, backward_warp(prev_frame, flow), self.epsilon, self.reduce
         )
-        return confidence * warped, confidence  # eq. 1
+        if memory_format is not None and not torch.is_grad_enabled():  # written so: no copy
+            aligned = torch.empty_like(warped, memory_format=memory_format)
+            return torch.mul(confidence, warped, out=aligned), confidence  # eq. 1
+        return _in_format(confidence * warped, memory_format), confidence  # eq. 1
 
     def gates(self, x: torch.Tensor, aligned: torch.Tensor) -> torch.Tensor:
         """Eqs. 2-5 given x^t and h̄^t."""
