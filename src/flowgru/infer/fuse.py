@@ -52,7 +52,13 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from flowgru.model.decoder import Decoder
-from flowgru.model.layers import Conv, UpConv, tf_same_padding
+from flowgru.model.layers import (
+    Conv,
+    UpConv,
+    check_subsampled,
+    conv_subsampled,
+    tf_same_padding,
+)
 from flowgru.model.memory import FlowGuidedMemory
 from flowgru.model.refine import FlowRefineNet
 
@@ -271,7 +277,6 @@ class FusedConv(nn.Module):
             and not self.same_padding
         )
         self._grid = PadBuffer()  # the input zero-padded to multiples of d
-        self._subsampled = PackedWeight(self.conv)  # packed for the stride-2 call
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         conv = self.conv
@@ -289,14 +294,13 @@ class FusedConv(nn.Module):
         the top-left, as one stride-2 call (the same values: oneDNN sums each output the same
         way, tested)."""
         conv = self.conv
-        if self.same_padding or conv.stride != (1, 1) or not isinstance(conv.padding, tuple):
-            raise ValueError("subsampled() needs a stride-1 conv with symmetric padding")
+        check_subsampled(conv, self.same_padding)
         x = x.to(_autocast_input_dtype(x, conv.weight))
         if x.dtype != conv.weight.dtype:
-            y = F.conv2d(x, conv.weight, conv.bias, 2, conv.padding, conv.dilation, conv.groups)
-            return F.relu(y, inplace=True) if self.relu else y
+            return conv_subsampled(conv, x, self.relu, self.same_padding)
         padding = list(conv.padding)
-        return conv_pointwise(conv, self._subsampled, x, padding, self.relu, stride=[2, 2])
+        # the packed weight follows the stride: a head runs either forward or this, not both
+        return conv_pointwise(conv, self._packed, x, padding, self.relu, stride=[2, 2])
 
     def _undilated(self, x: torch.Tensor) -> torch.Tensor:
         d = self.conv.dilation[0]
