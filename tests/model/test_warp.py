@@ -1,8 +1,9 @@
 """Backward warp against shifts, hand-computed bilinear interpolation, clamping, gradients."""
 
+import pytest
 import torch
 
-from flowgru.ops.warp import backward_warp, resize_flow
+from flowgru.ops.warp import backward_warp, backward_warp_in_bands, resize_flow
 
 
 def _image(n=1, c=2, h=6, w=7, seed=0):
@@ -55,3 +56,17 @@ def test_resize_flow_rescales_vectors():
     half = resize_flow(flow, 4, 6)
     assert torch.allclose(half[:, 0], torch.full((1, 4, 6), 0.5))
     assert torch.allclose(half[:, 1], torch.full((1, 4, 6), 1.0))
+
+
+def test_warp_in_bands_is_the_warp_band_by_band():
+    src = _image(c=5, h=12, w=9, seed=4).contiguous(memory_format=torch.channels_last)
+    flow = 3 * torch.randn(1, 2, 12, 9, generator=torch.Generator().manual_seed(5))
+    whole = backward_warp(src, flow)
+    for bands in (1, 2, 3, 4, 6):
+        out = backward_warp_in_bands(src, flow, bands)
+        assert out.shape == (1, 5, bands, 12 // bands, 9)
+        assert torch.equal(out.flatten(2, 3), whole)  # bilinear weights per pixel: same bits
+    with pytest.raises(ValueError, match="divisible by 5"):
+        backward_warp_in_bands(src, flow, 5)
+    with pytest.raises(ValueError, match="1×C×H×W source"):
+        backward_warp_in_bands(src.expand(2, -1, -1, -1), flow.expand(2, -1, -1, -1), 2)

@@ -14,10 +14,12 @@ the text writes r ⊙ (W * h̄). Gates are 5×5 convs with the bias on the x-pat
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn as nn
 
-from flowgru.ops.warp import backward_warp
+from flowgru.ops.warp import backward_warp, backward_warp_in_bands
 
 
 def matching_confidence(
@@ -88,16 +90,23 @@ class FlowGuidedMemory(nn.Module):
             return torch.zeros_like(hidden), ones
         if self.mode == "convgru":
             return hidden, ones
-        warped = backward_warp(hidden, flow)
         if not self.use_confidence:
-            return _in_format(warped, memory_format), ones
+            return _in_format(backward_warp(hidden, flow), memory_format), ones
         confidence = matching_confidence(
             frame, backward_warp(prev_frame, flow), self.epsilon, self.reduce
         )
         if memory_format is not None and not torch.is_grad_enabled():  # written so: no copy
-            aligned = torch.empty_like(warped, memory_format=memory_format)
-            return torch.mul(confidence, warped, out=aligned), confidence  # eq. 1
-        return _in_format(confidence * warped, memory_format), confidence  # eq. 1
+            # one band of rows per thread (a single frame): CPU grid_sample splits by batch
+            n, _, h, _ = hidden.shape
+            bands = math.gcd(h, torch.get_num_threads()) if n == 1 and not hidden.is_cuda else 1
+            aligned = torch.empty_like(hidden, memory_format=memory_format)
+            if bands == 1:
+                return torch.mul(confidence, backward_warp(hidden, flow), out=aligned), confidence
+            warped = backward_warp_in_bands(hidden, flow, bands)  # 1×C×bands×(H/bands)×W
+            by_band = (bands, h // bands)
+            torch.mul(confidence.unflatten(2, by_band), warped, out=aligned.unflatten(2, by_band))
+            return aligned, confidence  # eq. 1
+        return _in_format(confidence * backward_warp(hidden, flow), memory_format), confidence
 
     def gates(self, x: torch.Tensor, aligned: torch.Tensor) -> torch.Tensor:
         """Eqs. 2-5 given x^t and h̄^t."""

@@ -34,13 +34,36 @@ def backward_warp(source: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
             f"backward_warp: source {tuple(source.shape)} and flow {tuple(flow.shape)} differ "
             "in batch or spatial size"
         )
-    n, _, h, w = source.shape
-    flow = flow.to(source.dtype)
+    return _sample(source, _grid(flow.to(source.dtype)))
+
+
+def backward_warp_in_bands(source: torch.Tensor, flow: torch.Tensor, bands: int) -> torch.Tensor:
+    """:func:`backward_warp` of a single frame (N = 1) with its rows in ``bands`` bands, each
+    sampled as one batch entry (the CPU ``grid_sample`` shares its work between threads by
+    batch entry only). The same values, returned as a 1×C×bands×(H/bands)×W view (the rows
+    of band b are rows b·H/bands onwards); ``bands`` must divide H."""
+    n, c, h, w = source.shape
+    if n != 1 or h % bands or flow.shape != (1, 2, h, w):
+        raise ValueError(
+            f"backward_warp_in_bands: a 1×C×H×W source with H divisible by {bands} and a "
+            f"1×2×H×W flow, got {tuple(source.shape)} and {tuple(flow.shape)}"
+        )
+    grid = _grid(flow.to(source.dtype)).view(bands, h // bands, w, 2)
+    out = _sample(source.expand(bands, c, h, w), grid)  # bands×C×(H/bands)×W
+    return out.permute(1, 0, 2, 3).unsqueeze(0)
+
+
+def _grid(flow: torch.Tensor) -> torch.Tensor:
+    """grid_sample's N×H×W×2 grid for sampling at p + flow(p), clamped to the border."""
+    h, w = flow.shape[-2:]
     gy, gx = _base_grid(h, w, flow)
     x = (gx + flow[:, 0]).clamp(0, w - 1)
     y = (gy + flow[:, 1]).clamp(0, h - 1)
     # normalise to [-1, 1] with align_corners=True: -1 is pixel 0, +1 is pixel W-1.
-    grid = torch.stack((2 * x / max(w - 1, 1) - 1, 2 * y / max(h - 1, 1) - 1), dim=-1)
+    return torch.stack((2 * x / max(w - 1, 1) - 1, 2 * y / max(h - 1, 1) - 1), dim=-1)
+
+
+def _sample(source: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
     return F.grid_sample(source, grid, mode="bilinear", padding_mode="border", align_corners=True)
 
 
