@@ -28,7 +28,9 @@ Costs of the eager bf16 step that the copy removes without changing a single out
 * **the gates' layouts**: the CPU ``grid_sample`` returns an NCHW map, so the warped state
   h̄ of eq. 1 is written channels-last by the confidence product (:class:`FusedGates`), and
   r ⊙ h̄ and eq. 5 multiply float32 copies of the bf16 gates in place (the promotion autocast
-  would do inside each mixed-dtype op; the same values).
+  would do inside each mixed-dtype op; the same values). ``grid_sample`` shares its work
+  between threads by batch entry only, so the state is warped one band of rows per thread
+  (:func:`~flowgru.ops.warp.backward_warp_in_bands`; the same samples).
 * **R3 alone**: the memory warps with R3 only, so the refine network computes R1 and R2 only
   at the pixels the next scale subsamples, as stride-2 convs
   (:attr:`~flowgru.model.refine.FlowRefineNet.last_only`); the step's ``extras["flows"]``

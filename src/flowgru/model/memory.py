@@ -83,7 +83,9 @@ class FlowGuidedMemory(nn.Module):
 
         ``flow`` is R_3^t; ``frame``/``prev_frame`` are I_3^t, I_3^{t-1} (standardised, 1/4).
         ``memory_format``: that of the warped state (the CPU ``grid_sample`` returns NCHW);
-        without autograd the confidence product writes it so, with no copy of its own.
+        without autograd the confidence product writes it so, with no copy of its own, and
+        the state of a single frame on the CPU is warped one band of rows per thread (the
+        same samples: :func:`~flowgru.ops.warp.backward_warp_in_bands`).
         """
         ones = torch.ones_like(hidden[:, :1])
         if self.mode == "none":
@@ -98,7 +100,8 @@ class FlowGuidedMemory(nn.Module):
         if memory_format is not None and not torch.is_grad_enabled():  # written so: no copy
             # one band of rows per thread (a single frame): CPU grid_sample splits by batch
             n, _, h, _ = hidden.shape
-            bands = math.gcd(h, torch.get_num_threads()) if n == 1 and not hidden.is_cuda else 1
+            on_cpu = hidden.device.type == "cpu"
+            bands = math.gcd(h, torch.get_num_threads()) if n == 1 and on_cpu else 1
             aligned = torch.empty_like(hidden, memory_format=memory_format)
             if bands == 1:
                 return torch.mul(confidence, backward_warp(hidden, flow), out=aligned), confidence
