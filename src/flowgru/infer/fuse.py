@@ -25,10 +25,11 @@ Costs of the eager bf16 step that the copy removes without changing a single out
 * **copies of cropped views**: Dconv2b reads Dconv2a's whole output with the rows and columns
   past the frame size zeroed (:class:`FusedDecoder`), which is what its zero padding would
   have read, instead of a cropped view that the conv copied first.
-* **the gates' layouts**: the CPU ``grid_sample`` returns an NCHW map, so the warped state
-  h̄ of eq. 1 is written channels-last by the confidence product (:class:`FusedGates`), and
-  r ⊙ h̄ and eq. 5 multiply float32 copies of the bf16 gates in place (the promotion autocast
-  would do inside each mixed-dtype op; the same values). ``grid_sample`` shares its work
+* **the gates' layouts and passes**: the CPU ``grid_sample`` returns an NCHW map, so the
+  warped state h̄ of eq. 1 is written channels-last by the confidence product
+  (:class:`FusedGates`); r ⊙ h̄ (cast for its conv), eq. 4's pre-activation (widened for the
+  tanh) and eq. 5 are one pass each (:mod:`flowgru.ops.native`: the float32 operations and
+  bf16 roundings autocast's chain of ops does, in one C loop). ``grid_sample`` shares its work
   between threads by batch entry only, so the state is warped one band of rows per thread
   (:func:`~flowgru.ops.warp.backward_warp_in_bands`; the same samples).
 * **R3 alone**: the memory warps with R3 only, so the refine network computes R1 and R2 only
@@ -63,6 +64,7 @@ from flowgru.model.layers import (
 )
 from flowgru.model.memory import FlowGuidedMemory
 from flowgru.model.refine import FlowRefineNet
+from flowgru.ops import native
 
 _LAST = torch.channels_last
 
@@ -426,15 +428,14 @@ class FusedGates(nn.Module):
     def gates(self, x: torch.Tensor, aligned: torch.Tensor) -> torch.Tensor:
         c = self.hidden_channels
         xs, hs = self.x_paths(x), self.h_paths(aligned)
-        both = torch.sigmoid(xs[:, : 2 * c] + hs)  # z^t and r^t (eqs. 2-3) in one pass
+        both = (xs[:, : 2 * c] + hs).sigmoid_()  # z^t and r^t (eqs. 2-3) in one pass
         update, reset = both[:, :c], both[:, c:]
-        # r ⊙ h̄ and eq. 5 with the bf16 gates cast to float32 first (exact): the products
-        # then run on one dtype, in place
-        pre = xs[:, 2 * c :] + self.h_candidate(reset.float().mul_(aligned))
-        # eq. 4; tanh through float32 gives the same bf16 values 2.3x faster on this CPU
-        candidate = torch.tanh(pre.float()).to(pre.dtype)
-        kept = (1 - update).float().mul_(aligned)
-        return kept.add_((update * candidate).float())  # h^t, eq. 5
+        # r ⊙ h̄ in float32, cast as the conv of eq. 4 would cast it (one pass: flowgru.ops.native)
+        reset_aligned = native.mul_to(reset, aligned, self.h_candidate.conv.weight.dtype)
+        # eq. 4's pre-activation in bf16, widened: tanh through float32 gives the same bf16
+        # values 2.3x faster on this CPU
+        pre = native.add_widen(xs[:, 2 * c :], self.h_candidate(reset_aligned)).tanh_()
+        return native.gru_update(update, pre, aligned)  # h^t, eq. 5
 
     def forward(self, x, hidden, flow, frame, prev_frame) -> tuple[torch.Tensor, torch.Tensor]:
         aligned, confidence = self.align(hidden, flow, frame, prev_frame)

@@ -13,7 +13,18 @@ import torch.nn as nn
 
 from flowgru.model.layers import Conv, channels
 from flowgru.ops.cat import cat_channels
+from flowgru.ops.native import cat_to
 from flowgru.ops.pyramid import halve
+
+
+def _conv_input_dtype(x: torch.Tensor) -> torch.dtype:
+    """The dtype a conv's autocast would cast ``x`` to (float32 under autocast), else its own:
+    the refine input is cast while it is concatenated (flowgru.ops.native.cat_to), the same
+    values in one pass."""
+    kind = x.device.type
+    if x.dtype == torch.float32 and torch.is_autocast_enabled(kind):
+        return torch.get_autocast_dtype(kind)
+    return x.dtype
 
 
 class FlowRefineNet(nn.Module):
@@ -85,7 +96,7 @@ class FlowRefineNet(nn.Module):
         inputs = [flows[0], frame, prev_frame]
         if self.with_difference:
             inputs.append(frame - prev_frame)
-        f1 = self.feat1(torch.cat(inputs, dim=1))
+        f1 = self.feat1(cat_to(inputs, _conv_input_dtype(inputs[0])))
         f2 = self.feat2(f1)
         f3 = self.feat3(f2)
         scale = 0.5 if self.rescale_refined else 1.0

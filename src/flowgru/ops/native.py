@@ -1,0 +1,262 @@
+"""Element-wise kernels of the bf16 inference step, in C: one pass where PyTorch makes several.
+
+Between its convolutions the step's element-wise work is memory-bound: each PyTorch op reads
+and writes whole maps, and a cast is an op of its own. The kernels of ``native.c`` do a chain
+of them in one pass, with the same float32 operations in the same order and PyTorch's
+float32 → bfloat16 rounding, so each returns the same bits as the chain it replaces
+(``tests/ops/test_native.py`` checks every one against it):
+
+* :func:`cat_to` — ``torch.cat(maps, 1).to(bf16)``: the refine network's 11-channel input;
+* :func:`mul_to` — ``(a.float() * b).to(bf16)``: r ⊙ h̄ for the conv of eq. 4;
+* :func:`add_widen` — ``(a + b).float()`` of bf16 maps: eq. 4's pre-activation;
+* :func:`gru_update` — eq. 5 from the bf16 gate z, the float32 tanh and h̄.
+
+The C file is compiled once per machine with the system's C compiler (``$CC``, else ``cc``;
+OpenMP, ``-march=native``, no fast-math, no contraction into fused multiply-adds) into
+``$FLOWGRU_CACHE`` (default ``~/.cache/flowgru``)/native/<hash>/ and loaded with ctypes; it runs
+on the threads of PyTorch's own OpenMP runtime. Where there is no compiler, the build fails,
+``FLOWGRU_NATIVE=0`` is set, or an input does not fit (not on the CPU, a gradient needed,
+not a channels-last map or a channel slice of one), each function runs the PyTorch ops it
+stands for: the same values, only slower.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import logging
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+import torch
+
+_log = logging.getLogger(__name__)
+_SOURCE = Path(__file__).with_name("native.c")
+_FLAGS = ["-O3", "-march=native", "-ffp-contract=off", "-fopenmp", "-shared", "-fPIC"]
+_UNSET = object()
+_library: object = _UNSET  # ctypes.CDLL, None where unavailable, _UNSET before the first try
+
+_i64, _i32, _ptr = ctypes.c_int64, ctypes.c_int32, ctypes.c_void_p
+_SIGNATURES = {
+    "flowgru_cat_to_bf16": [_i32, _i64, _i32, _ptr, _ptr, _ptr, _ptr, _i64],
+    "flowgru_mul_to_bf16": [_i32, _i64, _i64, _ptr, _i64, _ptr, _i64, _ptr, _i64],
+    "flowgru_add_to_float": [_i32, _i64, _i64, _ptr, _i64, _ptr, _i64, _ptr, _i64],
+    "flowgru_gru_update": [_i32, _i64, _i64, _ptr, _i64, _ptr, _i64, _ptr, _i64, _ptr, _i64],
+}
+
+
+def _cpu_flags() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                return line
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def _cache_dir() -> Path:
+    root = os.environ.get("FLOWGRU_CACHE") or Path(
+        os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache", "flowgru"
+    )
+    return Path(root, "native")
+
+
+def _build() -> Path:
+    """The compiled library, built into the cache where it is not there yet (atomically: a
+    concurrent build by another process leaves one whole file)."""
+    compiler = os.environ.get("CC") or "cc"
+    source = _SOURCE.read_bytes()
+    key = hashlib.sha256(
+        b"\0".join([source, " ".join([compiler, *_FLAGS]).encode(), _cpu_flags().encode()])
+    ).hexdigest()[:16]
+    target = _cache_dir() / key / "flowgru_native.so"
+    if target.exists():
+        return target
+    if shutil.which(compiler) is None:
+        raise FileNotFoundError(f"no C compiler {compiler!r}")
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        folder = target.parent
+    except OSError:  # a read-only cache: build for this process only
+        folder = Path(tempfile.mkdtemp(prefix="flowgru-native-"))
+        target = folder / "flowgru_native.so"
+    with tempfile.NamedTemporaryFile(dir=folder, suffix=".so", delete=False) as tmp:
+        partial = Path(tmp.name)
+    try:
+        subprocess.run(
+            [compiler, *_FLAGS, str(_SOURCE), "-o", str(partial)],
+            check=True,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        os.replace(partial, target)
+    finally:
+        partial.unlink(missing_ok=True)
+    return target
+
+
+def library() -> ctypes.CDLL | None:
+    """The kernels, built and loaded on first use; None where they are unavailable (module
+    docstring). Loaded after torch, so their OpenMP calls run on torch's runtime."""
+    global _library
+    if _library is _UNSET:
+        _library = None
+        if os.environ.get("FLOWGRU_NATIVE", "1").strip() != "0":
+            try:
+                lib = ctypes.CDLL(str(_build()))
+                for name, args in _SIGNATURES.items():
+                    getattr(lib, name).argtypes = args
+                    getattr(lib, name).restype = None
+                _library = lib
+            except (OSError, subprocess.SubprocessError) as error:
+                detail = getattr(error, "stderr", "") or error
+                _log.info("native kernels unavailable, PyTorch ops instead: %s", detail)
+    return _library  # type: ignore[return-value]
+
+
+def _pixel_stride(x: torch.Tensor, dtype: torch.dtype) -> int | None:
+    """The elements between neighbouring pixels of N×C×H×W ``x`` where its channels are
+    contiguous and its pixels evenly spaced (a channels-last map or a channel slice of one), on
+    the CPU in ``dtype`` with no gradient to track; else None."""
+    if type(x) is not torch.Tensor:  # a subclass (fake, functional, a parameter): PyTorch's
+        return None
+    if x.dim() != 4 or x.dtype != dtype or x.device.type != "cpu" or x.stride(1) != 1:
+        return None
+    if torch.is_grad_enabled() and x.requires_grad:
+        return None
+    n, _, h, w = x.shape
+    step = x.stride(3)
+    if (h > 1 and x.stride(2) != w * step) or (n > 1 and x.stride(0) != h * w * step):
+        return None
+    return step
+
+
+def _traced() -> bool:
+    """A graph is being traced or compiled (TorchScript, ONNX export, torch.compile): the
+    kernels, which it cannot see, must not stand in for ops it records."""
+    compiling = getattr(getattr(torch, "compiler", None), "is_compiling", None)
+    return torch.jit.is_tracing() or torch.jit.is_scripting() or bool(compiling and compiling())
+
+
+def _fits(maps: Sequence[tuple[torch.Tensor, torch.dtype]]) -> list[int] | None:
+    """The pixel strides of ``maps`` ((tensor, expected dtype) pairs of one N, H and W) where
+    the kernels apply to all of them, else None."""
+    if _traced() or library() is None:
+        return None
+    first = maps[0][0]
+    size = (first.shape[0], *first.shape[2:])
+    strides = []
+    for x, dtype in maps:
+        step = _pixel_stride(x, dtype)
+        if step is None or (x.shape[0], *x.shape[2:]) != size:
+            return None
+        strides.append(step)
+    return strides
+
+
+def _empty(like: torch.Tensor, channels: int, dtype: torch.dtype) -> torch.Tensor:
+    n, _, h, w = like.shape
+    return torch.empty((n, channels, h, w), dtype=dtype, memory_format=torch.channels_last)
+
+
+def _pixels(x: torch.Tensor) -> int:
+    return x.shape[0] * x.shape[2] * x.shape[3]
+
+
+def cat_to(maps: Sequence[torch.Tensor], dtype: torch.dtype) -> torch.Tensor:
+    """``torch.cat(maps, dim=1).to(dtype)``; float32 maps to a bf16 one in one pass."""
+    strides = _fits([(m, torch.float32) for m in maps]) if dtype == torch.bfloat16 else None
+    if strides is None or len(maps) == 0:
+        return torch.cat(list(maps), dim=1).to(dtype)
+    channels = [m.shape[1] for m in maps]
+    out = _empty(maps[0], sum(channels), dtype)
+    count = len(maps)
+    pointers = (ctypes.c_void_p * count)(*(m.data_ptr() for m in maps))
+    library().flowgru_cat_to_bf16(
+        torch.get_num_threads(),
+        _pixels(out),
+        count,
+        pointers,
+        (ctypes.c_int64 * count)(*channels),
+        (ctypes.c_int64 * count)(*strides),
+        out.data_ptr(),
+        out.shape[1],
+    )
+    return out
+
+
+def mul_to(a: torch.Tensor, b: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """``(a.float() * b).to(dtype)`` for a bf16 ``a`` and a float32 ``b`` of one shape."""
+    fits = dtype == torch.bfloat16 and a.shape == b.shape
+    strides = _fits([(a, torch.bfloat16), (b, torch.float32)]) if fits else None
+    if strides is None:
+        return a.float().mul_(b).to(dtype)
+    out = _empty(a, a.shape[1], dtype)
+    library().flowgru_mul_to_bf16(
+        torch.get_num_threads(),
+        _pixels(a),
+        a.shape[1],
+        a.data_ptr(),
+        strides[0],
+        b.data_ptr(),
+        strides[1],
+        out.data_ptr(),
+        out.shape[1],
+    )
+    return out
+
+
+def add_widen(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``(a + b).float()`` for bf16 ``a``, ``b`` of one shape (the sum rounded to bf16)."""
+    strides = _fits([(a, torch.bfloat16), (b, torch.bfloat16)]) if a.shape == b.shape else None
+    if strides is None:
+        return (a + b).float()
+    out = _empty(a, a.shape[1], torch.float32)
+    library().flowgru_add_to_float(
+        torch.get_num_threads(),
+        _pixels(a),
+        a.shape[1],
+        a.data_ptr(),
+        strides[0],
+        b.data_ptr(),
+        strides[1],
+        out.data_ptr(),
+        out.shape[1],
+    )
+    return out
+
+
+def gru_update(update: torch.Tensor, tanh: torch.Tensor, aligned: torch.Tensor) -> torch.Tensor:
+    """Eq. 5, h^t = (1 − z) ⊙ h̄ + z ⊙ h̃, for the gate z (``update``), h̃ the float32
+    ``tanh`` rounded to z's dtype, and the float32 h̄ (``aligned``): the float32 result of
+    ``(1 - z).float() * h̄ + (z * h̃).float()``, ``1 - z`` and ``z * h̃`` in z's dtype (the
+    kernel: bf16 z)."""
+    fits = update.shape == tanh.shape == aligned.shape
+    pairs = [(update, torch.bfloat16), (tanh, torch.float32), (aligned, torch.float32)]
+    strides = _fits(pairs) if fits else None
+    if strides is None:
+        candidate = tanh.to(update.dtype)
+        kept = (1 - update).float().mul_(aligned)
+        return kept.add_((update * candidate).float())
+    out = _empty(update, update.shape[1], torch.float32)
+    library().flowgru_gru_update(
+        torch.get_num_threads(),
+        _pixels(update),
+        update.shape[1],
+        update.data_ptr(),
+        strides[0],
+        tanh.data_ptr(),
+        strides[1],
+        aligned.data_ptr(),
+        strides[2],
+        out.data_ptr(),
+        out.shape[1],
+    )
+    return out

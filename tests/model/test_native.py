@@ -1,0 +1,172 @@
+"""The C kernels of flowgru.ops.native against the PyTorch chains they replace, bit for bit."""
+
+from __future__ import annotations
+
+import shutil
+
+import pytest
+import torch
+
+from flowgru.ops import native
+
+BF16, F32 = torch.bfloat16, torch.float32
+LAST = torch.channels_last
+
+
+def _map(c, h=7, w=9, n=1, dtype=F32, seed=0, scale=3.0):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(n, c, h, w, generator=g) * scale
+    return x.to(dtype).contiguous(memory_format=LAST)
+
+
+def _ties(n, c, h, w):
+    """float32 values halfway between neighbouring bf16 values (both parities), and exact ones:
+    the cases where rounding to nearest, ties to even, decides."""
+    g = torch.Generator().manual_seed(5)
+    base = torch.randn(n, c, h, w, generator=g).to(BF16).float().view(torch.int32)
+    half = base + (torch.randint(0, 2, base.shape, generator=g, dtype=torch.int32) << 15)
+    return half.view(F32).contiguous(memory_format=LAST)
+
+
+def _same_bits(a: torch.Tensor, b: torch.Tensor) -> bool:
+    view = {BF16: torch.int16, F32: torch.int32}[a.dtype]
+    return a.dtype == b.dtype and a.shape == b.shape and torch.equal(a.view(view), b.view(view))
+
+
+@pytest.fixture(params=["native", "torch"])
+def mode(request, monkeypatch):
+    """Each test runs with the kernels and with their PyTorch fallback."""
+    if request.param == "torch":
+        monkeypatch.setattr(native, "_library", None)
+    elif native.library() is None:
+        pytest.skip("no C compiler here")
+    return request.param
+
+
+def test_kernels_build_where_a_compiler_exists():
+    if shutil.which("cc") is None:
+        pytest.skip("no C compiler here")
+    assert native.library() is not None
+
+
+def test_build_into_a_fresh_cache_and_without_a_compiler(tmp_path, monkeypatch):
+    if shutil.which("cc") is None:
+        pytest.skip("no C compiler here")
+    monkeypatch.setenv("FLOWGRU_CACHE", str(tmp_path))
+    built = native._build()
+    assert built.is_file() and built.parent.parent == tmp_path / "native"
+    assert native._build() == built  # found, not built again
+    assert [p.name for p in built.parent.iterdir()] == ["flowgru_native.so"]  # no partial file
+    monkeypatch.setenv("FLOWGRU_CACHE", str(tmp_path / "other"))
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-compiler"))
+    monkeypatch.setattr(native, "_library", native._UNSET)
+    assert native.library() is None  # falls back: PyTorch ops give the same values
+    x = [_map(2), _map(3, seed=1)]
+    assert _same_bits(native.cat_to(x, BF16), torch.cat(x, 1).to(BF16))
+
+
+@pytest.mark.parametrize("n,h,w", [(1, 7, 9), (2, 5, 3), (1, 320, 96)])
+def test_cat_to(mode, n, h, w):
+    maps = [_map(2, h, w, n), _map(3, h, w, n, seed=1), _ties(n, 3, h, w), _map(5, h, w, n, seed=2)]
+    maps.append(_map(8, h, w, n, seed=3)[:, 2:5])  # a channel slice of a wider map
+    out = native.cat_to(maps, BF16)
+    assert _same_bits(out, torch.cat(maps, 1).to(BF16))
+    assert out.is_contiguous(memory_format=LAST)
+    assert torch.equal(native.cat_to(maps, F32), torch.cat(maps, 1))
+    wide = [*maps, _map(6, h, w, n, seed=4)]  # 22 channels: the kernel's path for over 16
+    assert _same_bits(native.cat_to(wide, BF16), torch.cat(wide, 1).to(BF16))
+
+
+def test_cat_to_special_values(mode):
+    x = _map(3)
+    x[0, 0, 0, :4] = torch.tensor([float("inf"), -float("inf"), 3.4e38, -0.0])
+    x[0, 1, 0, 0] = 1e-40  # subnormal
+    out, ref = native.cat_to([x, _map(2)], BF16), torch.cat([x, _map(2)], 1).to(BF16)
+    assert _same_bits(out, ref)
+    x[0, 2, 1, 1] = float("nan")
+    for maps in ([x], [x, _map(14)]):  # up to 16 channels and over
+        out = native.cat_to(maps, BF16)
+        assert torch.equal(out.isnan(), torch.cat(maps, 1).to(BF16).isnan())
+        assert torch.isnan(out[0, 2, 1, 1])
+
+
+@pytest.mark.parametrize("n,h,w", [(1, 7, 9), (2, 4, 6), (1, 80, 240)])
+def test_mul_to(mode, n, h, w):
+    gates = torch.sigmoid(_map(16, h, w, n, BF16))
+    reset, aligned = gates[:, 8:], _map(8, h, w, n, seed=4)  # a slice, as in the memory
+    out = native.mul_to(reset, aligned, BF16)
+    assert _same_bits(out, reset.float().mul_(aligned).to(BF16))
+    assert out.is_contiguous(memory_format=LAST)
+
+
+@pytest.mark.parametrize("n,h,w", [(1, 7, 9), (2, 4, 6), (1, 80, 240)])
+def test_add_widen(mode, n, h, w):
+    paths = _map(24, h, w, n, BF16)
+    a, b = paths[:, 16:], _map(8, h, w, n, BF16, seed=6)
+    assert _same_bits(native.add_widen(a, b), (a + b).float())
+
+
+@pytest.mark.parametrize("n,h,w", [(1, 7, 9), (2, 4, 6), (1, 80, 240)])
+def test_gru_update(mode, n, h, w):
+    gates = torch.sigmoid(_map(16, h, w, n, BF16, seed=7))
+    update = gates[:, :8]
+    tanh = torch.tanh(_ties(n, 8, h, w))
+    aligned = _map(8, h, w, n, seed=8)
+    candidate = tanh.to(BF16)
+    ref = (1 - update).float().mul_(aligned).add_((update * candidate).float())
+    assert _same_bits(native.gru_update(update, tanh, aligned), ref)
+    # float32 gates (no bf16 rounding): the PyTorch chain in float32
+    u32 = update.float()
+    ref32 = (1 - u32) * aligned + u32 * tanh
+    assert torch.equal(native.gru_update(u32, tanh, aligned), ref32)
+
+
+@pytest.mark.parametrize("threads", [1, 2, 3])
+def test_results_do_not_depend_on_threads(threads):
+    if native.library() is None:
+        pytest.skip("no C compiler here")
+    before = torch.get_num_threads()
+    maps = [_map(2, 64, 48), _map(3, 64, 48, seed=1)]
+    ref = torch.cat(maps, 1).to(BF16)
+    try:
+        torch.set_num_threads(threads)
+        assert _same_bits(native.cat_to(maps, BF16), ref)
+    finally:
+        torch.set_num_threads(before)
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # torch.jit.trace
+def test_falls_back_where_inputs_do_not_fit(mode):
+    nchw = torch.randn(1, 3, 5, 6)  # not channels-last
+    other = _map(2, 5, 6)
+    assert _same_bits(native.cat_to([other, nchw], BF16), torch.cat([other, nchw], 1).to(BF16))
+    x = _map(3).requires_grad_()
+    out = native.cat_to([x, _map(2)], BF16)
+    out.float().sum().backward()  # through the PyTorch ops
+    assert torch.equal(x.grad, torch.ones_like(x))
+    traced = torch.jit.trace(lambda a, b: native.cat_to([a, b], BF16), (_map(3), _map(2)))
+    y = [_map(3, seed=9), _map(2, seed=10)]
+    assert _same_bits(traced(*y), torch.cat(y, 1).to(BF16))  # the trace recorded torch ops
+
+
+def test_the_fused_copy_takes_the_kernels(monkeypatch):
+    """Every map a bf16 inference step after the first hands the kernels fits them (no silent
+    fallback to the PyTorch ops)."""
+    from flowgru.infer.fuse import fusion_available, inference_copy
+    from flowgru.model import FlowGRU, ModelConfig
+
+    if native.library() is None or not fusion_available(torch.device("cpu")):
+        pytest.skip("no C compiler or no oneDNN bf16 here")
+    seen = []
+    fits = native._fits
+    monkeypatch.setattr(native, "_fits", lambda maps: seen.append(fits(maps)) or seen[-1])
+    torch.manual_seed(0)
+    model = FlowGRU(ModelConfig(width=0.25)).eval().to(memory_format=LAST)
+    fast = inference_copy(model, BF16)
+    frame = torch.rand(1, 3, 64, 96).contiguous(memory_format=LAST)
+    flow = torch.randn(1, 2, 64, 96).contiguous(memory_format=LAST)
+    with torch.inference_mode(), torch.autocast("cpu", BF16):
+        _, state, _ = fast.step(frame, None, None, None)
+        fast.step(frame, frame.flip(-1), flow, state)
+    # 4 kernels a step; the first step's zero flow and state are NCHW (PyTorch ops there)
+    assert len(seen) == 8 and all(s is not None for s in seen[4:])
