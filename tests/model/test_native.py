@@ -90,6 +90,20 @@ def test_cat_to_special_values(mode):
         assert torch.isnan(out[0, 2, 1, 1])
 
 
+@pytest.mark.parametrize("k", [0.4321, 0.5, 1 / 3, 0.999, -1.7])
+def test_scaled_cat(mode, k):
+    """x^t = [k · f_rgb, (1 − k) · f_flow] (the encoder), k a learned 0-dim float32."""
+    k = torch.nn.Parameter(torch.tensor(k))
+    maps = [_map(8, 6, 10, 2, BF16), _map(16, 6, 10, 2, BF16, seed=1)[:, 4:12]]
+    with torch.no_grad():
+        ref = torch.cat([k * maps[0], (1 - k) * maps[1]], dim=1)
+        out = native.scaled_cat(maps, [k, 1 - k])
+    assert _same_bits(out, ref) and out.is_contiguous(memory_format=LAST)
+    out = native.scaled_cat(maps, [k, 1 - k])  # a gradient for k: through the PyTorch ops
+    out.float().sum().backward()
+    assert k.grad is not None and _same_bits(out.detach(), ref)
+
+
 @pytest.mark.parametrize("n,h,w", [(1, 7, 9), (2, 4, 6), (1, 80, 240)])
 def test_mul_to(mode, n, h, w):
     gates = torch.sigmoid(_map(16, h, w, n, BF16))
@@ -168,5 +182,5 @@ def test_the_fused_copy_takes_the_kernels(monkeypatch):
     with torch.inference_mode(), torch.autocast("cpu", BF16):
         _, state, _ = fast.step(frame, None, None, None)
         fast.step(frame, frame.flip(-1), flow, state)
-    # 4 kernels a step; the first step's zero flow and state are NCHW (PyTorch ops there)
-    assert len(seen) == 8 and all(s is not None for s in seen[4:])
+    # 5 kernels a step; the first step's zero flow and state are NCHW (PyTorch ops there)
+    assert len(seen) == 10 and all(s is not None for s in seen[5:])

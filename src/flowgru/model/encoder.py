@@ -13,6 +13,7 @@ import torch
 import torch.nn as nn
 
 from flowgru.model.layers import Conv, channels
+from flowgru.ops.native import scaled_cat
 
 # (name, base in, base out, stride, dilation) for every layer after Econv1a (Table I;
 # flowgru.infer.int8 picks the layers it quantises from it).
@@ -85,5 +86,5 @@ class TwoStreamEncoder(nn.Module):
         """
         f_rgb, skip_rgb = self.rgb(frame)
         f_flow, skip_flow = self.flow(flow)
-        x = torch.cat([self.k * f_rgb, (1 - self.k) * f_flow], dim=1)
+        x = scaled_cat([f_rgb, f_flow], [self.k, 1 - self.k])  # [k·f_rgb, (1 − k)·f_flow]
         return x, (skip_rgb, skip_flow)

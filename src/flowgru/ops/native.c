@@ -113,6 +113,25 @@ void flowgru_cat_to_bf16(int32_t threads, int64_t pixels, int32_t count, const f
     }
 }
 
+/* out (bf16, out_stride) = [bf16(scale_0 * map_0) | bf16(scale_1 * map_1) | ...] of bf16 maps:
+ * torch.cat([s * m for s, m in zip(scales, maps)], dim=1), each scale as the float32 value of
+ * its bf16 rounding (what a 0-dim float32 tensor times a bf16 map multiplies by). */
+void flowgru_scaled_cat_bf16(int32_t threads, int64_t pixels, int32_t count,
+                             const bf16 *const *maps, const int64_t *channels,
+                             const int64_t *strides, const float *scales, bf16 *out,
+                             int64_t out_stride) {
+#pragma omp parallel for schedule(static) num_threads(threads)
+    for (int64_t p = 0; p < pixels; ++p) {
+        bf16 *o = out + p * out_stride;
+        for (int32_t m = 0; m < count; ++m) {
+            const bf16 *src = maps[m] + p * strides[m];
+            const float scale = scales[m];
+            for (int64_t k = 0; k < channels[m]; ++k) o[k] = to_bf16(scale * from_bf16(src[k]));
+            o += channels[m];
+        }
+    }
+}
+
 /* out (bf16) = bf16(float(a) * b): r ⊙ h̄ cast for the conv of eq. 4
  * (reset.float().mul_(aligned).to(torch.bfloat16)). */
 void flowgru_mul_to_bf16(int32_t threads, int64_t pixels, int64_t channels, const bf16 *a, int64_t a_stride,

@@ -7,6 +7,7 @@ float32 → bfloat16 rounding, so each returns the same bits as the chain it rep
 (``tests/ops/test_native.py`` checks every one against it):
 
 * :func:`cat_to` — ``torch.cat(maps, 1).to(bf16)``: the refine network's 11-channel input;
+* :func:`scaled_cat` — ``torch.cat([k * a, (1 - k) * b], 1)`` of bf16 maps: the encoder's x^t;
 * :func:`mul_to` — ``(a.float() * b).to(bf16)``: r ⊙ h̄ for the conv of eq. 4;
 * :func:`add_widen` — ``(a + b).float()`` of bf16 maps: eq. 4's pre-activation;
 * :func:`gru_update` — eq. 5 from the bf16 gate z, the float32 tanh and h̄.
@@ -44,6 +45,7 @@ _library: object = _UNSET  # ctypes.CDLL, None where unavailable, _UNSET before 
 _i64, _i32, _ptr = ctypes.c_int64, ctypes.c_int32, ctypes.c_void_p
 _SIGNATURES = {
     "flowgru_cat_to_bf16": [_i32, _i64, _i32, _ptr, _ptr, _ptr, _ptr, _i64],
+    "flowgru_scaled_cat_bf16": [_i32, _i64, _i32, _ptr, _ptr, _ptr, _ptr, _ptr, _i64],
     "flowgru_mul_to_bf16": [_i32, _i64, _i64, _ptr, _i64, _ptr, _i64, _ptr, _i64],
     "flowgru_add_to_float": [_i32, _i64, _i64, _ptr, _i64, _ptr, _i64, _ptr, _i64],
     "flowgru_gru_update": [_i32, _i64, _i64, _ptr, _i64, _ptr, _i64, _ptr, _i64, _ptr, _i64],
@@ -186,6 +188,36 @@ def cat_to(maps: Sequence[torch.Tensor], dtype: torch.dtype) -> torch.Tensor:
         pointers,
         (ctypes.c_int64 * count)(*channels),
         (ctypes.c_int64 * count)(*strides),
+        out.data_ptr(),
+        out.shape[1],
+    )
+    return out
+
+
+def scaled_cat(maps: Sequence[torch.Tensor], scales: Sequence[torch.Tensor]) -> torch.Tensor:
+    """``torch.cat([s * m for s, m in zip(scales, maps)], dim=1)`` for 0-dim float32 ``scales``
+    (a learned one included: no gradient is taken through the kernel) and bf16 ``maps``."""
+    fits = len(maps) == len(scales) and all(
+        s.dim() == 0 and s.dtype == torch.float32 and s.device.type == "cpu" for s in scales
+    )
+    if fits and torch.is_grad_enabled() and any(s.requires_grad for s in scales):
+        fits = False
+    strides = _fits([(m, torch.bfloat16) for m in maps]) if fits and maps else None
+    if strides is None:
+        return torch.cat([s * m for s, m in zip(scales, maps, strict=True)], dim=1)
+    channels = [m.shape[1] for m in maps]
+    out = _empty(maps[0], sum(channels), torch.bfloat16)
+    count = len(maps)
+    # a 0-dim float32 tensor times a bf16 map multiplies by its bf16 rounding
+    values = [float(s.detach().to(torch.bfloat16)) for s in scales]
+    library().flowgru_scaled_cat_bf16(
+        torch.get_num_threads(),
+        _pixels(out),
+        count,
+        (ctypes.c_void_p * count)(*(m.data_ptr() for m in maps)),
+        (ctypes.c_int64 * count)(*channels),
+        (ctypes.c_int64 * count)(*strides),
+        (ctypes.c_float * count)(*values),
         out.data_ptr(),
         out.shape[1],
     )
