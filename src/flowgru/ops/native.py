@@ -224,25 +224,27 @@ def scaled_cat(maps: Sequence[torch.Tensor], scales: Sequence[torch.Tensor]) -> 
     return out
 
 
+def _per_channel(
+    kernel: str, maps: Sequence[torch.Tensor], strides: list[int], dtype: torch.dtype
+) -> torch.Tensor:
+    """One call of an element-wise ``kernel`` of ``native.c`` over ``maps`` (same shape; their
+    pixel strides ``strides``) into a new channels-last map of ``dtype``."""
+    first = maps[0]
+    out = _empty(first, first.shape[1], dtype)
+    args = [a for m, step in zip(maps, strides, strict=True) for a in (m.data_ptr(), step)]
+    getattr(library(), kernel)(
+        torch.get_num_threads(), _pixels(first), first.shape[1], *args, out.data_ptr(), out.shape[1]
+    )
+    return out
+
+
 def mul_to(a: torch.Tensor, b: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
     """``(a.float() * b).to(dtype)`` for a bf16 ``a`` and a float32 ``b`` of one shape."""
     fits = dtype == torch.bfloat16 and a.shape == b.shape
     strides = _fits([(a, torch.bfloat16), (b, torch.float32)]) if fits else None
     if strides is None:
         return a.float().mul_(b).to(dtype)
-    out = _empty(a, a.shape[1], dtype)
-    library().flowgru_mul_to_bf16(
-        torch.get_num_threads(),
-        _pixels(a),
-        a.shape[1],
-        a.data_ptr(),
-        strides[0],
-        b.data_ptr(),
-        strides[1],
-        out.data_ptr(),
-        out.shape[1],
-    )
-    return out
+    return _per_channel("flowgru_mul_to_bf16", [a, b], strides, dtype)
 
 
 def add_widen(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -250,19 +252,7 @@ def add_widen(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     strides = _fits([(a, torch.bfloat16), (b, torch.bfloat16)]) if a.shape == b.shape else None
     if strides is None:
         return (a + b).float()
-    out = _empty(a, a.shape[1], torch.float32)
-    library().flowgru_add_to_float(
-        torch.get_num_threads(),
-        _pixels(a),
-        a.shape[1],
-        a.data_ptr(),
-        strides[0],
-        b.data_ptr(),
-        strides[1],
-        out.data_ptr(),
-        out.shape[1],
-    )
-    return out
+    return _per_channel("flowgru_add_to_float", [a, b], strides, torch.float32)
 
 
 def gru_update(update: torch.Tensor, tanh: torch.Tensor, aligned: torch.Tensor) -> torch.Tensor:
@@ -277,18 +267,4 @@ def gru_update(update: torch.Tensor, tanh: torch.Tensor, aligned: torch.Tensor) 
         candidate = tanh.to(update.dtype)
         kept = (1 - update).float().mul_(aligned)
         return kept.add_((update * candidate).float())
-    out = _empty(update, update.shape[1], torch.float32)
-    library().flowgru_gru_update(
-        torch.get_num_threads(),
-        _pixels(update),
-        update.shape[1],
-        update.data_ptr(),
-        strides[0],
-        tanh.data_ptr(),
-        strides[1],
-        aligned.data_ptr(),
-        strides[2],
-        out.data_ptr(),
-        out.shape[1],
-    )
-    return out
+    return _per_channel("flowgru_gru_update", [update, tanh, aligned], strides, torch.float32)
