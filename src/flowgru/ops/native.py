@@ -36,6 +36,8 @@ from pathlib import Path
 
 import torch
 
+from flowgru.ops.cat import _compiling
+
 _log = logging.getLogger(__name__)
 _SOURCE = Path(__file__).with_name("native.c")
 _FLAGS = ["-O3", "-march=native", "-ffp-contract=off", "-fopenmp", "-shared", "-fPIC"]
@@ -143,8 +145,7 @@ def _pixel_stride(x: torch.Tensor, dtype: torch.dtype) -> int | None:
 def _traced() -> bool:
     """A graph is being traced or compiled (TorchScript, ONNX export, torch.compile): the
     kernels, which it cannot see, must not stand in for ops it records."""
-    compiling = getattr(getattr(torch, "compiler", None), "is_compiling", None)
-    return torch.jit.is_tracing() or torch.jit.is_scripting() or bool(compiling and compiling())
+    return torch.jit.is_tracing() or torch.jit.is_scripting() or _compiling()
 
 
 def _fits(maps: Sequence[tuple[torch.Tensor, torch.dtype]]) -> list[int] | None:
