@@ -64,3 +64,71 @@ def frame_opw(
         return None
     err = (n_t - warped[0, 0]).abs()
     return float(err[mask].mean())
+
+
+# --------------------------------------------------------------------------- the NVDS protocol
+#
+# ``opw_protocol="nvds"``: NVDS's released OPW computation, reproduced from its documented
+# behaviour (docs/evaluation.md, "OPW protocols"): the raw prediction as disparity, warped
+# bilinearly with zero padding (taps outside the image read 0, no occlusion mask); each map
+# normalised by its lower median and mean absolute deviation (floor 1e-6) over all H×W pixels;
+# the weight Σ_c exp(−50 (Î − I)²) with RGB in [0, 255] (a sum over channels, in [0, 3]);
+# pair_t = 10 · mean over all pixels of weight · |Δ|; OPW = Σ_t pair_t / N (N frames).
+
+NVDS_ALPHA = 50.0
+NVDS_SCALE = 10.0
+NVDS_MAD_FLOOR = 1e-6
+
+
+def nvds_warp(values: np.ndarray, flow: np.ndarray) -> np.ndarray:
+    """``values`` (H×W or H×W×C) sampled at (x + u, y + v), ``flow`` H×W×2 in pixels: bilinear,
+    integer coordinates = pixel centres, taps outside the image read 0 (``grid_sample`` with
+    ``align_corners=True``, ``padding_mode="zeros"``)."""
+    v = np.asarray(values, dtype=np.float64)
+    planar = v.ndim == 2
+    x = torch.as_tensor(v[..., None] if planar else v).permute(2, 0, 1)[None]
+    f = torch.as_tensor(np.asarray(flow, dtype=np.float64))
+    h, w = f.shape[:2]
+    if h < 2 or w < 2:
+        raise ValueError(f"OPW needs frames of at least 2x2 pixels, got {w}x{h}")
+    gx = torch.arange(w, dtype=torch.float64)[None, :] + f[..., 0]
+    gy = torch.arange(h, dtype=torch.float64)[:, None] + f[..., 1]
+    grid = torch.stack([2.0 * gx / (w - 1) - 1.0, 2.0 * gy / (h - 1) - 1.0], dim=-1)[None]
+    out = torch.nn.functional.grid_sample(
+        x, grid, mode="bilinear", padding_mode="zeros", align_corners=True
+    )[0].permute(1, 2, 0)
+    out = out.numpy()
+    return out[..., 0] if planar else out
+
+
+def nvds_normalise(values: np.ndarray) -> np.ndarray:
+    """``(x − median) / max(mean |x − median|, 1e-6)`` over all pixels, the median the lower
+    one (sorted element (n − 1) // 2, as ``torch.median``)."""
+    x = np.asarray(values, dtype=np.float64)
+    flat = np.sort(x.ravel())
+    centred = x - flat[(flat.size - 1) // 2]
+    return centred / max(float(np.mean(np.abs(centred))), NVDS_MAD_FLOOR)
+
+
+def nvds_weight(image: np.ndarray, warped: np.ndarray) -> np.ndarray:
+    """``Σ_c exp(−50 (Î_c − I_c)²)``, H×W×C images in [0, 255]."""
+    d = np.asarray(warped, dtype=np.float64) - np.asarray(image, dtype=np.float64)
+    return np.exp(-NVDS_ALPHA * d * d).sum(axis=-1)
+
+
+def nvds_pair_opw(disparity, prev_disparity, image, prev_image, flow) -> float:
+    """``pair_t`` of frame t: 10 · mean over all pixels of weight · |n(Ŵ D_{t−1}) − n(D_t)|,
+    with ``flow`` the backward flow of frame t (into t − 1), all at one size H×W."""
+    warped_disp = nvds_warp(prev_disparity, flow)
+    warped_rgb = nvds_warp(prev_image, flow)
+    weight = nvds_weight(image, warped_rgb)
+    diff = np.abs(nvds_normalise(warped_disp) - nvds_normalise(disparity))
+    return float(NVDS_SCALE * np.mean(weight * diff))
+
+
+def nvds_video_opw(pair_values, frames: int) -> float | None:
+    """``Σ pair_t / N`` with N the number of frames (not N − 1 pairs); None without a pair."""
+    values = list(pair_values)
+    if not values or frames <= 0:
+        return None
+    return float(sum(values) / frames)
