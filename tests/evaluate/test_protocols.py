@@ -261,3 +261,65 @@ def test_video_value_divides_by_frames_not_pairs():
     assert nvds_video_opw([0.3, 0.6], 3) == pytest.approx(0.3)
     assert nvds_video_opw([19.946683272719383], 124) == pytest.approx(0.16086034897354343)
     assert nvds_video_opw([], 5) is None
+
+
+# -- end to end: the runner gives the array functions' values --------------------------------
+@pytest.fixture(scope="module")
+def drive(tmp_path_factory):
+    from flowgru.data.synthetic import render, writer
+
+    out = tmp_path_factory.mktemp("synth25")
+    intr = render.Intrinsics.kitti(96, 40)
+    writer.write_calib(out, intr)
+    writer.write_drive(out, 4, 4, intr)
+    return out
+
+
+def test_runner_vda_tae_and_nvds_opw_equal_the_protocols(drive, tmp_path):
+    """A noisy disparity prediction of a synthetic drive (exact poses, exact flow): the
+    runner's ``tae`` is VDA's clip value and ``opw`` NVDS's Σ pairs / N, with the flow the
+    evaluator used (``gt``); the JSON names both protocols and the flow."""
+    from flowgru.data.groundtruth import list_sequences
+    from flowgru.data.poses import camera_geometry
+    from flowgru.evaluate.runner import evaluate
+    from flowgru.flow.flo import read_flo
+
+    (seq,) = list_sequences(drive)
+    gts = np.stack([seq.ground_truth(f) for f in seq.frames])
+    rng = np.random.default_rng(2)
+    disp = np.where(gts > 0, 1.0 / np.maximum(gts, 1e-3), 0.01)
+    disp = (3.0 * disp + 0.05 + rng.normal(0, 0.002, disp.shape)).astype(np.float32)
+    pred = tmp_path / "pred" / (str(seq.rel_dir) + ".npy")
+    pred.parent.mkdir(parents=True)
+    np.save(pred, disp)
+    out = evaluate(
+        tmp_path / "pred",
+        drive,
+        crop="none",
+        tdt_flow="gt",
+        pred_kind="disparity",
+        tae_protocol="vda",
+        opw_protocol="nvds",
+    )
+    K, poses = camera_geometry(seq)
+    expected_tae = vda_tae(disp, gts, K, [poses[f] for f in seq.frames], max_depth=80.0)
+    assert out["tae"] == pytest.approx(expected_tae, rel=1e-9)
+    assert out["tae_frames"] == 3
+    pairs = []
+    for f in seq.frames[1:]:
+        flow = read_flo(seq.flow_gt_path(f))
+        image, prev = seq.read_image(f), seq.read_image(f - 1)
+        pairs.append(nvds_pair_opw(disp[f], disp[f - 1], image, prev, flow))
+    assert out["opw"] == pytest.approx(sum(pairs) / 4, rel=1e-9)
+    assert (out["tae_protocol"], out["opw_protocol"], out["opw_flow"]) == ("vda", "nvds", "gt")
+    scene = out["scenes"][seq.key]
+    assert scene["tae"] == out["tae"] and scene["opw_frames"] == 3 and scene["frames"] == 4
+    assert out["settings"]["alignment"]["tae"].startswith("vda")
+    from flowgru.evaluate.report import markdown_report
+
+    table = markdown_report(out)
+    assert "protocol vda" in table and "protocol nvds" in table and "flow gt" in table
+    # the project's definitions stay the default, and are named so
+    default = evaluate(tmp_path / "pred", drive, crop="none", tdt_flow="gt", pred_kind="disparity")
+    assert (default["tae_protocol"], default["opw_protocol"]) == ("flowgru", "flowgru")
+    assert default["tae"] != pytest.approx(out["tae"], rel=1e-3)

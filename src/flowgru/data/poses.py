@@ -13,7 +13,10 @@ camera and a dict frame → 4×4 camera-to-world pose, from
   ``T_camX_imu = S_X · R_rect_00 · T_cam0_velo · T_velo_imu`` (``S_X`` the rectified camera's
   offset ``P_rect_0X[:, 3] / fx``).
 
-A sequence with neither gives a DataError naming what is missing.
+- a benchmark sequence (ScanNet, Sintel, TUM / Bonn RGB-D): its ``camera`` source
+  (``flowgru.data.benchmarks``).
+
+A sequence with none of these gives a DataError naming what is missing.
 """
 
 from __future__ import annotations
@@ -113,7 +116,10 @@ def _oxts_poses(drive: Path, date_dir: Path, camera: int, sequence) -> dict[int,
 
 
 def camera_geometry(sequence) -> tuple[np.ndarray, dict[int, np.ndarray]]:
-    """``(K, {frame: 4×4 camera-to-world})`` of a KITTI-layout sequence (DataError if none)."""
+    """``(K, {frame: 4×4 camera-to-world})`` of a sequence (DataError if none): a benchmark
+    sequence's own ``camera`` source, else the KITTI-layout files above."""
+    if getattr(sequence, "camera", None) is not None:
+        return sequence.camera.geometry()
     camera = _camera_number(sequence)
     drive = _drive_dir(sequence)
     date_dir = drive.parent

@@ -26,6 +26,16 @@ class DepthSource(Protocol):
     def read(self, frame: int, height: int, width: int) -> np.ndarray | None: ...
 
 
+class CameraSource(Protocol):
+    """Camera geometry of a sequence read from its own files (benchmarks: ScanNet, Sintel,
+    TUM/Bonn): ``geometry()`` is ``(K 3×3, {frame: 4×4 camera-to-world})``; K belongs to
+    the ground-truth depth maps, whose size (H, W) is ``size``."""
+
+    size: tuple[int, int]
+
+    def geometry(self) -> tuple[np.ndarray, dict[int, np.ndarray]]: ...
+
+
 @dataclass(frozen=True)
 class NoDepth:
     def has(self, frame: int) -> bool:
@@ -94,7 +104,9 @@ class Sequence:
     ``key`` identifies it (``DATE/DRIVE/image_02``, ``leftImg8bit_sequence/val/CITY/CITY_SEQ``);
     ``frames`` are its frame numbers, consecutive and ascending; ``size`` is (H, W) of every
     frame; ``rel_dir`` / ``name_format`` give the prediction layout (``relative_path``);
-    ``flow_gt_dir`` holds ground-truth backward flow (synthetic drives) when not None.
+    ``flow_gt_dir`` holds ground-truth backward flow (synthetic drives) when not None;
+    ``camera`` gives K and poses where the data has them in its own files (benchmarks), and
+    ``names`` a frame's file stem where ``name_format`` cannot (e.g. TUM timestamps).
     """
 
     key: str
@@ -106,6 +118,8 @@ class Sequence:
     depth: DepthSource = field(default_factory=NoDepth, repr=False)
     flow_gt_dir: Path | None = None
     kind: str = "kitti"
+    camera: CameraSource | None = field(default=None, repr=False, compare=False)
+    names: dict[int, str] | None = field(default=None, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -159,10 +173,16 @@ class Sequence:
     def relative_path(self, frame: int, ext: str = ".png") -> Path:
         """Where this frame's prediction (or cached flow) goes under an output root."""
         ext = ext if ext.startswith(".") else f".{ext}"
-        return self.rel_dir / (self.name_format.format(frame=frame) + ext)
+        return self.rel_dir / (self.frame_name(frame) + ext)
+
+    def frame_name(self, frame: int) -> str:
+        """The file stem of ``frame`` (predictions, cached flow)."""
+        if self.names is not None and frame in self.names:
+            return self.names[frame]
+        return self.name_format.format(frame=frame)
 
     def flow_gt_path(self, frame: int) -> Path | None:
         """Ground-truth backward flow file of ``frame`` (synthetic drives), if configured."""
         if self.flow_gt_dir is None:
             return None
-        return self.flow_gt_dir / (self.name_format.format(frame=frame) + ".flo")
+        return self.flow_gt_dir / (self.frame_name(frame) + ".flo")

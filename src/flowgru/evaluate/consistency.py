@@ -6,6 +6,16 @@ per-video alignment (``align``) with one pass over each sequence's frames with g
 and reads each sequence's camera geometry when TAE is on. During the walk, ``depth`` turns
 a raw prediction into the depth every metric sees and ``pair`` adds TAE and OPW to the
 record of a TDT pair.
+
+Two protocols each (``tae_protocol``, ``opw_protocol``; docs/evaluation.md):
+
+- TAE ``flowgru`` (``tae.frame_tae`` on the depths TDT compares, mean over pairs) or ``vda``
+  (Video Depth Anything's release: one scale and shift per clip fitted here, in ``__init__``,
+  on the cropped frames; the pairs scored after the walk by ``finish``; × 100; per clip, then
+  the mean over clips);
+- OPW ``flowgru`` (``opw.frame_opw``, mean over pairs) or ``nvds`` (NVDS's release:
+  ``opw.nvds_pair_opw`` on the raw prediction as disparity at the frames' size, then
+  Σ pairs / N frames per video, the mean over videos).
 """
 
 from __future__ import annotations
@@ -20,11 +30,22 @@ from flowgru.evaluate.align import (
     apply_disparity_fit,
     check_alignment,
 )
-from flowgru.evaluate.formats import check_kind, to_depth
-from flowgru.evaluate.opw import frame_opw
-from flowgru.evaluate.tae import frame_tae
+from flowgru.evaluate.formats import check_kind, to_depth, to_disparity
+from flowgru.evaluate.opw import frame_opw, nvds_pair_opw, nvds_video_opw
+from flowgru.evaluate.tae import (
+    VDA_CROP,
+    VdaClipFit,
+    frame_tae,
+    vda_clip_tae,
+    vda_crop,
+    vda_depth,
+    vda_pair,
+    vda_prediction,
+)
 
 TAE_MODES = ("auto", "on", "off")
+TAE_PROTOCOLS = ("flowgru", "vda")
+OPW_PROTOCOLS = ("flowgru", "nvds")
 EXTRA_KEYS = ("tae", "tae_frames", "opw", "opw_frames")
 
 
@@ -35,6 +56,14 @@ def check_settings(s) -> None:
         raise ConfigError(f"tae must be one of {', '.join(TAE_MODES)}, got {s.tae!r}")
     if not s.png_scale > 0:
         raise ConfigError(f"png scale must be positive, got {s.png_scale}")
+    if s.tae_protocol not in TAE_PROTOCOLS:
+        raise ConfigError(
+            f"tae protocol must be one of {', '.join(TAE_PROTOCOLS)}, got {s.tae_protocol!r}"
+        )
+    if s.opw_protocol not in OPW_PROTOCOLS:
+        raise ConfigError(
+            f"opw protocol must be one of {', '.join(OPW_PROTOCOLS)}, got {s.opw_protocol!r}"
+        )
     if s.protocol == "official" and s.align in VIDEO_ALIGNMENTS:
         raise ConfigError("--protocol official scales per frame: use --align median-frame")
 
@@ -59,6 +88,45 @@ class Extras:
                 if s.tae == "on":
                     raise
                 self.tae, self.geometry, self.tae_skipped = False, {}, str(exc)
+        self.vda = self.tae and s.tae_protocol == "vda"
+        self.vda_fits: dict[str, tuple[float, float, tuple[int, int]]] = {}
+        if self.vda:
+            for seq, frames, exists, preds in plan:
+                self.vda_fits[seq.key] = self._vda_fit(seq, frames, exists, preds)
+
+    def _vda_fit(self, seq, frames, exists, preds) -> tuple[float, float, tuple[int, int]]:
+        """VDA's clip fit over the frames with a prediction; and the cropped GT size."""
+        fit, size = VdaClipFit(self.s.cap), None
+        for frame in frames:
+            if exists[frame] and seq.has_ground_truth(frame):
+                gt = vda_crop(np.asarray(seq.ground_truth(frame), dtype=np.float64), VDA_CROP)
+                size = size or gt.shape
+                raw = check_prediction(preds.read(frame), preds.name(frame))
+                fit.add(vda_prediction(to_disparity(raw, self.s.pred_kind), size), gt)
+        scale, shift = fit.solve(where=f"{seq.key} (TAE, vda protocol)")
+        return scale, shift, size
+
+    def finish(self, plan) -> dict[str, dict]:
+        """VDA TAE per sequence (``{key: {"tae": value, "tae_frames": pairs}}``): pairs of
+        consecutive frames with a prediction (a missing one is skipped, its neighbours pair
+        up), K of the pair's first frame for both directions."""
+        out: dict[str, dict] = {}
+        if not self.vda:
+            return out
+        for seq, frames, exists, preds in plan:
+            scale, shift, size = self.vda_fits[seq.key]
+            K, poses = self.geometry[seq.key]
+            previous, pairs = None, []
+            for frame in (f for f in frames if exists[f]):
+                raw = check_prediction(preds.read(frame), preds.name(frame))
+                disp = vda_prediction(to_disparity(raw, self.s.pred_kind), size)
+                depth = vda_depth(disp, scale, shift, self.s.cap)
+                if previous is not None:
+                    p_frame, p_depth = previous
+                    pairs.append(vda_pair(p_depth, depth, K, poses[p_frame], poses[frame]))
+                previous = (frame, depth)
+            out[seq.key] = {"tae": vda_clip_tae(pairs), "tae_frames": len(pairs)}
+        return out
 
     def _fit(self, seq, frames, exists, preds) -> tuple[float, float]:
         fit = DisparityFit()
@@ -97,10 +165,15 @@ class Extras:
         gt = seq.ground_truth(frame)
         return valid_mask(gt, min_depth=self.s.min_depth, cap=self.s.cap, crop="none")
 
-    def pair(self, seq, frame, prev, depth, prev_depth, image, prev_image, flow) -> dict:
-        """``opw`` and ``tae`` of the pair (prev, frame) (as the metrics see the depths)."""
+    def pair(
+        self, seq, frame, prev, depth, prev_depth, image, prev_image, flow, raw=None, prev_raw=None
+    ) -> dict:
+        """``opw`` and ``tae`` of the pair (prev, frame): the flowgru protocols on the depths
+        TDT compares, NVDS's OPW on the raw predictions (``raw``, ``prev_raw``)."""
         out: dict = {}
-        if self.s.opw:
+        if self.s.opw and self.s.opw_protocol == "nvds":
+            out["opw"] = self._nvds(raw, prev_raw, image, prev_image, flow)
+        elif self.s.opw:
             out["opw"] = frame_opw(
                 depth,
                 prev_depth,
@@ -110,9 +183,9 @@ class Extras:
                 eps=self.s.tdt_eps,
                 th=self.s.tdt_threshold,
             )
-        if self.tae:
+        if self.tae and not self.vda:
             K, poses = self.geometry[seq.key]
-            h, w = seq.size
+            h, w = seq.camera.size if seq.camera is not None else seq.size
             out["tae"] = frame_tae(
                 resize_depth(depth, h, w),
                 resize_depth(prev_depth, h, w),
@@ -124,8 +197,23 @@ class Extras:
             )
         return out
 
+    def _nvds(self, raw, prev_raw, image, prev_image, flow) -> float:
+        h, w = np.asarray(image).shape[:2]
+        disp = [to_disparity(x, self.s.pred_kind) for x in (raw, prev_raw)]
+        disp = [resize_depth(d, h, w) if d.shape != (h, w) else d for d in disp]
+        return nvds_pair_opw(disp[0], disp[1], image, prev_image, flow)
+
     def settings(self) -> dict:
         align = self.s.align
+        tae = align if self.tae else None
+        if self.vda:
+            tae = (
+                f"vda: one scale and shift per clip in disparity, GT cropped {VDA_CROP} "
+                f"(top, bottom, left, right), depth in [1e-3, {self.s.cap:g}]"
+            )
+        opw = "per-frame min-max of disparity (alignment-free)" if self.s.opw else None
+        if self.s.opw and self.s.opw_protocol == "nvds":
+            opw = "nvds: per-frame lower median and mean absolute deviation of the raw disparity"
         out = {
             "pred_kind": self.s.pred_kind,
             "png_scale": self.s.png_scale,
@@ -133,10 +221,15 @@ class Extras:
             "alignment": {
                 "accuracy": align,
                 "tdt": align,
-                "tae": align if self.tae else None,
-                "opw": "per-frame min-max of disparity (alignment-free)" if self.s.opw else None,
+                "tae": tae,
+                "opw": opw,
             },
-            "tae_poses": "synthetic poses / KITTI OXTS" if self.tae else None,
+            "tae_poses": "the sequences' poses (synthetic, KITTI OXTS, benchmark files)"
+            if self.tae
+            else None,
+            "tae_protocol": self.s.tae_protocol if self.tae else None,
+            "opw_protocol": self.s.opw_protocol if self.s.opw else None,
+            "opw_flow": self.s.tdt_flow if self.s.opw else None,
         }
         if self.tae_skipped:
             out["tae_skipped"] = self.tae_skipped
@@ -145,12 +238,59 @@ class Extras:
         return out
 
 
-def summary_keys(records: list[dict]) -> dict:
-    """``tae``, ``opw`` (means over the frames that have them) and their frame counts."""
+def _finite(records: list[dict], key: str) -> list[float]:
+    values = [float(r[key]) for r in records if r.get(key) is not None]
+    return [v for v in values if np.isfinite(v)]
+
+
+def summary_keys(
+    records: list[dict],
+    s=None,
+    vda: dict[str, dict] | None = None,
+    opw_flow: str | None = None,
+) -> dict:
+    """``tae``, ``opw`` for the dataset and their pair counts (``*_frames``), the protocol
+    names, and ``scenes``: the values of each sequence.
+
+    flowgru protocols: the mean over all pairs (per scene: over its pairs). ``vda``: each
+    clip's value (``vda``, from ``Extras.finish``), the dataset the mean over clips. ``nvds``:
+    each video's Σ pairs / N (N its scored frames), the dataset the mean over videos.
+    """
+    tae_protocol = getattr(s, "tae_protocol", "flowgru")
+    opw_protocol = getattr(s, "opw_protocol", "flowgru")
+    by_scene: dict[str, list[dict]] = {}
+    for r in records:
+        by_scene.setdefault(str(r.get("sequence")), []).append(r)
+    scenes: dict[str, dict] = {key: {"frames": len(rows)} for key, rows in by_scene.items()}
     out: dict = {}
-    for key in ("tae", "opw"):
-        values = [float(r[key]) for r in records if r.get(key) is not None]
-        values = [v for v in values if np.isfinite(v)]
-        out[key] = float(np.mean(values)) if values else None
-        out[f"{key}_frames"] = len(values)
+    for key, protocol in (("tae", tae_protocol), ("opw", opw_protocol)):
+        if key == "tae" and protocol == "vda" and vda:
+            for scene, value in vda.items():
+                scenes.setdefault(scene, {"frames": 0}).update(value)
+            values = [v["tae"] for v in vda.values() if v["tae"] is not None]
+            out["tae"] = float(np.mean(values)) if values else None
+            out["tae_frames"] = sum(v["tae_frames"] for v in vda.values())
+            continue
+        pairs = 0
+        per_scene = []
+        for scene, rows in by_scene.items():
+            values = _finite(rows, key)
+            pairs += len(values)
+            if protocol == "nvds":
+                value = nvds_video_opw(values, len(rows))
+            else:
+                value = float(np.mean(values)) if values else None
+            if values:
+                scenes[scene].update({key: value, f"{key}_frames": len(values)})
+                per_scene.append(value)
+        if protocol == "nvds":
+            out[key] = float(np.mean(per_scene)) if per_scene else None
+        else:
+            values = _finite(records, key)
+            out[key] = float(np.mean(values)) if values else None
+        out[f"{key}_frames"] = pairs
+    out["tae_protocol"] = tae_protocol if out.get("tae") is not None else None
+    out["opw_protocol"] = opw_protocol if out.get("opw") is not None else None
+    out["opw_flow"] = opw_flow if out.get("opw") is not None else None
+    out["scenes"] = scenes
     return out

@@ -100,6 +100,38 @@ def tdt_table(rows: Iterable[tuple[str, Mapping[str, object]]]) -> str:
     )
 
 
+TAE_DESCRIPTIONS = {
+    "flowgru": "protocol flowgru: pose reprojection of the TDT depths, mean over pairs",
+    "vda": "protocol vda: Video Depth Anything's TAE x100, one scale and shift per clip, "
+    "mean over clips",
+}
+OPW_DESCRIPTIONS = {
+    "flowgru": "protocol flowgru: min-max normalised disparity, masked mean over pairs",
+    "nvds": "protocol nvds: NVDS's OPW x10, sum over pairs / N frames, mean over videos",
+}
+
+
+def consistency_line(result: Mapping[str, object]) -> str:
+    """One sentence naming TAE's and OPW's values, protocols, pair counts and OPW's flow."""
+    s = result.get("settings", {}) or {}
+    tae_p = result.get("tae_protocol") or s.get("tae_protocol") or "flowgru"
+    opw_p = result.get("opw_protocol") or s.get("opw_protocol") or "flowgru"
+    flow = result.get("opw_flow") or s.get("opw_flow") or s.get("tdt_flow")
+    parts = []
+    if result.get("tae") is not None:
+        align = "" if tae_p == "vda" else f", alignment {s.get('align', 'median-frame')}"
+        parts.append(
+            f"TAE ({TAE_DESCRIPTIONS.get(str(tae_p), tae_p)}{align}): "
+            f"{_fmt(result.get('tae'), 4)} over {result.get('tae_frames', 0)} pairs"
+        )
+    if result.get("opw") is not None:
+        parts.append(
+            f"OPW ({OPW_DESCRIPTIONS.get(str(opw_p), opw_p)}; flow {flow}): "
+            f"{_fmt(result.get('opw'), 4)} over {result.get('opw_frames', 0)} pairs"
+        )
+    return "; ".join(parts) + ". Lower is better."
+
+
 def markdown_report(result: Mapping[str, object], label: str = "Ours") -> str:
     """Both tables for one method, with a line naming the settings that produced them."""
     s = result.get("settings", {}) or {}
@@ -113,12 +145,7 @@ def markdown_report(result: Mapping[str, object], label: str = "Ours") -> str:
     )
     other = ""
     if result.get("tae") is not None or result.get("opw") is not None:
-        other = (
-            f"TAE (pose reprojection, alignment {s.get('align', 'median-frame')}): "
-            f"{_fmt(result.get('tae'), 4)} over {result.get('tae_frames', 0)} pairs; "
-            f"OPW (flow-warped, per-frame normalised): {_fmt(result.get('opw'), 4)} over "
-            f"{result.get('opw_frames', 0)} pairs. Lower is better.\n"
-        )
+        other = consistency_line(result) + "\n"
     return (
         accuracy_table([(label, result)])
         + "\n\n"

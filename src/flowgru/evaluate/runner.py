@@ -103,6 +103,9 @@ class EvalSettings:
     align: str = "median-frame"
     tae: str = "auto"
     opw: bool = True
+    tae_protocol: str = "flowgru"
+    opw_protocol: str = "flowgru"
+    pairs_in_selection: bool = False
 
     def validate(self) -> EvalSettings:
         if not self.median_scaling:
@@ -426,16 +429,17 @@ class _SequenceScorer:
     """The records of one sequence's prediction files: accuracy per frame, TDT (and the
     other consistency metrics) per pair of consecutive predicted frames."""
 
-    def __init__(self, s: EvalSettings, seq, preds, backend, extra) -> None:
+    def __init__(self, s: EvalSettings, seq, preds, backend, extra, frames=()) -> None:
         self.s, self.seq, self.preds, self.backend, self.extra = s, seq, preds, backend, extra
+        self.selected = set(frames)
         self.official = s.protocol == "official"
         self.tdt_frames = official_tdt_frames(seq.frames) if self.official else None
-        # frame -> (checked prediction, its ratio or None, RGB image)
-        self.cache: dict[int, tuple[np.ndarray, float | None, np.ndarray | None]] = {}
+        # frame -> (depth as the metrics see it, its ratio or None, RGB image, raw prediction)
+        self.cache: dict[int, tuple] = {}
         self.no_valid: list[str] = []
 
     def load(self, frame: int):
-        """(prediction, metrics or None, ratio or None, has ground truth)."""
+        """(prediction, metrics or None, ratio or None, has ground truth, raw prediction)."""
         s, seq, preds = self.s, self.seq, self.preds
         name = preds.name(frame)
         raw = check_prediction(preds.read(frame), name)
@@ -453,10 +457,10 @@ class _SequenceScorer:
             name=name,
             protocol=s.protocol,
         )
-        return pred, metrics, ratio, gt is not None
+        return pred, metrics, ratio, gt is not None, raw
 
     def frame(self, frame: int) -> dict:
-        pred, metrics, ratio, has_gt = self.load(frame)
+        pred, metrics, ratio, has_gt, raw = self.load(frame)
         record: dict = {"sequence": self.seq.key, "frame": frame}
         if metrics is not None:
             record.update(metrics)
@@ -464,22 +468,24 @@ class _SequenceScorer:
             self.no_valid.append(f"{self.seq.key}:{frame}")
         if self.s.tdt:
             image = self.seq.read_image(frame)
-            record.update(self.pair(frame, pred, ratio, image))
+            record.update(self.pair(frame, pred, ratio, image, raw))
             self.cache.clear()
-            self.cache[frame] = (pred, ratio, image)
+            self.cache[frame] = (pred, ratio, image, raw)
         return record
 
-    def pair(self, frame: int, pred, ratio, image) -> dict:
+    def pair(self, frame: int, pred, ratio, image, raw=None) -> dict:
         """TDT and the other consistency metrics of ``frame`` against the frame before it."""
         s, seq = self.s, self.seq
         prev = seq.previous(frame)  # frame - 1, or None for the first frame
+        if s.pairs_in_selection and prev not in self.selected:
+            return {}  # a benchmark's clip: its first frame has no pair
         if prev is not None and prev not in self.cache and self.preds.exists(prev):
-            p_pred, _, p_ratio, _ = self.load(prev)
-            self.cache[prev] = (p_pred, p_ratio, seq.read_image(prev))
+            p_pred, _, p_ratio, _, p_raw = self.load(prev)
+            self.cache[prev] = (p_pred, p_ratio, seq.read_image(prev), p_raw)
         scored = self.tdt_frames is None or frame in self.tdt_frames
         if prev is None or prev not in self.cache or not scored:
             return {}
-        prev_pred, prev_ratio, prev_image = self.cache[prev]
+        prev_pred, prev_ratio, prev_image, prev_raw = self.cache[prev]
         flow = self.backend.frame_flow(seq, frame, prev_image, image)
         out, d_t, d_prev = pair_tdt(
             pred,
@@ -497,7 +503,9 @@ class _SequenceScorer:
             eps=s.tdt_eps,
             th=s.tdt_threshold,
         )
-        out.update(self.extra.pair(seq, frame, prev, d_t, d_prev, image, prev_image, flow))
+        out.update(
+            self.extra.pair(seq, frame, prev, d_t, d_prev, image, prev_image, flow, raw, prev_raw)
+        )
         return out
 
 
@@ -530,7 +538,7 @@ def evaluate_detailed(
     no_valid: list[str] = []
     try:
         for seq, frames, exists, preds in plan:
-            scorer = _SequenceScorer(s, seq, preds, backend, extra)
+            scorer = _SequenceScorer(s, seq, preds, backend, extra, frames)
             for frame in frames:
                 if not exists[frame]:
                     scorer.cache.clear()
@@ -556,7 +564,8 @@ def evaluate_detailed(
         settings_out["tdt_flow_params"] = dict(backend.params)
     settings_out.update(extra.settings())
     summary = result_dict(aggregate(records), settings_out)
-    summary.update(consistency.summary_keys(records))
+    vda = extra.finish(plan)
+    summary.update(consistency.summary_keys(records, s, vda, settings_out.get("opw_flow")))
     summary["settings"]["missing_predictions"] = len(missing)
     summary["settings"]["absent_split_entries"] = len(absent)
     return Evaluation(summary=summary, records=records)
