@@ -77,21 +77,33 @@ def test_bench_streams_a_checkpoint_file(tmp_path):
     assert main(["bench", "--stream", f"{tmp_path / 'missing.safetensors'}@48x32"]) == 1
 
 
-def test_bench_int8_rows_and_peak(tmp_path):
+def test_bench_int8_rows_and_peak_or_its_refusal(tmp_path, capsys):
+    """Where int8 runs, its rows are measured against the int8 conv peak; where it cannot
+    (AVX2: no fused bf16 copy for the rest of the network), bench says so in one line, records
+    the reason, and measures the other precisions."""
+    from flowgru import capability
     from flowgru.infer.int8 import int8_available
 
-    if not int8_available(torch.device("cpu")):
-        pytest.skip("no oneDNN int8 convolutions")
     out = tmp_path / "bench.json"
     argv = ["bench", "--size", "40x24", "--width", "0.125", "--frames", "1", "--warmup", "1"]
     argv += ["--precision", "bf16,int8", "--backend", "eager", "--no-onnx", "--rounds", "1"]
     argv += ["--stream", "none", "--flow-size", "40x24", "--device", "cpu"]
     assert main([*argv, "--json", str(out)]) == 0
     data = json.loads(out.read_text())
-    assert data["peak"]["int8"]["tflops"] > 0  # the int8 conv peak, measured beside the others
     rows = {r["precision"]: r for r in data["network"]}
-    assert set(rows) == {"bf16", "int8"}
-    assert rows["int8"]["efficiency_reference"] == "int8 conv peak"
+    auto = capability.choose_precision(torch.device("cpu"))
+    assert data["precision"] == {"auto": auto.precision, "reason": auto.reason}
+    assert data["host"]["cpu_class"] == capability.cpu_class()
+    if int8_available(torch.device("cpu")):
+        assert data["peak"]["int8"]["tflops"] > 0  # the int8 peak, measured beside the others
+        assert set(rows) == {"bf16", "int8"} and data["refused"] == {}
+        assert rows["int8"]["efficiency_reference"] == "int8 conv peak"
+    else:
+        assert set(rows) == {"bf16"} and "int8" not in data["peak"]
+        reason = data["refused"]["int8"]
+        assert reason == capability.precision_refusal("int8", torch.device("cpu"))
+        assert "--precision fp32" in reason
+        assert f"int8: skipped, {reason}" in capsys.readouterr().out
 
 
 def test_paired_efficiency_is_the_median_of_per_frame_ratios():

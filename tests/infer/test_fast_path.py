@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import torch
 
+from flowgru import capability
 from flowgru.errors import ConfigError, DataError
 from flowgru.infer import stream as stream_mod
-from flowgru.infer import streamer as streamer_mod
 from flowgru.infer.int8 import int8_available
 from flowgru.infer.sinks import DepthPngSink, NpySink
 from flowgru.infer.stream import StreamJob, stream
@@ -47,22 +47,37 @@ def _no_stage_threads() -> bool:
 
 
 # -- precision auto ------------------------------------------------------------------------
+_BW = {"avx2", "fma", "avx512f", "avx512bw", "avx512vl", "avx512dq"}
+
+
 @pytest.mark.parametrize(
-    ("flags", "expected"),
+    ("flags", "cap", "expected"),
     [
-        ({"avx512f", "amx_bf16", "amx_tile"}, "bf16"),
-        ({"avx512f", "avx512_bf16"}, "bf16"),
-        ({"avx2", "avx512f", "avx512_vnni"}, "fp32"),
+        (_BW | {"amx_bf16", "amx_tile", "amx_int8"}, "", "bf16"),
+        (_BW | {"avx512_bf16"}, "", "bf16"),
+        (_BW | {"avx512_vnni"}, "", "fp32"),
+        ({"avx2", "fma"}, "", "fp32"),
+        (_BW | {"amx_bf16", "amx_tile", "amx_int8"}, "avx2", "fp32"),  # AMX emulating AVX2
+        (_BW | {"amx_bf16", "amx_tile", "amx_int8"}, "avx512_core", "fp32"),
     ],
 )
-def test_precision_auto_follows_cpu_flags(monkeypatch, flags, expected):
-    monkeypatch.setattr(streamer_mod, "cpu_flags", lambda: frozenset(flags))
+def test_precision_auto_follows_cpu_flags_and_the_isa_cap(monkeypatch, flags, cap, expected):
+    monkeypatch.setattr(capability, "_cpuinfo", lambda: ("test CPU", frozenset(flags)))
+    monkeypatch.setattr(capability, "_mkldnn_bf16", lambda: "avx512bw" in flags)
+    monkeypatch.setattr(capability, "is_x86", lambda: True)
+    monkeypatch.setenv("FLOWGRU_CPU", cap)
     assert resolve_precision("auto", CPU) == expected
     assert resolve_precision("fp32", CPU) == "fp32" and resolve_precision("bf16", CPU) == "bf16"
-    streamer = DepthStreamer(_tiny_model(), precision="auto")
-    assert streamer.precision == expected and streamer.channels_last
     with pytest.raises(ConfigError):
         resolve_precision("fp16", CPU)
+
+
+def test_precision_auto_on_this_machine_says_why():
+    streamer = DepthStreamer(_tiny_model(), precision="auto")
+    choice = capability.choose_precision(CPU)
+    assert streamer.precision == choice.precision and streamer.channels_last
+    assert streamer.precision_reason == choice.reason and choice.reason
+    assert DepthStreamer(_tiny_model(), precision="fp32").precision_reason == "requested"
 
 
 def test_bf16_abs_rel_within_one_percent_of_fp32_on_synthetic_drives():
@@ -234,7 +249,7 @@ def test_outputs_do_not_depend_on_the_thread_count(precision):
     """bf16 and int8 give the same bytes on 1, 2 or 3 threads: the overlapped stream may give
     the network a core less than the sequential one (``stream._CoreSplit``)."""
     if precision == "int8" and not int8_available(CPU):
-        pytest.skip("no oneDNN int8 convolutions on this build")
+        pytest.skip(capability.precision_refusal("int8", CPU))
     frames = _frames(4, 320, 128)  # large enough for the reductions to be split
     threads = torch.get_num_threads()
     model = load_model(None)

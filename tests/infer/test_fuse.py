@@ -19,9 +19,10 @@ from flowgru.infer.streamer import DepthStreamer
 from flowgru.model import FlowGRU, ModelConfig
 from flowgru.model.layers import Conv
 
-pytestmark = pytest.mark.skipif(
+needs_fusion = pytest.mark.skipif(
     not fusion_available(torch.device("cpu")),
-    reason="oneDNN's bf16 convolutions are not available in this build or on this CPU",
+    reason="oneDNN's fused bf16 convolutions need AVX-512 BW/VL/DQ or AVX-NE-CONVERT "
+    "(flowgru.capability.bf16_fusion); the unfused copy's test runs instead",
 )
 
 
@@ -46,6 +47,7 @@ def _steps(model, frames, flows):
     return outputs
 
 
+@needs_fusion
 @pytest.mark.parametrize(
     ("overrides", "hw"),
     [
@@ -92,6 +94,35 @@ def test_bf16_copy_is_bit_identical_to_autocast_on_the_model(overrides, hw):
         assert extras["flows"][:2] == [None, None]
 
 
+@pytest.mark.parametrize(
+    ("overrides", "hw"),
+    [
+        ({"variant": "official", "width": 0.25}, (46, 70)),
+        ({"variant": "paper", "width": 0.25, "recurrence": "release_test"}, (48, 72)),
+        ({"variant": "official", "width": 0.25, "memory": "convgru"}, (46, 70)),
+    ],
+    ids=["official", "paper-release-test", "convgru"],
+)
+def test_unfused_bf16_copy_is_bit_identical_to_autocast_on_the_model(overrides, hw):
+    """The copy a CPU without oneDNN's fused bf16 convs runs (``fuse=False``: weights cast
+    once, R3 alone): the same depth and state as autocast on the model, on every CPU."""
+    model = _model(**overrides)
+    plain = inference_copy(model, torch.bfloat16, fuse=False)
+    assert not [m for m in plain.modules() if isinstance(m, (FusedConv, FusedUpConv))]
+    convs = [m for m in plain.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert convs and all(m.weight.dtype == torch.bfloat16 for m in convs)
+    g = torch.Generator().manual_seed(1)
+    size = (1, 3, *hw)
+    frames = [torch.rand(size, generator=g).contiguous(memory_format=torch.channels_last)]
+    frames += [f.roll(2, dims=-1) for f in frames * 2]
+    flows = [None] + [torch.randn(1, 2, *hw, generator=g) for _ in range(2)]
+    expected, got = _steps(model, frames, flows), _steps(plain, frames, flows)
+    for a, b in zip(expected, got):
+        assert torch.equal(a, b)
+    assert (expected[0] != expected[4]).any()
+
+
+@needs_fusion
 @pytest.mark.parametrize("confidence", [True, False], ids=["confidence", "no-confidence"])
 def test_the_gates_align_a_channels_last_state_into_a_channels_last_map(confidence):
     model = _model(width=0.25, confidence=confidence)
@@ -108,6 +139,7 @@ def test_the_gates_align_a_channels_last_state_into_a_channels_last_map(confiden
     assert torch.equal(got[0], expected[0]) and torch.equal(got[1], expected[1])
 
 
+@needs_fusion
 def test_the_original_model_is_left_as_it_is():
     model = _model(width=0.25)
     before = {k: v.clone() for k, v in model.state_dict().items()}
@@ -119,6 +151,7 @@ def test_the_original_model_is_left_as_it_is():
         assert torch.equal(v, before[k])
 
 
+@needs_fusion
 def test_fused_conv_applies_the_relu_and_casts_a_float32_input_as_autocast_would():
     torch.manual_seed(0)
     layer = Conv(8, 16, 3, stride=2, same_padding=True).eval()
@@ -134,6 +167,7 @@ def test_fused_conv_applies_the_relu_and_casts_a_float32_input_as_autocast_would
     assert torch.equal(direct, expected)
 
 
+@needs_fusion
 @pytest.mark.parametrize("hw", [(320, 960), (46, 70), (13, 19)], ids=["full", "small", "odd"])
 def test_a_subsampled_fused_head_gives_every_second_pixel_of_the_conv(hw):
     torch.manual_seed(0)
@@ -149,6 +183,7 @@ def test_a_subsampled_fused_head_gives_every_second_pixel_of_the_conv(hw):
         assert y.dtype == torch.bfloat16 and torch.equal(y, expected)
 
 
+@needs_fusion
 def test_space_to_batch_is_undone_by_batch_to_space():
     x = (
         torch.arange(2 * 3 * 8 * 12.0)
@@ -164,6 +199,7 @@ def test_space_to_batch_is_undone_by_batch_to_space():
 amx = pytest.mark.skipif(not onednn_uses_amx(), reason="undilated convs run on AMX only")
 
 
+@needs_fusion
 @amx
 @pytest.mark.parametrize("hw", [(32, 48), (20, 37), (5, 9)], ids=["multiple", "padded", "small"])
 @pytest.mark.parametrize("relu", [True, False], ids=["relu", "linear"])
@@ -184,6 +220,7 @@ def test_a_dilated_conv_run_undilated_on_sub_grids_gives_the_same_values(hw, rel
         assert torch.equal(y, expected)
 
 
+@needs_fusion
 @pytest.mark.parametrize(
     ("layer", "sizes"),
     [
@@ -204,6 +241,7 @@ def test_a_kept_pad_buffer_is_zeroed_again_for_a_new_input_size(layer, sizes):
             assert torch.equal(fused(x), layer(x)), hw
 
 
+@needs_fusion
 @pytest.mark.parametrize("relu", [True, False], ids=["relu", "linear"])
 def test_packed_weight_follows_the_input_size_and_the_weight(relu):
     """A conv keeps its weight packed for the last input size: another size, or weights
@@ -233,6 +271,7 @@ def test_packed_weight_follows_the_input_size_and_the_weight(relu):
     check(16, 24)  # the same size, new weights
 
 
+@needs_fusion
 def test_a_copy_made_in_inference_mode_runs():
     """Weights made under inference_mode are inference tensors (no version counter)."""
     model = _model(width=0.25)
@@ -248,6 +287,7 @@ def test_a_copy_made_in_inference_mode_runs():
     assert depth.shape == (1, 1, 48, 64)
 
 
+@needs_fusion
 def test_bf16_streamer_runs_a_fused_copy_with_the_models_numbers():
     model = _model(width=0.25)
     streamer = DepthStreamer(model, precision="bf16")

@@ -6,6 +6,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from flowgru import capability
 from flowgru.errors import ConfigError
 from flowgru.infer import int8
 from flowgru.infer.stream import synthetic_frames
@@ -14,8 +15,12 @@ from flowgru.model import FlowGRU, ModelConfig
 from flowgru.model.checkpoint import load_model
 from flowgru.model.layers import Conv
 
+CPU = torch.device("cpu")
 pytestmark = pytest.mark.skipif(
-    not int8.int8_available(torch.device("cpu")), reason="no oneDNN int8 convolutions"
+    not capability.int8_convs(), reason="this PyTorch build has no oneDNN int8 convolutions"
+)
+needs_int8_inference = pytest.mark.skipif(
+    not int8.int8_available(CPU), reason=str(capability.precision_refusal("int8", CPU))
 )
 
 
@@ -79,6 +84,7 @@ def test_calibration_is_the_percentile_of_each_conv_input():
     assert len(scales["flow"]) == len(int8.QUANTISED) == 14
 
 
+@needs_int8_inference
 def test_int8_streamer_runs_the_int8_encoder_close_to_fp32():
     model = load_model(None)
     frames = list(synthetic_frames(4, 96, 64, seed=2))
@@ -100,9 +106,15 @@ def test_int8_streamer_runs_the_int8_encoder_close_to_fp32():
 def test_int8_is_refused_where_it_cannot_run():
     with pytest.raises(ConfigError, match="int8"):
         resolve_precision("int8", torch.device("cuda"))
-    with pytest.raises(ConfigError, match="eager"):
-        DepthStreamer(load_model(None), precision="int8", backend="jit")
-    assert resolve_precision("int8", torch.device("cpu")) == "int8"
+    if int8.int8_available(CPU):
+        with pytest.raises(ConfigError, match="eager"):
+            DepthStreamer(load_model(None), precision="int8", backend="jit")
+        assert resolve_precision("int8", CPU) == "int8"
+    else:  # one line: what the CPU lacks and what to use instead (AVX2: no fused bf16 copy)
+        with pytest.raises(ConfigError) as refused:
+            DepthStreamer(load_model(None), precision="int8")
+        message = str(refused.value)
+        assert "\n" not in message and "AVX-512" in message and "--precision fp32" in message
 
 
 def test_float_conv_reference_is_what_layers_conv_computes():

@@ -328,29 +328,16 @@ def time_stream(
     return result
 
 
-def _host() -> dict[str, Any]:
-    from flowgru.infer.streamer import cpu_flags
+def _host(device=None) -> dict[str, Any]:
+    from flowgru import capability
 
-    name = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    name = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    flags = cpu_flags()
-    return {
-        "cpu": name,
-        "cores": os.cpu_count(),
-        "isa": sorted(f for f in flags if f in ("avx512f", "avx512_bf16", "amx_bf16", "amx_int8")),
-        "load_average": [round(v, 2) for v in os.getloadavg()]
-        if hasattr(os, "getloadavg")
-        else None,
-        "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
-        "gomp_spincount": os.environ.get("GOMP_SPINCOUNT"),
-    }
+    info = capability.describe(device)
+    info["load_average"] = (
+        [round(v, 2) for v in os.getloadavg()] if hasattr(os, "getloadavg") else None
+    )
+    info["omp_wait_policy"] = os.environ.get("OMP_WAIT_POLICY")
+    info["gomp_spincount"] = os.environ.get("GOMP_SPINCOUNT")
+    return info
 
 
 def run_bench(args) -> dict[str, Any]:
@@ -399,11 +386,12 @@ def run_bench(args) -> dict[str, Any]:
         else platform.processor() or platform.machine(),
         "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
-        "host": _host(),
+        "host": _host(device),
         "network": [],
         "flow": [],
     }
 
+    precisions = _runnable_precisions(precisions, device, results)
     _network_rows(args, size, widths, precisions, backends, device, onnx, results)
     flow_params = {"preset": args.dis_preset} if args.flow == "dis" else {}
     for flow_size in flow_sizes:
@@ -417,6 +405,27 @@ def run_bench(args) -> dict[str, Any]:
     if args.json:
         write_text(args.json, json.dumps(results, indent=2) + "\n")
     return results
+
+
+def _runnable_precisions(precisions: list[str], device, results: dict) -> list[str]:
+    """The requested precisions this machine runs (``auto`` resolved); each refused one is
+    printed and kept in ``results["refused"]`` with its reason, and ``results["precision"]``
+    says what ``auto`` picks here and why (:mod:`flowgru.capability`)."""
+    from flowgru import capability
+
+    choice = capability.choose_precision(device)
+    results["precision"] = {"auto": choice.precision, "reason": choice.reason}
+    print(f"precision auto -> {choice.precision}: {choice.reason}")
+    runnable, results["refused"] = [], {}
+    for p in precisions:
+        p = choice.precision if p == "auto" else p
+        refusal = capability.precision_refusal(p, device)
+        if refusal is not None:
+            results["refused"][p] = refusal
+            print(f"  {p}: skipped, {refusal}")
+        elif p not in runnable:
+            runnable.append(p)
+    return runnable
 
 
 PROBE_BURST = 3  # probe conv calls before each timed network frame (efficiency_paired)

@@ -47,13 +47,13 @@ training). ``tests/infer/test_fuse.py`` checks that the copy's outputs equal the
 from __future__ import annotations
 
 import copy
-import os
 from collections.abc import Sequence
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from flowgru import capability
 from flowgru.model.decoder import Decoder
 from flowgru.model.layers import (
     Conv,
@@ -70,23 +70,14 @@ _LAST = torch.channels_last
 
 
 def fusion_available(device: torch.device) -> bool:
-    """oneDNN's fused bf16 convolutions exist on this build and CPU (they need AVX-512), and
-    the model runs on the CPU."""
-    return (
-        device.type == "cpu"
-        and torch.backends.mkldnn.is_available()
-        and torch.ops.mkldnn._is_mkldnn_bf16_supported()
-    )
+    """The model runs on the CPU and oneDNN's fused bf16 convolutions work on it
+    (:func:`flowgru.capability.bf16_fusion`)."""
+    return device.type == "cpu" and capability.bf16_fusion()
 
 
 def onednn_uses_amx() -> bool:
-    """oneDNN runs bf16 convs on AMX tiles here: the CPU has them, and no ``ONEDNN_MAX_CPU_ISA``
-    (or ``DNNL_MAX_CPU_ISA``) caps oneDNN below AMX."""
-    cap = (os.environ.get("ONEDNN_MAX_CPU_ISA") or os.environ.get("DNNL_MAX_CPU_ISA") or "").upper()
-    if cap and cap != "ALL" and "AMX" not in cap:
-        return False
-    is_amx = getattr(torch.cpu, "_is_amx_tile_supported", None)
-    return bool(is_amx and is_amx())
+    """oneDNN runs bf16 convs on AMX tiles here (:func:`flowgru.capability.onednn_amx`)."""
+    return capability.onednn_amx()
 
 
 def _autocast_input_dtype(x: torch.Tensor, weight: torch.Tensor) -> torch.dtype:

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
+from flowgru import capability
 from flowgru.errors import ConfigError
 from flowgru.infer.fuse import SamePadBuffer, inference_copy
 from flowgru.model.encoder import LAYERS, EncoderStream
@@ -43,12 +44,9 @@ QUANTISED = [name for name, *_ in LAYERS[1:]]  # Econv2a .. Econv8b of each stre
 
 
 def int8_available(device: torch.device) -> bool:
-    """oneDNN's int8 convolutions exist on this build and the model runs on the CPU."""
-    return (
-        device.type == "cpu"
-        and torch.backends.mkldnn.is_available()
-        and hasattr(torch.ops.onednn, "qconv2d_pointwise")
-    )
+    """``--precision int8`` runs here: the CPU, oneDNN's int8 convolutions and the fused bf16
+    copy for the rest of the network (:func:`flowgru.capability.int8_inference`)."""
+    return device.type == "cpu" and capability.int8_inference()
 
 
 def quantise(x: torch.Tensor, scale: float) -> torch.Tensor:
@@ -211,8 +209,9 @@ def int8_copy(
     :data:`INT8_STREAMS` (the RGB one) in int8 (module docstring), calibrated on
     ``calibration`` (default :func:`default_calibration`). Run it under bf16 autocast, like
     the bf16 copy."""
-    if not int8_available(torch.device("cpu")):
-        raise ConfigError("int8 needs PyTorch's oneDNN int8 convolutions (a CPU build with them)")
+    refusal = capability.precision_refusal("int8", torch.device("cpu"))
+    if refusal is not None:
+        raise ConfigError(refusal)
     sequence = calibration if calibration is not None else default_calibration()
     scales = calibrate(model, sequence, INT8_STREAMS)  # only the streams that go int8
     fast = inference_copy(model, torch.bfloat16)

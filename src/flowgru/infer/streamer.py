@@ -33,7 +33,6 @@ docs/performance.md.
 from __future__ import annotations
 
 import contextlib
-import functools
 import time
 import warnings
 from collections.abc import Callable
@@ -43,12 +42,13 @@ from typing import Any
 import numpy as np
 import torch
 
+from flowgru import capability
 from flowgru.choices import BACKENDS, PRECISION_CHOICES
 from flowgru.data.clips import resize_for_model, resize_prediction
 from flowgru.errors import ConfigError, DataError
 from flowgru.flow.backends import FlowBackend, get_backend
 from flowgru.infer.fuse import fusion_available, inference_copy
-from flowgru.infer.int8 import int8_available, int8_copy
+from flowgru.infer.int8 import int8_copy
 
 
 def resolve_device(name: str | None) -> torch.device:
@@ -65,52 +65,27 @@ def resolve_device(name: str | None) -> torch.device:
 
 
 # -- precision -------------------------------------------------------------------------------
-@functools.lru_cache(maxsize=1)
-def cpu_flags() -> frozenset[str]:
-    """The CPU feature flags of ``/proc/cpuinfo`` (empty where there is none, e.g. macOS)."""
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
-            for line in f:
-                if line.startswith("flags"):
-                    return frozenset(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    return frozenset()
-
-
-def cpu_has_fast_bf16() -> bool:
-    """True where the CPU multiplies bfloat16 in hardware: AMX (``amx_bf16``) or AVX512-BF16.
-
-    Without them oneDNN emulates bf16 convolutions and they run slower than fp32.
-    """
-    flags = cpu_flags()
-    if flags:
-        return "amx_bf16" in flags or "avx512_bf16" in flags
-    probe = getattr(torch.cpu, "_is_avx512_bf16_supported", None)
-    return bool(probe()) if probe is not None else False
-
-
 def resolve_precision(precision: str, device: torch.device) -> str:
-    """``auto`` → ``bf16`` where the device has fast bf16 (CPU: AMX / AVX512-BF16; CUDA:
-    ``torch.cuda.is_bf16_supported``), else ``fp32``; ``fp32``/``bf16``/``int8`` unchanged
-    (``int8``: CPU only, :mod:`flowgru.infer.int8`; never chosen by ``auto``).
+    """The precision a stream runs in: ``auto`` as :func:`flowgru.capability.choose_precision`
+    picks it (bf16 where it is fast, else fp32; never int8), the others as named. A precision
+    this machine cannot run (:func:`flowgru.capability.precision_refusal`) raises a one-line
+    ``ConfigError`` naming what it lacks and what to use instead."""
+    return resolve_precision_with_reason(precision, device)[0]
 
-    On the synthetic eval drives bf16 changes Abs Rel by well under 1 % against fp32
-    (``tests/infer/test_fast_path.py``; docs/performance.md).
-    """
+
+def resolve_precision_with_reason(precision: str, device: torch.device) -> tuple[str, str]:
+    """(:func:`resolve_precision`, why: the reason ``auto`` gave, or ``"requested"``)."""
     if precision not in PRECISION_CHOICES:
         raise ConfigError(f"precision must be one of {PRECISION_CHOICES}, got {precision!r}")
-    if precision == "int8" and not int8_available(device):
-        raise ConfigError(
-            f"precision int8 needs the CPU and PyTorch's oneDNN int8 convolutions (device {device})"
-        )
-    if precision != "auto":
-        return precision
-    if device.type == "cuda":
-        return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
-    if device.type == "cpu":
-        return "bf16" if cpu_has_fast_bf16() else "fp32"
-    return "fp32"
+    if precision == "auto":
+        choice = capability.choose_precision(device)
+        return choice.precision, choice.reason
+    refusal = capability.precision_refusal(precision, device)
+    if refusal is not None:
+        raise ConfigError(refusal)
+    if precision == "bf16" and device.type == "cpu" and not capability.fast_bf16():
+        return precision, "requested; bf16 is emulated on this CPU, slower than fp32"
+    return precision, "requested"
 
 
 # -- test-time resizing: the authors' protocol, ``flowgru.data.clips`` --------------------
@@ -229,7 +204,9 @@ class DepthStreamer:
         if backend not in BACKENDS:
             raise ConfigError(f"backend must be one of {BACKENDS}, got {backend!r}")
         self.device = device if isinstance(device, torch.device) else resolve_device(device)
-        self.precision = resolve_precision(precision, self.device)
+        self.precision, self.precision_reason = resolve_precision_with_reason(
+            precision, self.device
+        )
         self.channels_last = True if channels_last is None else bool(channels_last)
         self.backend_name = backend
         self.size = size

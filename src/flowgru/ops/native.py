@@ -13,7 +13,8 @@ float32 → bfloat16 rounding, so each returns the same bits as the chain it rep
 * :func:`gru_update` — eq. 5 from the bf16 gate z, the float32 tanh and h̄.
 
 The C file is compiled once per machine with the system's C compiler (``$CC``, else ``cc``;
-OpenMP, ``-march=native``, no fast-math, no contraction into fused multiply-adds) into
+OpenMP, ``-march`` for the CPU or for its ISA cap (:mod:`flowgru.capability`), no fast-math,
+no contraction into fused multiply-adds) into
 ``$FLOWGRU_CACHE`` (default ``~/.cache/flowgru``)/native/<hash>/ and loaded with ctypes; it runs
 on the threads of PyTorch's own OpenMP runtime. Where there is no compiler, the build fails,
 ``FLOWGRU_NATIVE=0`` is set, or an input does not fit (not on the CPU, a gradient needed,
@@ -28,7 +29,6 @@ import hashlib
 import logging
 import os
 import platform
-import shutil
 import subprocess
 import tempfile
 from collections.abc import Sequence
@@ -36,11 +36,12 @@ from pathlib import Path
 
 import torch
 
+from flowgru import capability
 from flowgru.ops.cat import _compiling
 
 _log = logging.getLogger(__name__)
 _SOURCE = Path(__file__).with_name("native.c")
-_FLAGS = ["-O3", "-march=native", "-ffp-contract=off", "-fopenmp", "-shared", "-fPIC"]
+_FLAGS = ["-ffp-contract=off", "-fopenmp", "-shared", "-fPIC"]
 _UNSET = object()
 _library: object = _UNSET  # ctypes.CDLL, None where unavailable, _UNSET before the first try
 
@@ -54,14 +55,10 @@ _SIGNATURES = {
 }
 
 
-def _cpu_flags() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("flags"):
-                return line
-    except OSError:
-        pass
-    return platform.processor()
+def _flags() -> list[str]:
+    """The compiler flags: ``-march`` for this CPU, or for the ISA cap that emulates a lesser
+    one (:func:`flowgru.capability.native_march`)."""
+    return ["-O3", capability.native_march(), *_FLAGS]
 
 
 def _cache_dir() -> Path:
@@ -77,13 +74,17 @@ def _build() -> Path:
     compiler = os.environ.get("CC") or "cc"
     source = _SOURCE.read_bytes()
     key = hashlib.sha256(
-        b"\0".join([source, " ".join([compiler, *_FLAGS]).encode(), _cpu_flags().encode()])
+        b"\0".join(
+            [
+                source,
+                " ".join([compiler, *_flags()]).encode(),
+                " ".join(sorted(capability.cpu_flags())).encode() or platform.processor().encode(),
+            ]
+        )
     ).hexdigest()[:16]
     target = _cache_dir() / key / "flowgru_native.so"
     if target.exists():
         return target
-    if shutil.which(compiler) is None:
-        raise FileNotFoundError(f"no C compiler {compiler!r}")
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
         folder = target.parent
@@ -94,7 +95,7 @@ def _build() -> Path:
         partial = Path(tmp.name)
     try:
         subprocess.run(
-            [compiler, *_FLAGS, str(_SOURCE), "-o", str(partial)],
+            [compiler, *_flags(), str(_SOURCE), "-o", str(partial)],
             check=True,
             capture_output=True,
             text=True,
@@ -112,7 +113,10 @@ def library() -> ctypes.CDLL | None:
     global _library
     if _library is _UNSET:
         _library = None
-        if os.environ.get("FLOWGRU_NATIVE", "1").strip() != "0":
+        allowed, why = capability.native_kernels()
+        if not allowed:
+            _log.info("native kernels unavailable, PyTorch ops instead: %s", why)
+        else:
             try:
                 lib = ctypes.CDLL(str(_build()))
                 for name, args in _SIGNATURES.items():
