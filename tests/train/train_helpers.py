@@ -34,6 +34,7 @@ def tiny_config(**sections) -> dict:
             "progress": False,
             "tensorboard": False,
             "seed": 3,
+            "device": "cpu",  # the same suite on a GPU machine: gloo, CPU numerics
         },
     }
     for name, values in sections.items():

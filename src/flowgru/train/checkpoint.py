@@ -2,9 +2,10 @@
 
 A checkpoint ``ckpt_STEP.pt`` (STEP = batches done, 8 digits) is a dict with ``model``
 (state_dict, without DDP's ``module.`` prefix), ``optimizer``, ``schedule``, ``rng`` (one
-entry per rank: python, numpy, torch CPU and CUDA states), ``position`` (``epoch`` 1-based,
-``batch`` = batches of that epoch already done, ``step`` = global batches, ``updates`` =
-optimiser steps), ``config`` (the full training config dict) and ``world_size``.
+entry per rank: python, numpy, torch CPU and, on CUDA, the rank's own GPU's state),
+``position`` (``epoch`` 1-based, ``batch`` = batches of that epoch already done, ``step`` =
+global batches, ``updates`` = optimiser steps), ``config`` (the full training config dict)
+and ``world_size``.
 ``flowgru.model.checkpoint.load_model`` reads these files too (``model`` + ``config``).
 
 Files are written atomically (temporary file + rename), so every ``ckpt_*.pt`` present is
@@ -52,28 +53,39 @@ def latest_checkpoint(folder: str | os.PathLike) -> Path | None:
     return found[-1][1] if found else None
 
 
-def rng_state() -> dict[str, Any]:
-    """Python, NumPy, torch (and CUDA) RNG states as plain values and tensors only, so that a
-    checkpoint loads with ``weights_only=True``."""
+def rng_state(device: torch.device | None = None) -> dict[str, Any]:
+    """Python, NumPy, torch and (on a CUDA ``device``) that device's RNG states as plain
+    values and tensors only, so that a checkpoint loads with ``weights_only=True``. Only the
+    rank's own GPU: a resume may see fewer GPUs than the run that saved."""
     name, keys, pos, has_gauss, gauss = np.random.get_state()
     state = {
         "python": random.getstate(),
         "numpy": [name, torch.from_numpy(np.asarray(keys, np.int64)), pos, has_gauss, gauss],
         "torch": torch.get_rng_state(),
     }
-    if torch.cuda.is_available():
-        state["cuda"] = torch.cuda.get_rng_state_all()
+    if device is not None and device.type == "cuda":
+        state["cuda"] = torch.cuda.get_rng_state(device)
     return state
 
 
-def set_rng_state(state: dict[str, Any]) -> None:
+def set_rng_state(state: dict[str, Any], device: torch.device | None = None) -> None:
+    """Restore :func:`rng_state`'s values; the CUDA state goes to ``device`` (a CUDA run's
+    own GPU). Checkpoints of older versions hold a list, one state per visible GPU: the entry
+    of ``device``'s index is used where there is one."""
     random.setstate(_as_python_state(state["python"]))
     name, keys, pos, has_gauss, gauss = state["numpy"]
     keys = keys.numpy() if isinstance(keys, torch.Tensor) else np.asarray(keys)
     np.random.set_state((name, keys.astype(np.uint32), int(pos), int(has_gauss), float(gauss)))
     torch.set_rng_state(state["torch"])
-    if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
+    cuda = state.get("cuda")
+    if cuda is None or device is None or device.type != "cuda":
+        return
+    if isinstance(cuda, (list, tuple)):  # an older checkpoint: every visible GPU's state
+        index = device.index or 0
+        if index >= len(cuda):
+            return
+        cuda = cuda[index]
+    torch.cuda.set_rng_state(cuda, device)
 
 
 def _as_python_state(state: Any) -> tuple:

@@ -40,17 +40,33 @@ def env_world() -> tuple[int, int, int]:
     return rank, world, local
 
 
+def local_world_size(local_rank: int = 0) -> int:
+    """The processes torchrun started on this machine (``LOCAL_WORLD_SIZE``; without it, at
+    least ``local_rank + 1``)."""
+    return int(os.environ.get("LOCAL_WORLD_SIZE", str(local_rank + 1)))
+
+
 def pick_device(device: str, local_rank: int = 0) -> torch.device:
-    """``auto``: the local CUDA device when there is one, else CPU."""
+    """``auto``: the local CUDA device when there is one, else CPU. On CUDA each local process
+    gets a GPU of its own (``cuda:LOCAL_RANK``): more local processes than visible GPUs is a
+    ``ConfigError`` on every rank (NCCL refuses two ranks on one GPU), before any joins."""
+    from flowgru.errors import ConfigError
+
     if device == "auto":
         device = "cuda" if torch.cuda.is_available() else "cpu"
     if device == "cuda":
         if not torch.cuda.is_available():
-            from flowgru.errors import ConfigError
-
             raise ConfigError("train.device is 'cuda' but no CUDA device is available")
-        torch.cuda.set_device(local_rank % torch.cuda.device_count())
-        return torch.device("cuda", local_rank % torch.cuda.device_count())
+        count = torch.cuda.device_count()
+        local = max(local_world_size(local_rank), local_rank + 1)
+        if local > count:
+            raise ConfigError(
+                f"{local} processes on this machine but {count} visible CUDA "
+                f"device{'s' if count != 1 else ''}: NCCL needs one GPU per process; use "
+                f"torchrun --nproc_per_node {count} (or less), or train.device cpu"
+            )
+        torch.cuda.set_device(local_rank)
+        return torch.device("cuda", local_rank)
     return torch.device("cpu")
 
 

@@ -84,14 +84,14 @@ class TrainState:
             self.epoch, self.batch = self.epoch + 1, 0
         rngs = state.get("rng") or []
         if state.get("world_size") == info.world_size and info.rank < len(rngs):
-            ckpt.set_rng_state(rngs[info.rank])
+            ckpt.set_rng_state(rngs[info.rank], info.device)
         else:
             t = cfg.train
             seed_everything(t.seed + 7919 * self.step + info.rank, t.deterministic)
 
     def save(self, ckpt_dir: Path, cfg: Config, info: dist_utils.DistInfo) -> Path | None:
         """A checkpoint of this position (rank 0 writes it; every rank gives its RNG state)."""
-        rngs = dist_utils.all_gather_object(ckpt.rng_state(), info)
+        rngs = dist_utils.all_gather_object(ckpt.rng_state(info.device), info)
         if not info.is_main:
             return None
         path = ckpt.save_checkpoint(
