@@ -417,6 +417,158 @@ def f_tiny_frames(t):
     return argv, ["0000000000.png", "12x12"]
 
 
+# ------------------------------------------------------------------------------ outputs
+# one rule (flowgru.outputs): no output is, lies inside or contains an input; nothing flowgru
+# did not write is replaced
+
+
+def _stab(tmp: Path, out: Path, pred: Path | None = None, frames: Path | None = None):
+    frames = frames if frames is not None else write_frames(tmp / "frames")
+    if pred is None:
+        pred = tmp / "maps"
+        pred.mkdir()
+        for i in range(3):
+            np.save(pred / f"{i:04d}.npy", np.full((32, 48), 5.0 + i, np.float32))
+    argv = ["stabilize", "--pred", str(pred), "--frames", str(frames), "--out", str(out)]
+    return argv + ["--quiet"]
+
+
+def o_predict_depth_symlink_to_input(t):
+    f = write_frames(t / "frames")
+    (t / "o").mkdir()
+    (t / "o" / "depth").symlink_to(f)
+    return _predict(t, "--out", str(t / "o"), frames=f), [f"{t}/o/depth", "is the input"]
+
+
+def o_predict_out_parent_of_input(t):
+    f = write_frames(t / "in" / "frames")
+    argv = _predict(t, "--out", str(t / "in"), frames=f)
+    return argv, [f"{t}/in", "contains the input folder", f"{t}/in/frames"]
+
+
+def o_predict_out_holds_checkpoint(t):
+    ckpt = _ckpt(t)
+    (t / "w").mkdir()
+    ckpt = ckpt.rename(t / "w" / "m.safetensors")
+    argv = _predict(t, "--out", str(t / "w"), ckpt=ckpt)
+    return argv, [f"{t}/w", "contains the input checkpoint"]
+
+
+def o_predict_out_dotdot_is_input(t):
+    f = write_frames(t / "frames")
+    (t / "x").mkdir()
+    return _predict(t, "--out", str(t / "x" / ".." / "frames"), frames=f), ["is the input"]
+
+
+def o_predict_foreign_depth_file(t):
+    (t / "o" / "depth").mkdir(parents=True)
+    (t / "o" / "depth" / "0000000001.png").write_bytes(b"someone else's")
+    argv = _predict(t, "--out", str(t / "o"))
+    return argv, [f"{t}/o/depth/0000000001.png", "not written by flowgru"]
+
+
+def o_stabilize_out_parent_of_pred(t):
+    (t / "p").mkdir()
+    pred = t / "p" / "maps"
+    pred.mkdir()
+    for i in range(3):
+        np.save(pred / f"{i:04d}.npy", np.full((32, 48), 5.0, np.float32))
+    return _stab(t, t / "p", pred=pred), [f"{t}/p", "contains the input --pred"]
+
+
+def o_stabilize_out_parent_of_frames(t):
+    frames = write_frames(t / "v" / "frames")
+    return _stab(t, t / "v", frames=frames), [f"{t}/v", "contains the input --frames"]
+
+
+def o_stabilize_foreign_depth_folder(t):
+    (t / "o" / "depth").mkdir(parents=True)
+    (t / "o" / "depth" / "mine.txt").write_text("keep")
+    return _stab(t, t / "o"), [f"{t}/o/depth", "not written by flowgru"]
+
+
+def _calib(t):
+    return t / "data" / DATE / "calib_cam_to_cam.txt"
+
+
+def o_evaluate_out_is_calibration(t):
+    argv = _evaluate(t, "--out", str(_calib(t)))
+    return argv, [str(_calib(t)), "--out lies inside the input --data"]
+
+
+def o_evaluate_per_frame_is_prediction(t):
+    path = t / "pred" / SEQ / "0000000001.png"
+    return _evaluate(t, "--per-frame", str(path)), [str(path), "--per-frame lies inside"]
+
+
+def o_evaluate_plot_is_frame(t):
+    path = t / "data" / DATE / DRIVE / "image_02" / "data" / "0000000000.png"
+    return _evaluate(t, "--plot", str(path)), [str(path), "--plot lies inside the input --data"]
+
+
+def o_evaluate_table_is_split(t):
+    (t / "s.txt").write_text(f"{DATE}/{DRIVE} 1 l\n")
+    argv = _evaluate(t, "--split", str(t / "s.txt"), "--table", str(t / "s.txt"))
+    return argv, [f"{t}/s.txt", "--table is the input --split"]
+
+
+def o_evaluate_symlink_to_split(t):
+    (t / "s.txt").write_text(f"{DATE}/{DRIVE} 1 l\n")
+    (t / "m.json").symlink_to(t / "s.txt")
+    argv = _evaluate(t, "--split", str(t / "s.txt"), "--out", str(t / "m.json"))
+    return argv, [f"{t}/m.json", "--out is the input --split"]
+
+
+def o_evaluate_two_outputs_one_file(t):
+    argv = _evaluate(t, "--out", str(t / "r.txt"), "--table", str(t / "r.txt"))
+    return argv, [f"{t}/r.txt", "--out and --table are the same file"]
+
+
+def o_export_onnx_is_checkpoint(t):
+    ckpt = _ckpt(t)
+    argv = ["export", "--checkpoint", str(ckpt), "--onnx", str(ckpt), "--size", "64x32"]
+    return argv, [str(ckpt), "--onnx is the input --checkpoint"]
+
+
+def o_train_out_holds_config(t):
+    (t / "run").mkdir()
+    (t / "run" / "my.yaml").write_text(yaml.safe_dump(TINY_TRAIN))
+    argv = ["train", "--config", str(t / "run" / "my.yaml"), "--out", str(t / "run")]
+    return argv, [f"{t}/run", "contains the input --config"]
+
+
+def o_train_force_on_foreign_tb(t):
+    (t / "run" / "tb").mkdir(parents=True)
+    (t / "run" / "tb" / "events.x").write_text("not flowgru's")
+    return _train(t, None, "--force"), [f"{t}/run/tb", "not written by flowgru"]
+
+
+def o_demo_foreign_metrics(t):
+    (t / "d").mkdir()
+    (t / "d" / "metrics.json").write_text("{}")
+    return ["demo", "--out", str(t / "d"), "--frames", "2"], [f"{t}/d/metrics.json", "not written"]
+
+
+def o_synth_foreign_date_folder(t):
+    (t / "s" / "2000_01_01").mkdir(parents=True)
+    (t / "s" / "2000_01_01" / "x.txt").write_text("mine")
+    argv = ["synth", "--out", str(t / "s"), "--frames", "2", "--size", "32x24"]
+    return argv, [f"{t}/s/2000_01_01", "not written by flowgru"]
+
+
+def o_flow_cache_is_root(t):
+    root = kitti_root(t / "data", velodyne=False)
+    argv = ["flow", "--data", str(root), "--cache", str(root), "--no-progress"]
+    return argv, [f"{t}/data", "--cache is the input --data"]
+
+
+def o_flow_cache_among_frames(t):
+    root = kitti_root(t / "data", velodyne=False)
+    frames = root / DATE / DRIVE / "image_02" / "data"
+    argv = ["flow", "--data", str(root), "--cache", str(frames / "c"), "--no-progress"]
+    return argv, ["--cache lies inside the input frames folder"]
+
+
 CASES = [
     Case(n.__name__, n)
     for n in (
@@ -478,6 +630,27 @@ CASES = [
         f_workers_zero,
         f_root_missing,
         f_tiny_frames,
+        o_predict_depth_symlink_to_input,
+        o_predict_out_parent_of_input,
+        o_predict_out_holds_checkpoint,
+        o_predict_out_dotdot_is_input,
+        o_predict_foreign_depth_file,
+        o_stabilize_out_parent_of_pred,
+        o_stabilize_out_parent_of_frames,
+        o_stabilize_foreign_depth_folder,
+        o_evaluate_out_is_calibration,
+        o_evaluate_per_frame_is_prediction,
+        o_evaluate_plot_is_frame,
+        o_evaluate_table_is_split,
+        o_evaluate_symlink_to_split,
+        o_evaluate_two_outputs_one_file,
+        o_export_onnx_is_checkpoint,
+        o_train_out_holds_config,
+        o_train_force_on_foreign_tb,
+        o_demo_foreign_metrics,
+        o_synth_foreign_date_folder,
+        o_flow_cache_is_root,
+        o_flow_cache_among_frames,
     )
 ]
 

@@ -46,14 +46,27 @@ def test_resume_recomputes_for_another_input_with_the_same_names(tmp_path, frame
 
 def test_orphaned_part_files_are_removed(tmp_path, frames, tiny_checkpoint):
     out = tmp_path / "out"
-    (out / "depth").mkdir(parents=True)
-    orphans = [out / ".depth.mp4.k2j4h5g6.part.mp4", out / "depth" / ".0.png.abcdefgh.part"]
+    assert _predict(frames, "--out", out, "--checkpoint", tiny_checkpoint) == 0
+    # what a run killed while writing leaves, under names flowgru wrote there
+    orphans = [out / ".summary.json.k2j4h5g6.part", out / "depth" / ".0000000000.png.abcdefgh.part"]
     for path in orphans:
         path.write_bytes(b"")
     keep = out / "depth" / "notes.part"  # not a temporary name: left alone
     keep.write_text("mine")
     assert _predict(frames, "--out", out, "--checkpoint", tiny_checkpoint) == 0
     assert not any(p.exists() for p in orphans) and keep.read_text() == "mine"
+
+
+def test_part_files_in_a_foreign_folder_are_left_alone(tmp_path, frames, tiny_checkpoint):
+    """An --out flowgru did not create: it writes beside the files there, deletes none."""
+    out = tmp_path / "out"
+    (out / "depth").mkdir(parents=True)
+    foreign = [out / ".notes.txt.k2j4h5g6.part", out / "depth" / ".0.png.abcdefgh.part"]
+    for path in foreign:
+        path.write_bytes(b"theirs")
+    assert _predict(frames, "--out", out, "--checkpoint", tiny_checkpoint) == 0
+    assert all(p.read_bytes() == b"theirs" for p in foreign)
+    assert len(list((out / "depth").glob("*.png"))) == 3
 
 
 def test_frames_too_small_for_dis(tmp_path, tiny_checkpoint, capsys):

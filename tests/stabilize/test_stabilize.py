@@ -150,7 +150,7 @@ def test_bad_inputs_one_line_and_no_partial_output(tmp_path, capsys):
     assert not out.exists() or not any(out.iterdir())
     with pytest.raises(DataError, match="single-channel uint16 PNG"):
         stabilize(tmp_path / "frames", frames, tmp_path / "o")  # RGB frames are no depth maps
-    assert not any((tmp_path / "o").iterdir())
+    assert not (tmp_path / "o").exists()  # created by the failed run: removed again
     (tmp_path / "empty").mkdir()
     with pytest.raises(DataError, match="holds no predictions"):
         stabilize(tmp_path / "empty", frames, tmp_path / "o")

@@ -28,12 +28,24 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowgru.infer import demo
     from flowgru.infer.heap import keep_freed_memory
 
     keep_freed_memory()  # a step reuses the blocks of the step before: no page faults
+    from flowgru.outputs import demo_folder
+
     start = time.perf_counter()
     out: Path = args.out
+    owned = demo_folder(out)  # refuses a foreign metrics.json, pred/, ... before any work
+    try:
+        return _run(args, out, start)
+    except BaseException:
+        owned.rollback()
+        raise
+
+
+def _run(args: argparse.Namespace, out: Path, start: float) -> int:
+    from flowgru.infer import demo
+
     models = {label: demo.bundled(name) for label, name in demo.MODELS}
     roots = {label: out / "pred" / name for label, name in demo.MODELS}
     roots[demo.GROUND_TRUTH] = out / "pred" / "ground_truth"

@@ -5,8 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from flowgru.atomic import check_output_file
-from flowgru.choices import CROPS, PROTOCOLS
+from flowgru.choices import CROPS, PROTOCOLS, TDT_FLOWS
 from flowgru.commands import add_command
 
 EPILOG = """\
@@ -124,14 +123,12 @@ def run(args: argparse.Namespace) -> int:
     from flowgru.atomic import write_text
     from flowgru.evaluate import report
     from flowgru.evaluate.runner import evaluate_detailed
+    from flowgru.outputs import prepare_files
 
-    for flag, path in (
-        ("--out", args.out),
-        ("--per-frame", args.per_frame),
-        ("--plot", args.plot),
-        ("--table", args.table),
-    ):
-        check_output_file(path, flag)
+    outputs = [("--out", args.out), ("--per-frame", args.per_frame), ("--plot", args.plot)]
+    tdt_dir = None if args.tdt_flow in TDT_FLOWS else args.tdt_flow
+    inputs = [("--pred", args.pred), ("--data", args.data), ("--split", args.split)]
+    prepare_files(outputs + [("--table", args.table)], inputs + [("--tdt-flow", tdt_dir)])
     result = evaluate_detailed(
         args.pred,
         args.data,

@@ -39,15 +39,23 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from flowgru.atomic import write_text
     from flowgru.errors import ConfigError
     from flowgru.infer.export import export_onnx
-    from flowgru.model.checkpoint import load_model
+    from flowgru.model.checkpoint import load_model, resolve_checkpoint
+    from flowgru.outputs import prepare_files
     from flowgru.size import parse_size
 
     size = parse_size(args.size)
     if size is None:
         raise ConfigError("export needs --size WxH")
+    int8_path = Path(args.onnx).with_suffix(".int8.onnx") if args.int8 else None
+    prepare_files(
+        [("--onnx", args.onnx), ("--int8 copy", int8_path), ("--json", args.json)],
+        [("--checkpoint", resolve_checkpoint(args.checkpoint))],
+    )
     model = load_model(args.checkpoint)
     report = export_onnx(
         model,
@@ -59,11 +67,9 @@ def run(args: argparse.Namespace) -> int:
         dynamic=not args.static,
     )
     if args.int8:
-        from pathlib import Path
-
         from flowgru.infer.export import quantize_int8
 
-        int8 = quantize_int8(args.onnx, Path(args.onnx).with_suffix(".int8.onnx"))
+        int8 = quantize_int8(args.onnx, int8_path)
         report["int8"] = str(int8)
         print(f"wrote {int8} (int8 QDQ, calibrated on synthetic frames)")
     report["checkpoint"] = args.checkpoint or "flowgru"

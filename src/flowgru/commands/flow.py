@@ -72,6 +72,14 @@ def run(args: argparse.Namespace) -> int:
     backend = get_backend(args.method, **params)
     cache_dir = args.cache if args.cache is not None else args.data / "flow_cache"
     sequences = list_sequences(args.data, gt="none")
+    from flowgru.outputs import check_disjoint
+
+    folders = {s.image_path(s.frames[0]).parent for s in sequences if s.frames}
+    check_disjoint(  # the cache may lie inside the root (the default), not among its frames
+        [("--cache", cache_dir)],
+        [("--data", args.data)] + [("frames folder", f) for f in sorted(folders)],
+        allow_inside=[("--cache", "--data")],
+    )
     if args.method == "dis":  # before anything is written
         for s in sequences:
             check_dis_size(*s.size, what=f"{s.image_path(s.frames[0])}: frames")

@@ -39,15 +39,18 @@ def run(args: argparse.Namespace) -> int:
     from flowgru.errors import ConfigError
     from flowgru.model.checkpoint import save_weights
     from flowgru.model.network import FlowGRU
-    from flowgru.tfimport.bundle import resolve_prefix
+    from flowgru.outputs import prepare_files
+    from flowgru.tfimport.bundle import TFCheckpoint, resolve_prefix
     from flowgru.tfimport.release import read_release_state, release_config
 
     out = Path(args.out)
     if out.suffix != ".safetensors":
         raise ConfigError(f"{out}: --out must end in .safetensors")
-    if out.is_dir():
-        raise ConfigError(f"{out}: --out is a folder")
     prefix = resolve_prefix(args.ckpt)
+    ckpt = TFCheckpoint(prefix)
+    shards = [ckpt.shard_path(i) for i in range(ckpt.num_shards)]
+    inputs = [("checkpoint", p) for p in [ckpt.index_path, *shards]]
+    prepare_files([("--out", out)], inputs)  # also removes a killed run's temporary files
     state, skipped = read_release_state(prefix)
     model = FlowGRU(release_config(args.recurrence))
     model.load_state_dict(state, strict=True)

@@ -37,9 +37,11 @@ def run(args: argparse.Namespace) -> int:
 
     from flowgru.data.synthetic import writer
     from flowgru.data.synthetic.render import Intrinsics
+    from flowgru.outputs import synth_folder
 
     intr = Intrinsics.kitti(width, height)
     out = Path(args.out)
+    synth_folder(out, writer.DATE)  # refuses a DATE folder flowgru did not write
     writer.write_calib(out, intr)
     written = skipped = 0
     for i in range(args.drives):

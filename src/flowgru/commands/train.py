@@ -51,13 +51,18 @@ def run(args: argparse.Namespace) -> int:
     if args.print_config:
         print(dump_config(cfg), end="")
         return 0
+    from flowgru.outputs import train_run_folder
     from flowgru.train.checkpoint import prepare_run_dir
     from flowgru.train.loop import train
 
     stem = Path(str(args.config)).name.removesuffix(".yaml").removesuffix(".yml")
     out = Path(args.out) if args.out else Path("runs") / stem
-    prepare_run_dir(out, args.resume, args.force, is_main=os.environ.get("RANK", "0") == "0")
+    is_main = os.environ.get("RANK", "0") == "0"
+    owned = train_run_folder(out, cfg, args.config, args.force)  # before anything is deleted
+    prepare_run_dir(out, args.resume, args.force, is_main=is_main)
     summary = train(cfg, out, resume=args.resume)
+    if is_main:
+        owned.record()  # .flowgru_outputs.json: what --force may delete later
     if summary.get("rank", 0) == 0:
         print(json.dumps({k: summary[k] for k in ("step", "updates", "loss", "val", "out_dir")}))
     return 0

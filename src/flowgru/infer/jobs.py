@@ -151,41 +151,52 @@ def check_out_folder(out: Path) -> None:
             break
 
 
-def _inside(path: Path, folder: Path) -> bool:
-    return path == folder or folder in path.parents
+def planned_outputs(jobs: list, npy: bool, video_paths: list[Path | None]) -> list[Path]:
+    """Every path (relative to --out) a prediction run writes: maps, markers, videos."""
+    from flowgru.infer.resume import PROGRESS_DIR, marker_path
+
+    planned: list[Path] = [Path("summary.json"), Path(PROGRESS_DIR)]
+    for job, video in zip(jobs, video_paths):
+        count = job.count if job.count is not None else 1  # a video: its first map's folder
+        for i in range(count):
+            rel = Path(job.rel_path(i))
+            planned.append(rel)
+            if npy:
+                planned.append(rel.with_suffix(".npy"))
+        planned.append(marker_path(Path(), job.key))
+        if video is not None:
+            planned.append(video)
+    return planned
 
 
-def check_output_safe(out: Path, input_path: Path, jobs: list) -> None:
-    """Refuse an --out that would write over or among the inputs.
+def check_output_safe(
+    out: Path, input_path: Path, jobs: list, planned: list[Path], extra_inputs=()
+) -> None:
+    """Refuse an --out that would write over or among the inputs (``flowgru.outputs``).
 
-    ``--out`` may not equal or lie inside the input (a folder), and no output file of any job
-    may be one of its input files (depth maps would replace the frames they come from).
+    ``--out`` and every folder the planned outputs land in (through symlinks) may not be,
+    lie inside or contain the input, any input folder of a job, or ``extra_inputs``
+    (``(label, path)``: the checkpoint, a cuts file).
     """
-    out_r = out.resolve()
-    in_r = input_path.resolve()
-    if input_path.is_dir() and _inside(out_r, in_r):
-        raise DataError(
-            f"{out}: --out is {'the input folder' if out_r == in_r else 'inside the input'} "
-            f"{input_path}; predictions would be written among (or over) the frames: choose "
-            "another folder"
-        )
+    from flowgru.outputs import check_disjoint
+
+    first = ("folder" if input_path.is_dir() else "file", input_path)
+    inputs: list[tuple[str, Path]] = [first]
+    seen: set[Path] = set()
     for job in jobs:
-        parents: dict[Path, Path] = {}  # resolve each input folder once, not every file
-        inputs = set()
         for p in job.info.get("files", []):
-            if p.parent not in parents:
-                parents[p.parent] = p.parent.resolve()
-            inputs.add(parents[p.parent] / p.name)
-        if not any(_inside(p, out_r) for p in inputs):
-            continue  # no input file under --out: nothing there can be overwritten
-        outputs = [out_r / job.rel_path(i) for i in range(job.count or 0)]
-        outputs += [p.with_suffix(".npy") for p in outputs]
-        outputs += [out_r / "summary.json", out_r / "depth.mp4"]
-        hit = next((p for p in outputs if p in inputs), None)
-        if hit is not None:
-            raise DataError(
-                f"{out}: --out would overwrite the input file {hit}; choose another folder"
-            )
+            if p.parent not in seen:
+                seen.add(p.parent)
+                inputs.append(("frames folder", p.parent))
+    if input_path.is_file():
+        inputs = [first]
+    inputs += list(extra_inputs)
+    outputs: list[tuple[str, Path]] = [("--out", out)]
+    folders = {Path(rel).parent for rel in planned} | {Path(Path(rel).parts[0]) for rel in planned}
+    outputs += [
+        (f"--out's {rel.as_posix()}", out / rel) for rel in sorted(folders) if str(rel) != "."
+    ]
+    check_disjoint(outputs, inputs)
 
 
 def check_dis_sizes(jobs: list, input_path: Path) -> None:

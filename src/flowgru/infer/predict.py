@@ -88,23 +88,37 @@ def _streamer(o: PredictOptions):
     return streamer, settings, checkpoint
 
 
+def _legacy_predict_folder(folder: Path) -> bool:
+    """An --out written by a flowgru predict from before ``.flowgru_outputs.json``."""
+    return (folder / resume.PROGRESS_DIR).is_dir() and (folder / "summary.json").is_file()
+
+
 def predict(o: PredictOptions) -> dict[str, Any]:
     """Run a prediction; returns the summary (also written to ``OUT/summary.json``)."""
     from tqdm import tqdm
 
-    from flowgru.atomic import remove_orphans
     from flowgru.infer.sinks import DepthPngSink, NpySink, VideoSink, write_summary
     from flowgru.infer.stream import stream
     from flowgru.infer.streamer import StageTimes
+    from flowgru.model.checkpoint import resolve_checkpoint
+    from flowgru.outputs import OutputFolder
 
     out = Path(o.out)
     job_lib.check_out_folder(out)
     kind, jobs = job_lib.discover_jobs(o.input, job_lib.parse_cameras(o.cameras), o.fps)
-    job_lib.check_output_safe(out, Path(o.input), jobs)
+    videos = [video_path(out, jobs, j).relative_to(out) if o.video else None for j in jobs]
+    planned = job_lib.planned_outputs(jobs, o.npy, videos)
+    extra = [("checkpoint", resolve_checkpoint(o.checkpoint))]
+    if o.cuts not in ("auto", "off"):
+        extra.append(("--cuts file", Path(o.cuts)))
+    job_lib.check_output_safe(out, Path(o.input), jobs, planned, extra)
+    folder = OutputFolder(out, "--out", "predict", legacy=_legacy_predict_folder)
+    folder.claim(planned, write=False)  # nothing there that flowgru did not write is replaced
     if o.flow == "dis":
         job_lib.check_dis_sizes(jobs, Path(o.input))
     streamer, settings, checkpoint = _streamer(o)
-    remove_orphans(out)  # temporary files (.NAME.XXXXXXXX.part) of a killed run
+    folder.record()
+    folder.remove_orphans()  # temporary files (.NAME.XXXXXXXX.part) of a killed run
     sinks: list[Any] = [DepthPngSink(out)] + ([NpySink(out)] if o.npy else [])
     if o.video:
         sinks.append(
@@ -134,6 +148,9 @@ def predict(o: PredictOptions) -> dict[str, Any]:
             records.append(
                 {"key": job.key, "frames": seq_times.frames, "skipped": False, "cuts": found}
             )
+    except BaseException:
+        folder.rollback()  # a run that wrote nothing leaves no marker (nor a new --out)
+        raise
     finally:
         bar.close()
     run = {"kind": kind, "jobs": jobs, "records": records, "times": times}

@@ -26,12 +26,24 @@ import cv2
 import numpy as np
 
 from flowgru.data.naming import natural_sorted
-from flowgru.errors import ConfigError, DataError
+from flowgru.errors import DataError
 from flowgru.evaluate.accuracy import check_prediction
 from flowgru.evaluate.formats import FRAME_EXTENSIONS, read_map, read_video_array, to_depth
 from flowgru.stabilize.filter import DepthStabilizer, StabilizerParams
 
 STAGING = ".stabilize.partial"
+OUTPUTS = (STAGING, "depth", "summary.json", "depth.mp4")  # what a run writes in OUT
+
+
+def _legacy_output(folder: Path) -> bool:
+    """An OUT written by a flowgru stabilize from before ``.flowgru_outputs.json``."""
+    import json
+
+    try:
+        summary = json.loads((folder / "summary.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(summary, dict) and {"pred", "frames_input", "params"} <= summary.keys()
 
 
 @dataclass
@@ -94,10 +106,10 @@ def _move_into(staging: Path, out: Path) -> None:
 def _open_inputs(pred, frames, out: Path, png_scale: float):
     """The predictions and the frames, checked against each other and against ``out``."""
     from flowgru.data.video import open_frames
+    from flowgru.outputs import check_disjoint
 
-    for what, path in (("--pred", Path(pred)), ("--frames", Path(frames))):
-        if out.resolve() == path.resolve() or path.resolve() in out.resolve().parents:
-            raise ConfigError(f"{out}: --out may not be, or lie inside, {what} {path}")
+    outputs = [("--out", out)] + [(f"--out's {name}", out / name) for name in OUTPUTS]
+    check_disjoint(outputs, [("--pred", Path(pred)), ("--frames", Path(frames))])
     preds = list_predictions(pred, png_scale)
     source = open_frames(frames)
     count = len(preds)
@@ -197,14 +209,34 @@ def stabilize(
     progress: Any = None,
 ) -> dict:
     """Stabilise ``pred`` (one sequence) with ``frames`` into ``out``; returns the summary."""
+
+    from flowgru.outputs import OutputFolder, check_disjoint
+
+    out = Path(out)
+    if cuts not in ("auto", "off", None):
+        check_disjoint([("--out", out)], [("--cuts file", Path(cuts))])
+    preds, source = _open_inputs(pred, frames, out, png_scale)
+    owned = OutputFolder(out, "--out", "stabilize", legacy=_legacy_output)
+    owned.claim([STAGING, "depth", "summary.json"] + (["depth.mp4"] if video else []))
+    try:
+        return _stabilize(
+            preds, source, out, owned, pred_kind, dis_preset, cuts, npy, video, params, progress
+        )
+    except BaseException:
+        owned.rollback()
+        raise
+
+
+def _stabilize(
+    preds, source, out, owned, pred_kind, dis_preset, cuts, npy, video, params, progress
+) -> dict:
     from flowgru.flow.backends import get_backend
     from flowgru.infer.cuts import Cuts
     from flowgru.infer.sinks import write_summary
     from flowgru.infer.stream import StreamJob
 
-    out = Path(out)
-    preds, source = _open_inputs(pred, frames, out, png_scale)
     count = len(preds)
+    owned.remove_orphans()
     policy = Cuts.from_option(cuts)
     if policy is not None:
         policy.begin(source.name)

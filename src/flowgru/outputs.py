@@ -1,0 +1,368 @@
+"""The one output-safety rule of every ``flowgru`` command that writes (docs/reliability.md).
+
+1. **Outputs and inputs are disjoint** (:func:`check_disjoint`): before any work, every output
+   path is resolved (symlinks, ``..``, letter case on a case-insensitive file system) and an
+   output that *is* an input, *lies inside* an input folder or *contains* an input (is an
+   ancestor of it) is refused with one line naming both. Reports, tables, plots and ONNX files
+   are outputs like any other; two outputs may not be one file either.
+2. **Nothing foreign is replaced** (:class:`OutputFolder`): an output folder holds a marker,
+   ``.flowgru_outputs.json``, listing the entries (relative paths) that flowgru created there.
+   A planned output that already exists may be replaced only when it lies under such an
+   entry; a file or folder flowgru did not create is never replaced or deleted: the run is
+   refused before any work. New outputs are written beside unrelated files.
+3. **One orphan pattern**: every temporary file is ``.NAME.XXXXXXXX.part[.EXT]``
+   (:mod:`flowgru.atomic`); :meth:`OutputFolder.remove_orphans` and
+   :func:`remove_file_orphans` delete those of a killed run, and only under what flowgru owns.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path, PurePosixPath
+
+from flowgru.errors import ConfigError
+
+MARKER = ".flowgru_outputs.json"
+
+PathLike = str | os.PathLike
+
+
+def show(path: object) -> str:
+    """``path`` as text for a one-line message: control characters (a newline in a folder
+    name) escaped, everything else as is."""
+    text = str(path)
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
+# -- resolving -------------------------------------------------------------------------------
+def real_path(path: PathLike) -> Path:
+    """``path`` absolute, through every symlink and ``..`` (missing tails kept as written)."""
+    return Path(os.path.realpath(os.path.abspath(os.path.expanduser(os.fspath(path)))))
+
+
+def _nearest_existing(path: Path) -> Path:
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    return path
+
+
+def case_insensitive(folder: Path) -> bool:
+    """True when the file system holding ``folder`` ignores letter case (macOS, Windows).
+
+    Probed on the nearest existing folder whose name has letters: its other-case spelling
+    names the same folder on such a file system.
+    """
+    probe = _nearest_existing(folder)
+    while probe != probe.parent:
+        other = probe.parent / probe.name.swapcase()
+        if other.name != probe.name:
+            try:
+                return other.exists() and os.path.samefile(other, probe)
+            except OSError:
+                return False
+        probe = probe.parent
+    return False
+
+
+def _key(path: Path, fold: bool) -> tuple[str, ...]:
+    parts = path.parts
+    return tuple(p.casefold() for p in parts) if fold else parts
+
+
+def _relation(out: Path, inp: Path, fold: bool) -> str | None:
+    a, b = _key(out, fold), _key(inp, fold)
+    if a == b:
+        return "is"
+    if a[: len(b)] == b:
+        return "lies inside"
+    if b[: len(a)] == a:
+        return "contains"
+    return None
+
+
+Named = Sequence[tuple[str, PathLike | None]]
+
+
+def check_disjoint(
+    outputs: Named, inputs: Named, *, allow_inside: Iterable[tuple[str, str]] = ()
+) -> None:
+    """ConfigError when an output is, lies inside or contains an input, or two outputs are one.
+
+    ``outputs`` and ``inputs`` are ``(label, path)`` pairs (``None`` paths are skipped); a
+    label is the option (``--out``) or what the input is (``the checkpoint``).
+    ``allow_inside`` holds ``(output label, input label)`` pairs where an output inside that
+    input is by design (``flow``'s cache inside its data root).
+    """
+    allowed = set(allow_inside)
+    outs = [(label, Path(p), real_path(p)) for label, p in outputs if p is not None]
+    ins = [(label, Path(p), real_path(p)) for label, p in inputs if p is not None]
+    fold = any(case_insensitive(r) for _, _, r in outs)
+    for label, shown, resolved in outs:
+        for in_label, in_shown, in_resolved in ins:
+            rel = _relation(resolved, in_resolved, fold)
+            if rel is None or (rel == "lies inside" and (label, in_label) in allowed):
+                continue
+            raise ConfigError(
+                f"{show(shown)}: {label} {rel} the input {in_label} {show(in_shown)}; "
+                "outputs may not be, lie inside or contain an input: choose another path"
+            )
+    for i, (label, shown, resolved) in enumerate(outs):
+        for other_label, _, other in outs[i + 1 :]:
+            if _key(resolved, fold) == _key(other, fold):
+                raise ConfigError(
+                    f"{show(shown)}: {label} and {other_label} are the same file; give each "
+                    "output its own path"
+                )
+
+
+# -- ownership of output folders ------------------------------------------------------------
+def _rel(path: PathLike) -> str:
+    rel = PurePosixPath(Path(path).as_posix())
+    if rel.is_absolute() or ".." in rel.parts:
+        raise ValueError(f"planned output {path} is not a path inside the output folder")
+    return str(rel)
+
+
+class OutputFolder:
+    """An output folder and what flowgru created in it (its ``.flowgru_outputs.json``).
+
+    ``claim(planned)`` (before any work): every planned path (relative to the folder) that
+    exists must lie under an entry flowgru created, else ConfigError names it; the topmost
+    missing part of each planned path is recorded as created. ``legacy(folder)`` may say that
+    a folder without a marker was written by an older flowgru (it is then owned whole).
+    """
+
+    def __init__(
+        self,
+        folder: PathLike,
+        flag: str = "--out",
+        command: str = "",
+        legacy: Callable[[Path], bool] | None = None,
+    ) -> None:
+        self.folder = Path(folder)
+        self.flag = flag
+        self.command = command
+        self.existed = self.folder.exists()
+        self.created: set[str] = set()
+        self.whole = False
+        self._new_marker = False
+        self._added: set[str] = set()
+        marker = self.folder / MARKER
+        if marker.is_file():
+            try:
+                data = json.loads(marker.read_text(encoding="utf-8"))
+                self.created = {_rel(e) for e in data.get("created", [])}
+            except (OSError, ValueError, TypeError, AttributeError):
+                raise ConfigError(
+                    f"{show(marker)}: unreadable record of what flowgru wrote in "
+                    f"{show(self.folder)}; delete it only if flowgru made the folder"
+                ) from None
+        elif self.existed and legacy is not None and legacy(self.folder):
+            self.whole = True
+
+    def owns(self, rel: PathLike) -> bool:
+        """True when the planned path ``rel`` lies under (or is) an entry flowgru created."""
+        if self.whole:
+            return True
+        parts = PurePosixPath(_rel(rel)).parts
+        for entry in self.created:
+            head = PurePosixPath(entry).parts
+            if parts[: len(head)] == head:
+                return True
+        return False
+
+    def claim(self, planned: Iterable[PathLike], write: bool = True) -> None:
+        """Refuse a planned output that exists and is not flowgru's; record the new ones."""
+        if self.folder.exists() and not self.folder.is_dir():
+            raise ConfigError(f"{show(self.folder)}: {self.flag} exists and is not a folder")
+        known: dict[str, bool] = {}
+
+        def exists(rel: str) -> bool:
+            if rel not in known:
+                known[rel] = os.path.lexists(self.folder / rel)
+            return known[rel]
+
+        for item in planned:
+            rel = _rel(item)
+            parts = PurePosixPath(rel).parts
+            for depth in range(1, len(parts) + 1):
+                head = "/".join(parts[:depth])
+                if not exists(head):
+                    if not self.owns(head):
+                        self._added.add(head)
+                    break
+                if self.owns(head):
+                    break
+                if depth == len(parts) or not os.path.isdir(self.folder / head):
+                    raise ConfigError(
+                        f"{show(self.folder / head)}: already exists and was not written by "
+                        f"flowgru{' ' + self.command if self.command else ''}; it is never "
+                        f"replaced: move it or choose another {self.flag}"
+                    )
+        if write:
+            self.record()
+
+    def record(self) -> None:
+        """Write the marker with every entry claimed so far (atomically)."""
+        from flowgru.atomic import write_text
+
+        if not self._added and (self.folder / MARKER).is_file():
+            return
+        self._new_marker = not (self.folder / MARKER).exists()
+        self.created |= self._added
+        self._added = set()
+        data = {"by": f"flowgru {self.command}".strip(), "created": sorted(self.created)}
+        write_text(self.folder / MARKER, json.dumps(data, indent=1) + "\n")
+
+    def rollback(self) -> None:
+        """After a failed run: remove the marker if this run wrote it and nothing it lists
+        exists, and the folder itself if this run created it and it is empty."""
+        marker = self.folder / MARKER
+        if self._new_marker and not any((self.folder / e).exists() for e in self.created):
+            marker.unlink(missing_ok=True)
+        if not self.existed:
+            try:
+                self.folder.rmdir()
+            except OSError:
+                pass
+
+    def remove_orphans(self) -> list[Path]:
+        """Temporary files of a killed run, only under entries flowgru created."""
+        from flowgru.atomic import is_part_file, remove_orphans
+
+        removed: list[Path] = []
+        if not self.folder.is_dir():
+            return removed
+        if self.whole:
+            return remove_orphans(self.folder)
+        for entry in sorted(self.created):
+            path = self.folder / entry
+            if path.is_dir() and not path.is_symlink():
+                removed += remove_orphans(path)
+        # top-level temporary files of an owned name (.summary.json.XXXXXXXX.part)
+        for path in self.folder.glob(".*.part*"):
+            if is_part_file(path) and _part_target(path.name) in self.created | {MARKER}:
+                path.unlink(missing_ok=True)
+                removed.append(path)
+        return removed
+
+
+def _part_target(name: str) -> str:
+    """``.NAME.XXXXXXXX.part[.EXT]`` → ``NAME`` (the file the temporary file was to become)."""
+    stem = name[1:].split(".part", 1)[0]
+    return stem.rsplit(".", 1)[0]
+
+
+def remove_file_orphans(path: PathLike) -> list[Path]:
+    """Delete the temporary files (``.NAME.XXXXXXXX.part*``) a killed write of ``path`` left."""
+    from flowgru.atomic import is_part_file
+
+    path = Path(path)
+    removed = []
+    if not path.parent.is_dir():
+        return removed
+    for tmp in path.parent.glob(f".{_glob_escape(path.name)}.*.part*"):
+        if is_part_file(tmp) and _part_target(tmp.name) == path.name and tmp.is_file():
+            try:
+                tmp.unlink()
+            except OSError:
+                continue
+            removed.append(tmp)
+    return removed
+
+
+def _glob_escape(name: str) -> str:
+    return "".join(f"[{c}]" if c in "*?[]" else c for c in name)
+
+
+def prepare_files(outputs: Named, inputs: Named) -> None:
+    """Before any work, for named output files (``--out m.json``, ``--onnx``): each can be
+    written as a file (:func:`flowgru.atomic.check_output_file`), none is, lies inside or
+    contains an input, no two are one file; the temporary files a killed write of any of
+    them left are removed. An output file the user names is replaced (that is what naming
+    it asks for) unless it is an input."""
+    from flowgru.atomic import check_output_file
+
+    for label, path in outputs:
+        check_output_file(path, label)
+    check_disjoint(outputs, inputs)
+    for _, path in outputs:
+        if path is not None:
+            remove_file_orphans(path)
+
+
+# -- the commands' output sets ---------------------------------------------------------------
+RUN_ENTRIES = ("config.yaml", "log.jsonl", "model.safetensors", "checkpoints", "tb")
+
+
+def _legacy_run(folder: Path) -> bool:
+    """A run folder of a flowgru train from before ``.flowgru_outputs.json``: its config or
+    log, or trainer checkpoints (``--force`` deletes only those, ``tb/`` and the weights)."""
+    if (folder / "config.yaml").is_file() or (folder / "log.jsonl").is_file():
+        return True
+    return any((folder / "checkpoints").glob("ckpt_*.pt"))
+
+
+def train_run_folder(out: PathLike, cfg, config: PathLike | None, force: bool) -> OutputFolder:
+    """``flowgru train``'s --out: disjoint from the config file, the data and the split
+    files, the validation data and ``init_from``; with ``force`` (which deletes the old run),
+    every run entry present must be flowgru's. Call :meth:`OutputFolder.record` once the run
+    folder is prepared."""
+    out = Path(out)
+    data, val, train = cfg.data, cfg.val, cfg.train
+    inputs: list[tuple[str, PathLike | None]] = []
+    if config is not None and Path(config).is_file():
+        if real_path(config) != real_path(out / "config.yaml"):  # resuming with its own copy
+            inputs.append(("--config", config))
+    if data.kind != "toy":
+        inputs += [("data.root", data.root), ("data.gt_root", data.gt_root)]
+    inputs += [("data.split", data.split), ("val.root", val.root), ("val.split", val.split)]
+    inputs.append(("train.init_from", train.init_from))
+    check_disjoint([("--out", out)], inputs)
+    owned = OutputFolder(out, "--out", "train", legacy=_legacy_run)
+    if force:
+        owned.claim(RUN_ENTRIES, write=False)
+    else:  # a new run (prepare_run_dir refuses entries without --resume) or a resumed one
+        owned.whole = owned.whole or any((out / e).exists() for e in RUN_ENTRIES)
+        owned.claim(RUN_ENTRIES, write=False)
+    return owned
+
+
+DEMO_OUTPUTS = ("data", "pred", "demo.mp4", "tdt.png", "metrics.md", "metrics.json")
+
+
+def demo_folder(out: PathLike) -> OutputFolder:
+    """``flowgru demo``'s --out: its entries are flowgru's or new; not the bundled models."""
+    from flowgru.model.checkpoint import bundled_models
+
+    out = Path(out)
+    check_disjoint([("--out", out)], [("bundled model", p) for p in bundled_models().values()])
+    owned = OutputFolder(
+        out,
+        "--out",
+        "demo",
+        legacy=lambda f: all((f / n).exists() for n in ("data", "pred", "metrics.json")),
+    )
+    owned.claim(DEMO_OUTPUTS)
+    return owned
+
+
+def synth_folder(out: PathLike, date: str) -> OutputFolder:
+    """``flowgru synth``'s --out: the ``DATE`` folder is flowgru's (its drives and
+    calibration) or new; other entries of the root are left alone."""
+    out = Path(out)
+
+    def legacy(folder: Path) -> bool:
+        calib = folder / date / "calib_cam_to_cam.txt"
+        try:
+            return calib.read_text()[:32].startswith("calib_time: 01-Jan-2000")
+        except (OSError, UnicodeDecodeError):
+            return False
+
+    owned = OutputFolder(out, "--out", "synth", legacy=legacy)
+    owned.claim([date])
+    return owned

@@ -1,0 +1,164 @@
+"""The output-safety rule (``flowgru.outputs``): what it allows, beside what it refuses
+(the refusals themselves are cases of ``tests/test_bad_inputs.py``)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from reliability_helpers import snapshot, write_frames
+
+from flowgru import outputs
+from flowgru.cli import main
+from flowgru.errors import ConfigError
+from flowgru.outputs import MARKER, OutputFolder, check_disjoint
+
+
+def _maps(folder: Path, count: int = 3) -> Path:
+    folder.mkdir(parents=True)
+    for i in range(count):
+        np.save(folder / f"{i:04d}.npy", np.full((32, 48), 5.0 + i, np.float32))
+    return folder
+
+
+def _stabilize(pred, frames, out) -> int:
+    argv = ["stabilize", "--pred", str(pred), "--frames", str(frames), "--out", str(out)]
+    return main([*argv, "--quiet"])
+
+
+def test_stabilize_writes_beside_unrelated_files_and_replaces_only_its_own(tmp_path):
+    frames, pred, out = write_frames(tmp_path / "frames"), _maps(tmp_path / "p"), tmp_path / "o"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    assert _stabilize(pred, frames, out) == 0
+    first = snapshot(out / "depth")
+    assert len(first) == 3 and (out / "notes.txt").read_text() == "mine"
+    assert set(json.loads((out / MARKER).read_text())["created"]) >= {"depth", "summary.json"}
+    _maps(tmp_path / "p2")
+    for i in range(3):
+        np.save(tmp_path / "p2" / f"{i:04d}.npy", np.full((32, 48), 9.0, np.float32))
+    assert _stabilize(tmp_path / "p2", frames, out) == 0  # its own depth/: replaced whole
+    assert snapshot(out / "depth") != first and (out / "notes.txt").read_text() == "mine"
+
+
+def test_predict_writes_beside_unrelated_files(tmp_path, frames, tiny_checkpoint):
+    out = tmp_path / "o"
+    (out / "depth").mkdir(parents=True)
+    (out / "depth" / "README").write_text("mine")
+    argv = ["predict", str(frames), "--out", str(out), "--checkpoint", str(tiny_checkpoint)]
+    assert main([*argv, "--quiet", "--no-video", "--device", "cpu"]) == 0
+    assert (out / "depth" / "README").read_text() == "mine"
+    created = json.loads((out / MARKER).read_text())["created"]
+    assert "depth/0000000000.png" in created and "depth" not in created
+    assert main([*argv, "--quiet", "--no-video", "--device", "cpu", "--force"]) == 0
+
+
+def test_predict_output_of_an_older_flowgru_is_still_its_own(tmp_path, frames, tiny_checkpoint):
+    """An --out without the marker but with predict's progress folder and summary."""
+    out = tmp_path / "o"
+    argv = ["predict", str(frames), "--out", str(out), "--checkpoint", str(tiny_checkpoint)]
+    argv += ["--quiet", "--no-video", "--device", "cpu"]
+    assert main(argv) == 0
+    (out / MARKER).unlink()
+    assert main([*argv, "--force"]) == 0
+
+
+def test_case_insensitive_file_systems_compare_folded(tmp_path, monkeypatch):
+    (tmp_path / "Frames").mkdir()
+    check_disjoint([("--out", tmp_path / "frames2")], [("--pred", tmp_path / "Frames")])
+    monkeypatch.setattr(outputs, "case_insensitive", lambda folder: True)
+    with pytest.raises(ConfigError, match="lies inside the input --pred"):
+        check_disjoint([("--out", tmp_path / "FRAMES" / "x")], [("--pred", tmp_path / "Frames")])
+
+
+def test_case_probe_on_this_file_system(tmp_path):
+    (tmp_path / "abc").mkdir()
+    expected = (tmp_path / "ABC").exists()  # True only on a case-insensitive file system
+    assert outputs.case_insensitive(tmp_path / "abc" / "new") is expected
+
+
+def test_outputs_that_are_not_inputs_pass(tmp_path):
+    (tmp_path / "in").mkdir()
+    check_disjoint(
+        [("--out", tmp_path / "out"), ("--table", tmp_path / "t.md")],
+        [("--pred", tmp_path / "in"), ("--split", None)],
+    )
+
+
+def test_folder_claim_record_and_rollback(tmp_path):
+    out = tmp_path / "o"
+    owned = OutputFolder(out, "--out", "test")
+    owned.claim(["depth/0.png", "summary.json"])
+    assert owned.owns("depth/5.png") and not owned.owns("other.txt")
+    owned.rollback()  # nothing it listed was written: no marker, no folder
+    assert not out.exists()
+    out.mkdir()
+    (out / "summary.json").write_text("{}")
+    with pytest.raises(ConfigError, match="summary.json: already exists and was not written"):
+        OutputFolder(out, "--out", "test").claim(["summary.json"])
+    assert (out / "summary.json").read_text() == "{}" and not (out / MARKER).exists()
+
+
+def test_a_damaged_marker_is_one_clear_error(tmp_path):
+    (tmp_path / MARKER).write_text("[not a mapping")
+    with pytest.raises(ConfigError, match="unreadable record"):
+        OutputFolder(tmp_path)
+
+
+def test_orphans_are_removed_only_under_owned_entries(tmp_path):
+    owned = OutputFolder(tmp_path / "o")
+    owned.claim(["depth/0.png", "summary.json"])
+    (tmp_path / "o" / "depth").mkdir()
+    ours = [
+        tmp_path / "o" / "depth" / ".0.png.abcdefgh.part",
+        tmp_path / "o" / ".summary.json.a1b2c3d4.part",
+    ]
+    theirs = tmp_path / "o" / ".notes.txt.a1b2c3d4.part"
+    for p in [*ours, theirs]:
+        p.write_bytes(b"")
+    assert sorted(owned.remove_orphans()) == sorted(ours)
+    assert theirs.exists()
+
+
+def test_file_orphans_of_one_name(tmp_path):
+    target = tmp_path / "m.safetensors"
+    mine = tmp_path / ".m.safetensors.abcdefgh.part.safetensors"
+    other = tmp_path / ".n.safetensors.abcdefgh.part.safetensors"
+    mine.write_bytes(b"")
+    other.write_bytes(b"")
+    assert outputs.remove_file_orphans(target) == [mine]
+    assert other.exists()
+
+
+def test_show_escapes_control_characters():
+    assert outputs.show("a\nb\tc") == "a\\nb\\tc"
+    assert outputs.show("dépôt") == "dépôt"
+
+
+@pytest.fixture
+def release_copy(tmp_path):
+    shared = (
+        os.environ.get("FLOWGRU_SHARED") or Path(__file__).resolve().parents[2] / ".." / "shared"
+    )
+    root = Path(shared) / "reference" / "release_tf"
+    if not (root / "model.ckpt.index").is_file():
+        pytest.skip(f"release reference not found at {root}")
+    copy = tmp_path / "rel"
+    copy.mkdir()
+    for name in ("model.ckpt.index", "model.ckpt.data-00000-of-00001"):
+        shutil.copyfile(root / name, copy / name)
+    return copy
+
+
+def test_import_tf_refuses_an_out_that_is_its_checkpoint(tmp_path, release_copy, capsys):
+    out = tmp_path / "m.safetensors"
+    out.symlink_to(release_copy / "model.ckpt.index")
+    before = snapshot(release_copy)
+    assert main(["import-tf", str(release_copy / "model.ckpt"), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "--out is the input checkpoint" in err and err.count("\n") == 1
+    assert snapshot(release_copy) == before
