@@ -19,4 +19,7 @@ X264_PRESETS = ("ultrafast", "superfast", "veryfast", "faster", "fast", "medium"
 DEFAULT_X264_PRESET = "ultrafast"
 TDT_FLOWS = ("farneback", "dis", "gt")  # flow for TDT (or a folder of .flo files)
 PROTOCOLS = ("paper", "official")  # evaluation: eqs. 14-15 as printed, or the authors' scripts
-CROPS = ("garg", "eigen", "none")
+# fractional Eigen crops, none, and the video benchmarks' pixel crops (evaluate.accuracy)
+CROPS = ("garg", "eigen", "none", "scannet", "kitti-vda", "nyu")
+# named video-depth benchmarks of flowgru evaluate --benchmark (flowgru.evaluate.benchmarks)
+BENCHMARKS = ("scannet-tae", "scannet", "sintel", "bonn", "kitti-eigen")

@@ -319,6 +319,18 @@ def test_runner_vda_tae_and_nvds_opw_equal_the_protocols(drive, tmp_path):
 
     table = markdown_report(out)
     assert "protocol vda" in table and "protocol nvds" in table and "flow gt" in table
+    # the command line: the same values in m.json
+    import json
+
+    from flowgru.cli import main
+
+    m = tmp_path / "m.json"
+    args = ["evaluate", "--pred", str(tmp_path / "pred"), "--data", str(drive), "--crop", "none"]
+    args += ["--pred-kind", "disparity", "--opw-protocol", "nvds", "--tae-protocol", "vda"]
+    assert main([*args, "--tdt-flow", "gt", "--quiet", "--out", str(m)]) == 0
+    saved = json.loads(m.read_text())
+    assert saved["opw"] == pytest.approx(out["opw"], rel=1e-12)
+    assert saved["tae"] == pytest.approx(expected_tae, rel=1e-9)
     # the project's definitions stay the default, and are named so
     default = evaluate(tmp_path / "pred", drive, crop="none", tdt_flow="gt", pred_kind="disparity")
     assert (default["tae_protocol"], default["opw_protocol"]) == ("flowgru", "flowgru")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from flowgru.choices import CROPS, PROTOCOLS, TDT_FLOWS
+from flowgru.choices import BENCHMARKS, CROPS, PROTOCOLS, TDT_FLOWS
 from flowgru.commands import add_command
 
 EPILOG = """\
@@ -32,14 +32,28 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
         "--data", required=True, metavar="ROOT", help="KITTI raw, synthetic or Cityscapes root"
     )
     p.add_argument(
-        "--split",
-        metavar="FILE",
+        "--benchmark",
+        choices=BENCHMARKS,
         default=None,
-        help="split file restricting the frames (any Eigen split format); default: all frames",
+        help="a named video-depth benchmark: fixes the layout of --data, the frames, cap, crop, "
+        "alignment and protocols (docs/benchmarks.md)",
     )
-    p.add_argument("--cap", type=float, default=80.0, help="maximum depth in metres (80)")
-    p.add_argument("--min-depth", type=float, default=1e-3, help="minimum depth in metres (1e-3)")
-    p.add_argument("--crop", choices=CROPS, default="garg", help="evaluation crop")
+    p.add_argument(
+        "--sintel-pass",
+        choices=("clean", "final"),
+        default=None,
+        help="Sintel render pass for --benchmark sintel (final)",
+    )
+    p.add_argument(
+        "--split",
+        metavar="FILE|NAME",
+        default=None,
+        help="split file restricting the frames (any Eigen split format), or a shipped split "
+        "by name (eigen, eigen-first-frame, eigen-test-drives, eigen-tmpr, ...); default: all",
+    )
+    p.add_argument("--cap", type=float, default=None, help="maximum depth in metres (80)")
+    p.add_argument("--min-depth", type=float, default=None, help="minimum depth in metres (1e-3)")
+    p.add_argument("--crop", choices=CROPS, default=None, help="evaluation crop (garg)")
     p.add_argument(
         "--no-median-scaling",
         action="store_true",
@@ -69,7 +83,7 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     p.add_argument(
         "--align",
         choices=("median-frame", "scale-video", "scale-shift-video", "none"),
-        default="median-frame",
+        default=None,
         help="how predictions are scaled to the ground truth",
     )
     tae = p.add_mutually_exclusive_group()
@@ -83,6 +97,20 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     )
     tae.add_argument("--no-tae", dest="tae", action="store_const", const="off", help="skip TAE")
     p.add_argument("--no-opw", action="store_true", help="skip OPW")
+    p.add_argument(
+        "--tae-protocol",
+        choices=("flowgru", "vda"),
+        default="flowgru",
+        help="TAE as defined here (flowgru) or as Video Depth Anything's release (vda: x100, "
+        "one scale+shift per clip, crop 8/8/11/11, K unshifted); docs/evaluation.md",
+    )
+    p.add_argument(
+        "--opw-protocol",
+        choices=("flowgru", "nvds"),
+        default="flowgru",
+        help="OPW as defined here (flowgru) or as NVDS's release (nvds: x10, sum over pairs / "
+        "N frames, on the raw disparity; the flow is --tdt-flow)",
+    )
     p.add_argument(
         "--tdt-raw-without-gt",
         action="store_true",
@@ -129,27 +157,7 @@ def run(args: argparse.Namespace) -> int:
     tdt_dir = None if args.tdt_flow in TDT_FLOWS else args.tdt_flow
     inputs = [("--pred", args.pred), ("--data", args.data), ("--split", args.split)]
     prepare_files(outputs + [("--table", args.table)], inputs + [("--tdt-flow", tdt_dir)])
-    result = evaluate_detailed(
-        args.pred,
-        args.data,
-        split=args.split,
-        cap=args.cap,
-        min_depth=args.min_depth,
-        crop=args.crop,
-        median_scaling=not args.no_median_scaling,
-        protocol=args.protocol,
-        tdt_flow=args.tdt_flow,
-        tdt=not args.no_tdt,
-        tdt_borrow_scale=not args.tdt_raw_without_gt,
-        allow_missing=args.allow_missing,
-        label=args.label,
-        pred_kind=args.pred_kind,
-        png_scale=args.png_scale,
-        align="none" if args.no_median_scaling else args.align,
-        tae=args.tae,
-        opw=not args.no_opw,
-        progress=not args.quiet and sys.stderr.isatty(),
-    )
+    result = evaluate_detailed(args.pred, args.data, **_settings(args))
     summary = result.summary
     _report_skipped(summary)
     if args.out:
@@ -163,3 +171,47 @@ def run(args: argparse.Namespace) -> int:
         write_text(args.table, table)
     sys.stdout.write(table)
     return 0
+
+
+def _settings(args: argparse.Namespace) -> dict:
+    """``evaluate`` keyword arguments of the command line (a benchmark's fixed ones merged)."""
+    fixed = dict(
+        split=args.split,
+        cap=args.cap,
+        min_depth=args.min_depth,
+        crop=args.crop,
+        align="none" if args.no_median_scaling else args.align,
+    )
+    rest = dict(
+        median_scaling=not args.no_median_scaling,
+        protocol=args.protocol,
+        tdt_flow=args.tdt_flow,
+        tdt=not args.no_tdt,
+        tdt_borrow_scale=not args.tdt_raw_without_gt,
+        allow_missing=args.allow_missing,
+        label=args.label,
+        pred_kind=args.pred_kind,
+        png_scale=args.png_scale,
+        tae=args.tae,
+        opw=not args.no_opw,
+        tae_protocol=args.tae_protocol,
+        opw_protocol=args.opw_protocol,
+        progress=not args.quiet and sys.stderr.isatty(),
+    )
+    if args.benchmark is not None:
+        from flowgru.evaluate.benchmarks import benchmark_settings
+
+        if args.no_median_scaling:
+            fixed["align"] = "none"
+        user = {**fixed, **rest, "sintel_pass": args.sintel_pass}
+        user["tdt"] = False if args.no_tdt else None
+        user["opw"] = False if args.no_opw else None
+        user["tae_protocol"] = None if args.tae_protocol == "flowgru" else args.tae_protocol
+        user["opw_protocol"] = None if args.opw_protocol == "flowgru" else args.opw_protocol
+        return benchmark_settings(args.benchmark, **user)
+    defaults = dict(cap=80.0, min_depth=1e-3, crop="garg", align="median-frame")
+    out = {**rest, **fixed}
+    for key, value in defaults.items():
+        if out.get(key) is None:
+            out[key] = value
+    return out

@@ -87,9 +87,29 @@ def detect_format(line: str) -> str | None:
     return None
 
 
+# Splits shipped with the package (``flowgru/data/split_files/NAME.txt``), selectable by name
+# (``--split eigen``); docs/benchmarks.md says where each comes from.
+SPLIT_NAMES = (
+    "eigen",  # Eigen test split, 697 frames, monodepth format (DATE/DRIVE FRAME l|r)
+    "eigen-first-frame",  # the same split as the authors list it (image paths)
+    "eigen-test-drives",  # the 28 drives of the Eigen test split
+    "eigen-tmpr",  # the authors' 27-drive temporal test split
+    "eigen-train-video",  # the authors' training rows (sequence, 50-frame chunk)
+    "eigen-val-video",  # the authors' validation rows
+)
+
+
+def split_path(split: str | os.PathLike) -> Path:
+    """The file of a split: a shipped split's by name, else ``split`` as a path."""
+    if isinstance(split, str) and split in SPLIT_NAMES:
+        return Path(__file__).with_name("split_files") / f"{split}.txt"
+    return Path(split)
+
+
 def read_split(path: str | os.PathLike) -> Split:
-    """Parse a split file, detecting its format from the first entry; DataError on bad lines."""
-    path = Path(path)
+    """Parse a split file (or a shipped split by name, ``SPLIT_NAMES``), detecting its format
+    from the first entry; DataError on bad lines."""
+    path = split_path(path)
     try:
         lines = path.read_text(encoding="utf-8").splitlines()
     except FileNotFoundError:

@@ -45,6 +45,15 @@ _CROP_FRACTIONS = {
 }
 
 
+# Pixel crops of the video-depth benchmarks (Video Depth Anything's evaluation, after
+# DepthCrafter): (top, bottom, left, right) where a negative bound counts from the end.
+_CROP_PIXELS = {
+    "scannet": (8, -8, 11, -11),  # ScanNet 640x480 depth -> 464x618
+    "kitti-vda": (0, 374, 0, 1242),  # KITTI: rows 0:374, columns 0:1242
+    "nyu": (45, 471, 41, 601),  # NYU-v2 640x480: rows 45:471, columns 41:601
+}
+
+
 def crop_bounds(height: int, width: int, crop: str = "garg") -> tuple[int, int, int, int]:
     """Return ``(top, bottom, left, right)``: the crop is ``rows top:bottom, cols left:right``.
 
@@ -52,10 +61,19 @@ def crop_bounds(height: int, width: int, crop: str = "garg") -> tuple[int, int, 
     example, the Garg crop keeps rows 153..370 and columns 44..1196 (inclusive) of a 375×1242
     frame and rows 153..371, columns 44..1195 of a 376×1241 frame; the Eigen crop keeps rows
     124..341 / columns 44..1196 at 375×1242 and rows 124..342 / columns 44..1195 at 376×1241.
-    ``"none"`` keeps the whole frame.
+    ``"none"`` keeps the whole frame. The pixel crops (``scannet``: 8 rows and 11 columns
+    off each side; ``kitti-vda``: rows 0:374, columns 0:1242; ``nyu``: rows 45:471, columns
+    41:601) are Python slices of the ground truth's pixels.
     """
     if crop == "none":
         return 0, int(height), 0, int(width)
+    if crop in _CROP_PIXELS:
+        bounds = _CROP_PIXELS[crop]
+        sizes = (height, height, width, width)
+        t, b, left, r = (int(v) + n if v < 0 else min(int(v), n) for v, n in zip(bounds, sizes))
+        if not (b > t and r > left):
+            raise DataError(f"a {width}x{height} map is too small for the {crop!r} crop")
+        return t, b, left, r
     if crop not in _CROP_FRACTIONS:
         raise DataError(f"unknown crop {crop!r}; expected one of {', '.join(CROPS)}")
     ft, fb, fl, fr = _CROP_FRACTIONS[crop]

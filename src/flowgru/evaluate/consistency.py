@@ -77,7 +77,8 @@ class Extras:
         if s.align in VIDEO_ALIGNMENTS:
             for seq, frames, exists, preds in plan:
                 self.fits[seq.key] = self._fit(seq, frames, exists, preds)
-        self.tae = s.tdt and s.tae != "off"
+        # VDA's TAE is scored apart from the walk (``finish``): it does not need TDT's pairs
+        self.tae = (s.tdt or s.tae_protocol == "vda") and s.tae != "off"
         if self.tae:
             from flowgru.data.poses import camera_geometry
 

@@ -106,11 +106,21 @@ class EvalSettings:
     tae_protocol: str = "flowgru"
     opw_protocol: str = "flowgru"
     pairs_in_selection: bool = False
+    layout: str = "auto"
+    layout_options: dict = field(default_factory=dict)
+    benchmark: str | None = None
+    clip_start: int = 0
+    clip_frames: int | None = None
 
     def validate(self) -> EvalSettings:
         if not self.median_scaling:
             self.align = "none"
         consistency.check_settings(self)
+        if self.clip_start < 0 or (self.clip_frames is not None and self.clip_frames < 1):
+            raise ConfigError(
+                f"need clip_start >= 0 and clip_frames >= 1, got {self.clip_start}, "
+                f"{self.clip_frames}"
+            )
         if self.crop not in CROPS:
             raise ConfigError(f"crop must be one of {', '.join(CROPS)}, got {self.crop!r}")
         if self.protocol not in PROTOCOLS:
@@ -252,7 +262,13 @@ def aggregate(records: Iterable[Mapping[str, object]]) -> dict[str, float | int 
 # --------------------------------------------------------------------------- data access
 
 
-def _list_sequences(data_root: Path):
+def _list_sequences(data_root: Path, s: EvalSettings | None = None):
+    """The sequences of ``data_root``: auto-detected (KITTI, synthetic, Cityscapes), or read
+    as ``s.layout`` (``flowgru.data.benchmarks``)."""
+    if s is not None and s.layout != "auto":
+        from flowgru.data.benchmarks import list_layout
+
+        return list_layout(s.layout, data_root, **s.layout_options)
     from flowgru.data.groundtruth import list_sequences
 
     return list_sequences(data_root)
@@ -326,9 +342,10 @@ def _settings_dict(s: EvalSettings, pred_dir: Path, data_root: Path) -> dict:
 # --------------------------------------------------------------------------- the walk
 
 
-def _plan(sequences, pred_dir: Path, selector, png_scale: float = 256.0):
+def _plan(sequences, pred_dir: Path, selector, png_scale: float = 256.0, clip=(0, None)):
     """Per sequence, the selected frames and their predictions (``formats``); plus
-    missing-prediction paths of GT frames."""
+    missing-prediction paths of GT frames. ``clip = (start, count)`` keeps the selected
+    frames ``[start : start + count]`` of each sequence (a benchmark's clip)."""
     from flowgru.evaluate.formats import open_predictions
 
     plan = []
@@ -336,6 +353,8 @@ def _plan(sequences, pred_dir: Path, selector, png_scale: float = 256.0):
     found = 0
     for seq in sequences:
         frames = [f for f in seq.frames if selector(seq, f)]
+        start, count = clip
+        frames = frames[start:] if count is None else frames[start : start + count]
         if not frames:
             continue
         preds = open_predictions(pred_dir, seq, png_scale)
@@ -402,6 +421,8 @@ def _check_scored(records: list[dict], with_gt: int, pred_dir: Path, data_root: 
 def _check_plan(s: EvalSettings, plan, missing, found, absent, pred_dir, data_root) -> None:
     """One clear error for a split or a prediction folder that does not match the data."""
     if not plan:
+        if s.split is None:
+            raise DataError(f"{data_root}: no sequence has a frame in the clip")
         raise DataError(f"{s.split}: the split selects no frame of {data_root}")
     if absent and not s.allow_missing:
         what = "entry names a frame" if len(absent) == 1 else "entries name frames"
@@ -522,12 +543,13 @@ def evaluate_detailed(
     data_root = Path(data_root)
     if not pred_dir.is_dir():
         raise DataError(f"{pred_dir}: prediction folder not found")
-    sequences = _list_sequences(data_root)
+    sequences = _list_sequences(data_root, s)
     if not sequences:
         raise DataError(
             f"{data_root}: no sequences found (expected a KITTI, synthetic or Cityscapes root)"
         )
-    plan, missing, found = _plan(sequences, pred_dir, _split_selector(s.split), s.png_scale)
+    clip = (s.clip_start, s.clip_frames)
+    plan, missing, found = _plan(sequences, pred_dir, _split_selector(s.split), s.png_scale, clip)
     absent = _absent_split_entries(s.split, sequences) if plan else []
     _check_plan(s, plan, missing, found, absent, pred_dir, data_root)
     backend = _flow_backend(s.tdt_flow) if s.tdt else None

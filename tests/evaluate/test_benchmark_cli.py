@@ -1,0 +1,197 @@
+"""``flowgru evaluate --benchmark NAME``: each benchmark end to end on a tiny fixture in the
+dataset's own layout, and the ScanNet TAE equal to VDA's protocol computed on the arrays."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from flowgru.choices import BENCHMARKS as BENCHMARK_NAMES
+from flowgru.cli import main
+from flowgru.errors import ConfigError
+from flowgru.evaluate.benchmarks import BENCHMARKS, benchmark_settings
+from flowgru.evaluate.tae import vda_tae
+
+DEPTH_HW = (40, 48)  # the crop 8/8/11/11 leaves 24 x 26
+
+
+def _scannet(root: Path, frames: int, seed: int = 0):
+    """One SensReader-layout scene: a plane tilted in depth seen by a camera moving sideways
+    and forward, depth PNGs in millimetres with holes, 4x4 poses and intrinsics."""
+    rng = np.random.default_rng(seed)
+    scene = root / "scene0000_00"
+    for sub in ("color", "depth", "pose", "intrinsic"):
+        (scene / sub).mkdir(parents=True)
+    K = np.array([[40.0, 0, 24.0, 0], [0, 40.0, 20.0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    np.savetxt(scene / "intrinsic" / "intrinsic_depth.txt", K)
+    cols = np.arange(DEPTH_HW[1])[None, :]
+    gts, poses = [], []
+    for i in range(frames):
+        mm = (2000 + 30 * cols + 10 * i + rng.integers(0, 50, DEPTH_HW)).astype(np.uint16)
+        mm[rng.random(DEPTH_HW) < 0.05] = 0  # holes
+        cv2.imwrite(str(scene / "depth" / f"{i}.png"), mm)
+        cv2.imwrite(str(scene / "color" / f"{i}.jpg"), np.full((*DEPTH_HW, 3), 90, np.uint8))
+        pose = np.eye(4)
+        pose[:3, 3] = (0.02 * i, 0.0, 0.01 * i)
+        np.savetxt(scene / "pose" / f"{i}.txt", pose)
+        gts.append(mm.astype(np.float32) / np.float32(1000.0))
+        poses.append(pose)
+    return scene, K[:3, :3], np.stack(gts), poses
+
+
+def _run(tmp_path: Path, *args: str) -> dict:
+    out = tmp_path / "m.json"
+    assert main(["evaluate", *args, "--quiet", "--out", str(out)]) == 0
+    return json.loads(out.read_text())
+
+
+def test_scannet_tae_equals_the_vda_protocol(tmp_path):
+    """14 frames: the benchmark scores frames 10..13 (its 10..179 clipped to the scene), one
+    VDA-style T x H x W disparity array for the scene (frames 0..13)."""
+    _, K, gts, poses = _scannet(tmp_path / "scannet", 14)
+    rng = np.random.default_rng(5)
+    disp = (0.7 / np.maximum(gts, 0.5) + 0.02 + rng.normal(0, 0.003, gts.shape)).astype(np.float32)
+    pred = tmp_path / "pred"
+    pred.mkdir()
+    np.savez(pred / "scene0000_00.npz", depths=disp)
+    m = _run(
+        tmp_path,
+        "--benchmark",
+        "scannet-tae",
+        "--data",
+        str(tmp_path / "scannet"),
+        "--pred",
+        str(pred),
+        "--pred-kind",
+        "disparity",
+    )
+    expected = vda_tae(disp[10:14], gts[10:14], K, poses[10:14], max_depth=10.0)
+    assert m["tae"] == pytest.approx(expected, rel=1e-9) and m["tae_frames"] == 3
+    assert m["tae_protocol"] == "vda" and m["settings"]["benchmark"] == "scannet-tae"
+    assert m["scenes"]["scene0000_00"]["tae"] == m["tae"]
+    assert m["frames"] == 4 and m["opw"] is None  # accuracy on the clip; no OPW
+    assert m["settings"]["crop"] == "scannet" and m["settings"]["cap"] == 10.0
+
+
+def test_scannet_accuracy_benchmark_strides_and_crops(tmp_path):
+    """The ``scannet`` benchmark takes every 3rd frame: 7 frames -> 0, 3, 6; a per-frame
+    prediction named by the export's index; true depth scores Abs Rel ~ 0."""
+    scene, _, gts, _ = _scannet(tmp_path / "scannet", 7)
+    pred = tmp_path / "pred" / "scene0000_00"
+    pred.mkdir(parents=True)
+    for i in (0, 3, 6):
+        np.save(pred / f"{i}.npy", np.where(gts[i] > 0, gts[i], 3.0))
+    m = _run(
+        tmp_path,
+        "--benchmark",
+        "scannet",
+        "--data",
+        str(tmp_path / "scannet"),
+        "--pred",
+        str(tmp_path / "pred"),
+        "--no-tdt",
+    )
+    assert m["frames"] == 3 and m["abs_rel"] < 1e-3
+    assert m["settings"]["align"] == "scale-shift-video" and m["settings"]["layout"] == "scannet"
+
+
+def _tum(folder: Path, n: int = 4, hw=(24, 32)):
+    (folder / "rgb").mkdir(parents=True)
+    (folder / "depth").mkdir()
+    rng = np.random.default_rng(3)
+    rgb, depth, gt, maps = [], [], [], []
+    for i in range(n):
+        t = f"{100.0 + i / 30:.6f}"
+        cv2.imwrite(str(folder / "rgb" / f"{t}.png"), rng.integers(0, 255, (*hw, 3), np.uint8))
+        raw = rng.integers(5000, 30000, hw).astype(np.uint16)
+        cv2.imwrite(str(folder / "depth" / f"{t}.png"), raw)
+        rgb.append(f"{t} rgb/{t}.png")
+        depth.append(f"{t} depth/{t}.png")
+        gt.append(f"{t} {0.01 * i} 0 0 0 0 0 1")
+        maps.append(raw / 5000.0)
+    for name, lines in (("rgb", rgb), ("depth", depth), ("groundtruth", gt)):
+        (folder / f"{name}.txt").write_text("\n".join(lines) + "\n")
+    return [f"{100.0 + i / 30:.6f}" for i in range(n)], np.stack(maps)
+
+
+def test_bonn_benchmark_with_nvds_opw(tmp_path):
+    stems, maps = _tum(tmp_path / "bonn" / "rgbd_bonn_balloon")
+    pred = tmp_path / "pred" / "rgbd_bonn_balloon"
+    pred.mkdir(parents=True)
+    for stem, d in zip(stems, maps, strict=True):
+        np.save(pred / f"{stem}.npy", (1.0 / d).astype(np.float32))
+    m = _run(
+        tmp_path,
+        "--benchmark",
+        "bonn",
+        "--data",
+        str(tmp_path / "bonn"),
+        "--pred",
+        str(tmp_path / "pred"),
+        "--pred-kind",
+        "disparity",
+    )
+    assert m["frames"] == 4 and m["abs_rel"] < 1e-3
+    assert m["opw_protocol"] == "nvds" and m["opw_frames"] == 3 and m["opw"] is not None
+    assert m["opw_flow"] == "farneback" and m["tae_protocol"] == "flowgru"
+
+
+def test_sintel_benchmark(tmp_path):
+    import struct
+
+    train = tmp_path / "sintel" / "training"
+    rng = np.random.default_rng(4)
+    tag = struct.pack("<f", 202021.25)
+    maps = []
+    for f in (1, 2, 3):
+        for sub in ("final", "depth", "camdata_left"):
+            (train / sub / "market_6").mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(
+            str(train / "final/market_6" / f"frame_{f:04d}.png"),
+            rng.integers(0, 255, (16, 24, 3), np.uint8),
+        )
+        d = rng.uniform(2, 60, (16, 24)).astype(np.float32)
+        (train / "depth/market_6" / f"frame_{f:04d}.dpt").write_bytes(
+            tag + struct.pack("<ii", 24, 16) + d.tobytes()
+        )
+        M, N = (
+            np.array([[20.0, 0, 12], [0, 20, 8], [0, 0, 1]]),
+            np.hstack([np.eye(3), np.zeros((3, 1))]),
+        )
+        (train / "camdata_left/market_6" / f"frame_{f:04d}.cam").write_bytes(
+            tag + M.tobytes() + N.tobytes()
+        )
+        maps.append(d)
+    pred = tmp_path / "pred"
+    pred.mkdir()
+    np.save(pred / "market_6.npy", np.stack(maps))
+    m = _run(
+        tmp_path,
+        "--benchmark",
+        "sintel",
+        "--data",
+        str(tmp_path / "sintel"),
+        "--pred",
+        str(pred),
+        "--no-opw",
+    )
+    assert m["frames"] == 3 and m["abs_rel"] < 1e-3 and m["settings"]["cap"] == 70.0
+    assert m["settings"]["layout_options"]["pass_name"] == "final"
+
+
+def test_benchmark_fixed_settings_and_registry(tmp_path, capsys):
+    assert tuple(BENCHMARKS) == BENCHMARK_NAMES
+    with pytest.raises(ConfigError, match="fixes --cap"):
+        benchmark_settings("scannet-tae", cap=80.0)
+    s = benchmark_settings("kitti-eigen", pred_kind="disparity")
+    assert s["split"] == "eigen-test-drives" and s["crop"] == "kitti-vda" and s["cap"] == 80.0
+    assert s["clip_frames"] == 110 and s["pred_kind"] == "disparity"
+    _scannet(tmp_path / "scannet", 2)
+    args = ["evaluate", "--benchmark", "scannet-tae", "--data", str(tmp_path / "scannet")]
+    assert main([*args, "--pred", str(tmp_path), "--cap", "80", "--quiet"]) != 0
+    err = capsys.readouterr().err.strip()
+    assert "fixes --cap" in err and len(err.splitlines()) == 1
