@@ -59,12 +59,12 @@ def scale_invariant_loss(
     s = (torch.log(pred) - torch.log(target.clamp_min(MIN_DEPTH))) * valid
     dims = tuple(range(1, depth.dim()))
     count = valid.sum(dim=dims)
-    has = count > 0
     n = count.clamp_min(1)
     per_sample = (s**2).sum(dim=dims) / n - alpha * s.sum(dim=dims) ** 2 / n**2  # eq. 8
-    if not bool(has.any()):
-        return per_sample.sum() * 0
-    return per_sample[has].mean()
+    # the mean over samples with valid pixels as a masked mean: no boolean indexing, no
+    # host sync (a sample without any is 0 and weighs 0; a batch without any gives 0)
+    has = (count > 0).to(per_sample.dtype)
+    return (per_sample * has).sum() / has.sum().clamp_min(1)
 
 
 SMOOTHNESS_FORMS = ("release", "second_order")

@@ -153,14 +153,16 @@ class Prepared:
 
 
 class _StepGraph(torch.nn.Module):
-    """``model.step`` with every input explicit and (depth, state) as the only outputs."""
+    """``model.step`` with every input explicit and (depth, state) as the only outputs, and
+    no NaN/Inf look (a host read: a graph break and a sync per frame under ``torch.compile``;
+    the first frame of a sequence is checked by the eager step)."""
 
     def __init__(self, model: torch.nn.Module) -> None:
         super().__init__()
         self.model = model
 
     def forward(self, frame, prev_frame, flow, state):
-        depth, new_state, _ = self.model.step(frame, prev_frame, flow, state)
+        depth, new_state, _ = self.model.step(frame, prev_frame, flow, state, check_finite=False)
         return depth, new_state
 
 

@@ -155,7 +155,7 @@ class FlowGRU(nn.Module):
         device = device if device is not None else next(self.parameters()).device
         return torch.zeros(self.state_shape(batch, height, width), device=device, dtype=dtype)
 
-    def _validate(self, frame, prev_frame, flow, state) -> None:
+    def _validate(self, frame, prev_frame, flow, state, finite: bool) -> None:
         if frame.dim() != 4 or frame.shape[1] != 3:
             raise InputError(f"frame must be N×3×H×W (RGB in [0, 1]), got {tuple(frame.shape)}")
         n, _, h, w = frame.shape
@@ -173,7 +173,7 @@ class FlowGRU(nn.Module):
                 raise InputError(f"{name} is on {tensor.device}, the model on {device}")
             if not tensor.is_floating_point():
                 raise InputError(f"{name} must be a floating-point tensor, got {tensor.dtype}")
-            if self.check_inputs and not bool(torch.isfinite(tensor).all()):
+            if finite and not bool(torch.isfinite(tensor).all()):  # a host sync
                 raise InputError(f"{name} contains NaN or Inf values")
         if state is not None and tuple(state.shape) != self.state_shape(n, h, w):
             raise InputError(
@@ -189,6 +189,8 @@ class FlowGRU(nn.Module):
         flow: torch.Tensor | None = None,
         state: torch.Tensor | None = None,
         prev_standardised: torch.Tensor | None = None,
+        *,
+        check_finite: bool | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, dict]:
         """Predict depth for frame t and carry the memory.
 
@@ -201,6 +203,10 @@ class FlowGRU(nn.Module):
             prev_standardised: ``extras["standardised"]`` of the step that ran on
                 ``prev_frame``: used instead of standardising ``prev_frame`` again (the same
                 values; a streamer saves one pass over a full-resolution frame per step).
+            check_finite: look for NaN/Inf in the inputs (``None``: ``self.check_inputs``).
+                The look reads a value back from the device, a host sync per input: the
+                trainer checks each batch on the CPU once and steps with it off, the
+                streamer checks a sequence's first frame, traced and compiled graphs never.
 
         Returns:
             ``(depth, state, extras)``: depth N×1×H×W in metres (the raw regression), the
@@ -220,7 +226,8 @@ class FlowGRU(nn.Module):
           a = M ⊙ W(h̄; R3) with M comparing the frame with itself warped, h^t = GRU(x^t, a);
           returns a as the state.
         """
-        self._validate(frame, prev_frame, flow, state)
+        finite = self.check_inputs if check_finite is None else check_finite
+        self._validate(frame, prev_frame, flow, state, finite)
         test_pairing = self.config.recurrence == "release_test"
         n, _, h, w = frame.shape
         self_previous = prev_frame is None or test_pairing or prev_frame is frame

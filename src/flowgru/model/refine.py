@@ -22,9 +22,19 @@ def _conv_input_dtype(x: torch.Tensor) -> torch.dtype:
     the refine input is cast while it is concatenated (flowgru.ops.native.cat_to), the same
     values in one pass."""
     kind = x.device.type
+    if kind == "meta":  # no autocast there (the host-sync tests run on it)
+        return x.dtype
     if x.dtype == torch.float32 and torch.is_autocast_enabled(kind):
         return torch.get_autocast_dtype(kind)
     return x.dtype
+
+
+def _cat_to(inputs: list[torch.Tensor], dtype: torch.dtype) -> torch.Tensor:
+    """``torch.cat(inputs, 1).to(dtype)``; on the CPU in one pass (:func:`cat_to`, whose C
+    kernels are built on first use: never for a CUDA run, which could not use them)."""
+    if inputs[0].device.type != "cpu":
+        return torch.cat(inputs, dim=1).to(dtype)
+    return cat_to(inputs, dtype)
 
 
 class FlowRefineNet(nn.Module):
@@ -96,7 +106,7 @@ class FlowRefineNet(nn.Module):
         inputs = [flows[0], frame, prev_frame]
         if self.with_difference:
             inputs.append(frame - prev_frame)
-        f1 = self.feat1(cat_to(inputs, _conv_input_dtype(inputs[0])))
+        f1 = self.feat1(_cat_to(inputs, _conv_input_dtype(inputs[0])))
         f2 = self.feat2(f1)
         f3 = self.feat3(f2)
         scale = 0.5 if self.rescale_refined else 1.0

@@ -59,22 +59,33 @@ class RunLog:
 
 
 class Meter:
-    """Running sums of the loss terms, the frames and the time since the last report."""
+    """Running sums of the loss terms, the frames and the time since the last report. The
+    sums stay on the terms' device: ``means`` reads them back, once per report (one host
+    sync at the logging interval, none per update)."""
 
     def __init__(self) -> None:
         self.reset()
 
     def reset(self) -> None:
-        self.sums: dict[str, float] = {}
+        self.sums: dict[str, Any] = {}
         self.updates, self.frames, self.seconds = 0, 0, 0.0
 
     def add_terms(self, terms: dict[str, Any]) -> None:
         for k, v in terms.items():
-            self.sums[k] = self.sums.get(k, 0.0) + float(v)
+            v = v.detach() if isinstance(v, torch.Tensor) else v
+            self.sums[k] = self.sums[k] + v if k in self.sums else v
         self.updates += 1
 
     def means(self) -> dict[str, float]:
-        return {k: v / max(self.updates, 1) for k, v in self.sums.items()}
+        if not self.sums:
+            return {}
+        keys = list(self.sums)
+        values = [self.sums[k] for k in keys]
+        if all(isinstance(v, torch.Tensor) for v in values):  # one read for all of them
+            read = torch.stack([v.reshape(()).double() for v in values]).tolist()
+        else:
+            read = [float(v) for v in values]
+        return {k: v / max(self.updates, 1) for k, v in zip(keys, read)}
 
     def frames_per_second(self) -> float:
         return self.frames / max(self.seconds, 1e-9)

@@ -19,6 +19,7 @@ line: ``event`` = ``start`` | ``train`` | ``val`` | ``checkpoint`` | ``end``), `
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import sys
@@ -31,7 +32,7 @@ import torch.nn as nn
 from torch.utils.data import DataLoader, DistributedSampler
 
 from flowgru.atomic import write_text
-from flowgru.errors import ConfigError
+from flowgru.errors import ConfigError, InputError
 from flowgru.losses import LossWeights, flowgru_loss
 from flowgru.model import FlowGRU
 from flowgru.train import checkpoint as ckpt
@@ -68,6 +69,11 @@ class WindowRunner(nn.Module):
         self.weights = weights
         self.precision = precision
 
+    def _autocast(self, device_type: str):
+        if self.precision == "bf16":
+            return torch.autocast(device_type, torch.bfloat16)
+        return contextlib.nullcontext()  # no autocast at all (the meta device has none)
+
     def forward(self, batch: dict, start: int, stop: int, state: torch.Tensor | None):
         frames, flows, target = batch["frames"], batch["flows"], batch["depth"]
         state = None if state is None else state.detach()
@@ -78,8 +84,11 @@ class WindowRunner(nn.Module):
                 prev, flow = batch.get("prev_first"), batch.get("flow_first")
             else:
                 prev, flow = frames[:, t - 1], flows[:, t]
-            with torch.autocast(device_type, torch.bfloat16, enabled=self.precision == "bf16"):
-                depth, state, extras = self.net.step(frames[:, t], prev, flow, state)
+            with self._autocast(device_type):
+                # the batch was checked on the CPU (_prepare_batch): no host sync per frame
+                depth, state, extras = self.net.step(
+                    frames[:, t], prev, flow, state, check_finite=False
+                )
             depth, extras = depth.float(), _to_float(extras)
             state = state.float()
             terms = flowgru_loss(
@@ -94,11 +103,22 @@ class WindowRunner(nn.Module):
         return loss, {k: v / n for k, v in terms_sum.items()}, state, outputs
 
 
+def check_batch(batch: dict) -> None:
+    """InputError where the loader's batch holds NaN or Inf: one look per batch, on the CPU
+    tensors before they move (no device sync; the network's per-frame checks are off)."""
+    for name in ("frames", "flows", "prev_frame"):
+        tensor = batch.get(name)
+        if isinstance(tensor, torch.Tensor) and tensor.is_floating_point():
+            if not bool(torch.isfinite(tensor).all()):
+                raise InputError(f"a training batch's {name} contains NaN or Inf values")
+
+
 def _prepare_batch(batch: dict, device: torch.device) -> dict:
+    check_batch(batch)
     out = {k: batch[k].to(device, non_blocking=True) for k in ("frames", "flows", "depth")}
     if "prev_frame" in batch and "has_prev" in batch:
-        has = torch.as_tensor(batch["has_prev"], device=device).view(-1, 1, 1, 1)
-        prev = batch["prev_frame"].to(device)
+        has = torch.as_tensor(batch["has_prev"]).to(device, non_blocking=True).view(-1, 1, 1, 1)
+        prev = batch["prev_frame"].to(device, non_blocking=True)
         out["prev_first"] = torch.where(has, prev, out["frames"][:, 0])
         out["flow_first"] = out["flows"][:, 0] * has.to(out["flows"].dtype)
     else:
