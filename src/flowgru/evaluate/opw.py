@@ -8,10 +8,12 @@ normalising the maps so that methods of any scale compare:
     OPW_t = Σ_p M(p) · |n(D^t)(p) − W(n(D^{t−1}); O)(p)| / Σ_p M(p)
     OPW = mean over frames t ≥ 1
 
-with O the backward flow of frame t (into t−1), W the bilinear backward warp. NVDS masks
-occlusions with a forward-backward flow check; here M is the pixels whose flow target lies
-inside frame t−1 and that pass TDT's photometric confidence (exp(−0.5 ‖I^t − Ī^t‖₁) > 0.05,
-RGB in [0, 255]), which needs only the one backward flow every temporal metric here uses.
+with O the backward flow of frame t (into t−1), W the bilinear backward warp. This is the
+project's reading of the paper (``opw_protocol="flowgru"``); NVDS's released computation,
+which masks nothing and weights by colour agreement, is ``nvds_*`` below. Here M is the
+pixels whose flow target lies inside frame t−1 and that pass TDT's photometric confidence
+(exp(−0.5 ‖I^t − Ī^t‖₁) > 0.05, RGB in [0, 255]), which needs only the one backward flow
+every temporal metric here uses.
 OPW is scale- and shift-free (per-frame normalisation), so alignment does not change it.
 Lower is better.
 """
