@@ -192,6 +192,58 @@ def p_int8_on_jit(t):
     return argv, ["int8", "eager"]
 
 
+def _tensors(width: float = 0.125) -> dict:
+    torch.manual_seed(0)
+    model = FlowGRU(ModelConfig(width=width))
+    return {k: v.contiguous() for k, v in model.state_dict().items()}, model.config.to_dict()
+
+
+def _raw_ckpt(t: Path, tensors: dict, config: dict) -> Path:
+    import json
+
+    from safetensors.torch import save_file
+
+    path = t / "raw.safetensors"
+    save_file(tensors, str(path), metadata={"flowgru_config": json.dumps(config)})
+    return path
+
+
+def p_ckpt_bool_weights(t):
+    tensors, config = _tensors()
+    name = next(iter(tensors))
+    tensors[name] = tensors[name] > 0
+    path = _raw_ckpt(t, tensors, config)
+    return _predict(t, "--out", str(t / "o"), ckpt=path), [str(path), name, "is bool"]
+
+
+def p_ckpt_shapes_of_another_width(t):
+    tensors, _ = _tensors(0.25)
+    _, config = _tensors(0.125)
+    path = _raw_ckpt(t, tensors, config)
+    return _predict(t, "--out", str(t / "o"), ckpt=path), [str(path), "tensor shapes differ"]
+
+
+def p_ckpt_config_kernel_float(t):
+    tensors, config = _tensors()
+    path = _raw_ckpt(t, tensors, {**config, "decoder_kernel": 3.0})
+    argv = _predict(t, "--out", str(t / "o"), ckpt=path)
+    return argv, [str(path), "model.decoder_kernel must be an integer"]
+
+
+def p_ckpt_nan_weights(t):
+    tensors, config = _tensors()
+    name = [k for k, v in tensors.items() if v.is_floating_point()][-1]
+    tensors[name] = torch.full_like(tensors[name], float("nan"))
+    path = _raw_ckpt(t, tensors, config)
+    return _predict(t, "--out", str(t / "o"), ckpt=path), [str(path), name, "NaN"]
+
+
+def p_ckpt_pt_model_is_list(t):
+    _, config = _tensors()
+    torch.save({"model": [1, 2], "config": {"model": config}}, t / "l.pt")
+    return _predict(t, "--out", str(t / "o"), ckpt=t / "l.pt"), [f"{t}/l.pt", "'model' is a list"]
+
+
 # ------------------------------------------------------------------------------ train
 def t_existing_run(t):
     (t / "run").mkdir()
@@ -591,6 +643,11 @@ CASES = [
         p_unknown_extension,
         p_bad_cameras,
         p_int8_on_jit,
+        p_ckpt_bool_weights,
+        p_ckpt_shapes_of_another_width,
+        p_ckpt_config_kernel_float,
+        p_ckpt_nan_weights,
+        p_ckpt_pt_model_is_list,
         t_existing_run,
         t_out_is_file,
         t_config_missing,

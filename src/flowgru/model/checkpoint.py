@@ -128,6 +128,11 @@ def _read(path: Path) -> tuple[ModelConfig, dict[str, torch.Tensor]]:
         raise CheckpointError(f"{path}: expected a dict with 'model' and 'config' keys")
     config = data["config"]
     model_cfg = config.get("model", config) if isinstance(config, dict) else config
+    if not isinstance(data["model"], dict):
+        raise CheckpointError(
+            f"{path}: its 'model' is a {type(data['model']).__name__}, not a mapping of tensor "
+            "names to tensors"
+        )
     return stored_config(model_cfg, path), data["model"]
 
 
@@ -143,19 +148,55 @@ def load_state(model: FlowGRU, state: dict[str, torch.Tensor], source: str, conf
             f"{source}: checkpoint was trained with a different model config; "
             + ", ".join(f"{k}={a!r} (model expects {b!r})" for k, (a, b) in diff.items())
         )
-    missing, unexpected = model.load_state_dict(state, strict=False)
+    check_state(model, state, source)  # before load_state_dict, which copies and casts
+    model.load_state_dict(state, strict=True)
+
+
+def check_state(model: FlowGRU, state: Any, source: str) -> None:
+    """CheckpointError naming ``source`` unless ``state`` holds exactly the network's tensors:
+    the same names, shapes and kinds (floating point where the network has floats; bool or
+    complex weights would be cast silently), every value finite."""
+    if not isinstance(state, dict):
+        raise CheckpointError(
+            f"{source}: the weights are a {type(state).__name__}, not a mapping of tensor "
+            "names to tensors"
+        )
+    odd = next((k for k, v in state.items() if not isinstance(v, torch.Tensor)), None)
+    if odd is not None:
+        raise CheckpointError(
+            f"{source}: weight {str(odd)[:80]!r} is a {type(state[odd]).__name__}, not a tensor"
+        )
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(state))
+    unexpected = sorted(str(k) for k in set(state) - set(expected))
     if missing or unexpected:
         raise CheckpointError(
-            f"{source}: weights do not match the network (missing {missing[:3]}, "
+            f"{source}: weights do not match the network of its config (missing {missing[:3]}, "
             f"unexpected {unexpected[:3]})"
         )
-    shapes = [
-        (k, tuple(v.shape), tuple(model.state_dict()[k].shape))
-        for k, v in state.items()
-        if tuple(v.shape) != tuple(model.state_dict()[k].shape)
-    ]
+    shapes = []
+    for name, ref in expected.items():
+        value = state[name]
+        if ref.is_floating_point() != value.is_floating_point() or value.is_complex():
+            raise CheckpointError(
+                f"{source}: weight {name} is {str(value.dtype).removeprefix('torch.')}, the "
+                f"network needs {str(ref.dtype).removeprefix('torch.')}"
+            )
+        if tuple(value.shape) != tuple(ref.shape):
+            shapes.append(f"{name} {list(value.shape)} (expected {list(ref.shape)})")
     if shapes:
-        raise CheckpointError(f"{source}: tensor shapes differ from the network: {shapes[:3]}")
+        raise CheckpointError(
+            f"{source}: tensor shapes differ from the network of its stored config "
+            f"(width {model.config.width}, variant {model.config.variant}): "
+            + "; ".join(shapes[:3])
+        )
+    bad = next((k for k, v in state.items() if v.is_floating_point() and not _finite(v)), None)
+    if bad is not None:
+        raise CheckpointError(f"{source}: weight {bad} holds NaN or infinite values")
+
+
+def _finite(tensor: torch.Tensor) -> bool:
+    return bool(torch.isfinite(tensor).all()) if tensor.numel() else True
 
 
 def load_model(

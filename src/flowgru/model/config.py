@@ -91,6 +91,13 @@ _CHOICES = {
 }
 
 
+def _is_number(value: Any) -> bool:
+    """A finite int or float, not a bool (``true`` is no width)."""
+    import math
+
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
 def channels(base: int, width: float) -> int:
     """A channel count of Table I scaled by ``width`` (at least 1)."""
     return max(1, int(round(base * width)))
@@ -146,23 +153,29 @@ class ModelConfig:
             raise ConfigError(
                 f"model.memory must be 'flowgru', 'convgru' or 'none', got {self.memory!r}"
             )
-        if not isinstance(self.width, (int, float)) or not 0 < float(self.width) <= 4:
+        if not _is_number(self.width) or not 0 < float(self.width) <= 4:
             raise ConfigError(f"model.width must be a number in (0, 4], got {self.width!r}")
         for name in ("confidence", "refine"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"model.{name} must be true or false")
-        if self.output_bias is not None and not isinstance(self.output_bias, (int, float)):
+        if self.output_bias is not None and not _is_number(self.output_bias):
             raise ConfigError(f"model.output_bias must be null or metres, got {self.output_bias!r}")
-        if self.init not in ("release", "residual"):
+        if not isinstance(self.init, str) or self.init not in ("release", "residual"):
             raise ConfigError(f"model.init must be 'release' or 'residual', got {self.init!r}")
-        if not self.epsilon > 0:
-            raise ConfigError(f"model.epsilon must be positive, got {self.epsilon!r}")
+        if not _is_number(self.epsilon) or not self.epsilon > 0:
+            raise ConfigError(f"model.epsilon must be a positive number, got {self.epsilon!r}")
         for name, preset in PRESETS[self.variant].items():
             value = getattr(self, name)
             if value is None:
                 object.__setattr__(self, name, preset)  # frozen: resolve once, here
             elif isinstance(preset, bool) and not isinstance(value, bool):
                 raise ConfigError(f"model.{name} must be true or false, got {value!r}")
+            elif type(preset) is int and type(value) is not int:  # 3.0 is no kernel size
+                raise ConfigError(f"model.{name} must be an integer, got {value!r}")
+            elif type(preset) is float and not _is_number(value):
+                raise ConfigError(f"model.{name} must be a number, got {value!r}")
+            elif isinstance(preset, str) and not isinstance(value, str):
+                raise ConfigError(f"model.{name} must be a name, got {value!r}")
             elif name in _CHOICES and value not in _CHOICES[name]:
                 choices = ", ".join(repr(c) for c in _CHOICES[name])
                 raise ConfigError(f"model.{name} must be one of {choices}, got {value!r}")
@@ -191,6 +204,8 @@ class ModelConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
         names = {f.name for f in dataclasses.fields(cls)}
+        if not isinstance(data, dict) or not all(isinstance(k, str) for k in data):
+            raise ConfigError("a model config must be a mapping of setting names to values")
         unknown = sorted(set(data) - names)
         if unknown:
             raise ConfigError(f"unknown model config key(s) {unknown}; valid keys: {sorted(names)}")
