@@ -195,3 +195,42 @@ def test_benchmark_fixed_settings_and_registry(tmp_path, capsys):
     assert main([*args, "--pred", str(tmp_path), "--cap", "80", "--quiet"]) != 0
     err = capsys.readouterr().err.strip()
     assert "fixes --cap" in err and len(err.splitlines()) == 1
+
+
+def test_several_methods_in_one_table(tmp_path, capsys):
+    """``--pred NAME=DIR`` twice: one Markdown table and one CSV of both methods with the
+    alignment, protocols and flow in the caption; ``--out`` holds each method's JSON."""
+    import csv
+
+    stems, maps = _tum(tmp_path / "bonn" / "rgbd_bonn_balloon")
+    rng = np.random.default_rng(6)
+    for name, noise in (("exact", 0.0), ("noisy", 0.05)):
+        folder = tmp_path / name / "rgbd_bonn_balloon"
+        folder.mkdir(parents=True)
+        for stem, d in zip(stems, maps, strict=True):
+            disp = (1.0 / d) * (1 + noise * rng.standard_normal(d.shape))
+            np.save(folder / f"{stem}.npy", disp.astype(np.float32))
+    out, md, table_csv = tmp_path / "m.json", tmp_path / "t.md", tmp_path / "t.csv"
+    args = ["evaluate", "--benchmark", "bonn", "--data", str(tmp_path / "bonn")]
+    args += ["--pred", f"exact={tmp_path / 'exact'}", "--pred", f"noisy={tmp_path / 'noisy'}"]
+    args += ["--pred-kind", "disparity", "--quiet", "--out", str(out), "--table", str(md)]
+    assert main([*args, "--csv", str(table_csv)]) == 0
+    text = md.read_text()
+    assert "| exact |" in text and "| noisy |" in text and capsys.readouterr().out == text
+    for phrase in ("benchmark bonn", "alignment scale-shift-video", "OPW protocol nvds"):
+        assert phrase in text
+    assert "OPW flow farneback" in text and "TAE protocol flowgru" in text
+    lines = table_csv.read_text().splitlines()
+    assert lines[0].startswith("# Depth accuracy")
+    rows = list(csv.DictReader(lines[1:]))
+    assert [r["method"] for r in rows] == ["exact", "noisy"]
+    assert float(rows[0]["abs_rel"]) < 1e-3 < float(rows[1]["abs_rel"])
+    saved = json.loads(out.read_text())
+    assert set(saved["methods"]) == {"exact", "noisy"}
+    assert saved["methods"]["noisy"]["opw_protocol"] == "nvds"
+    assert main([*args, "--plot", str(tmp_path / "p.png")]) != 0
+    err = capsys.readouterr().err.strip()
+    assert "--plot take one --pred" in err and len(err.splitlines()) == 1
+    args[args.index(f"noisy={tmp_path / 'noisy'}")] = f"exact={tmp_path / 'noisy'}"
+    assert main(args) != 0
+    assert "'exact' given twice" in capsys.readouterr().err

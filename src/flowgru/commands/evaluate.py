@@ -7,6 +7,7 @@ import sys
 
 from flowgru.choices import BENCHMARKS, CROPS, PROTOCOLS, TDT_FLOWS
 from flowgru.commands import add_command
+from flowgru.errors import ConfigError
 
 EPILOG = """\
 PRED mirrors the data layout: PRED/DATE/DRIVE/image_0X/NNNNNNNNNN.png (uint16, value x
@@ -27,7 +28,13 @@ Use --cap 50 --min-depth 1 for the paper's 1-50 m rows.
 
 def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     p = add_command(subparsers, name, help_text, EPILOG)
-    p.add_argument("--pred", required=True, metavar="PRED", help="folder of depth PNGs")
+    p.add_argument(
+        "--pred",
+        required=True,
+        action="append",
+        metavar="[NAME=]PRED",
+        help="folder of predictions; repeat as NAME=DIR to compare several methods in one table",
+    )
     p.add_argument(
         "--data", required=True, metavar="ROOT", help="KITTI raw, synthetic or Cityscapes root"
     )
@@ -127,6 +134,11 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     p.add_argument("--per-frame", metavar="FILE.csv", help="write per-frame metrics")
     p.add_argument("--plot", metavar="FILE.png", help="plot TDT over time per sequence")
     p.add_argument("--table", metavar="FILE.md", help="write the Markdown tables")
+    p.add_argument(
+        "--csv",
+        metavar="FILE.csv",
+        help="write the methods x metrics table as CSV (with one or several --pred)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
@@ -153,11 +165,20 @@ def run(args: argparse.Namespace) -> int:
     from flowgru.evaluate.runner import evaluate_detailed
     from flowgru.outputs import prepare_files
 
+    methods = _methods(args.pred, args.label)
+    if len(methods) > 1 and (args.per_frame or args.plot):
+        raise ConfigError("--per-frame and --plot take one --pred; drop them to compare methods")
     outputs = [("--out", args.out), ("--per-frame", args.per_frame), ("--plot", args.plot)]
+    outputs += [("--csv", args.csv)]
     tdt_dir = None if args.tdt_flow in TDT_FLOWS else args.tdt_flow
-    inputs = [("--pred", args.pred), ("--data", args.data), ("--split", args.split)]
+    inputs = [("--pred", d) for _, d in methods]
+    inputs += [("--data", args.data), ("--split", args.split)]
     prepare_files(outputs + [("--table", args.table)], inputs + [("--tdt-flow", tdt_dir)])
-    result = evaluate_detailed(args.pred, args.data, **_settings(args))
+    if len(methods) > 1:
+        return _compare(args, methods)
+    ((label, pred),) = methods
+    args.label = label
+    result = evaluate_detailed(pred, args.data, **_settings(args))
     summary = result.summary
     _report_skipped(summary)
     if args.out:
@@ -169,6 +190,50 @@ def run(args: argparse.Namespace) -> int:
     table = report.markdown_report(summary, label=args.label)
     if args.table:
         write_text(args.table, table)
+    if args.csv:
+        write_text(args.csv, report.comparison_csv([(args.label, summary)]))
+    sys.stdout.write(table)
+    return 0
+
+
+def _methods(preds: list[str], label: str) -> list[tuple[str, str]]:
+    """``(name, folder)`` of each ``--pred``: ``NAME=DIR``, or a folder (named ``--label`` when
+    it is the only one, else by its own name). Two methods with one name are an error."""
+    from pathlib import Path
+
+    out = []
+    for value in preds:
+        name, sep, folder = value.partition("=")
+        if not sep or not name or "/" in name or Path(value).is_dir():
+            name, folder = (label if len(preds) == 1 else Path(value).name), value
+        out.append((name, folder))
+    names = [n for n, _ in out]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ConfigError(f"--pred: method name {dup[0]!r} given twice; use NAME=DIR")
+    return out
+
+
+def _compare(args: argparse.Namespace, methods: list[tuple[str, str]]) -> int:
+    """Several methods under one set of settings: one table (Markdown, CSV), and with
+    ``--out`` a JSON ``{"methods": {NAME: metrics JSON}}``."""
+    from flowgru.atomic import write_text
+    from flowgru.evaluate import report
+    from flowgru.evaluate.runner import evaluate_detailed
+
+    results = []
+    for name, pred in methods:
+        args.label = name
+        summary = evaluate_detailed(pred, args.data, **_settings(args)).summary
+        _report_skipped(summary)
+        results.append((name, summary))
+    if args.out:
+        report.write_json(args.out, {"methods": dict(results)})
+    table = report.comparison_markdown(results)
+    if args.table:
+        write_text(args.table, table)
+    if args.csv:
+        write_text(args.csv, report.comparison_csv(results))
     sys.stdout.write(table)
     return 0
 

@@ -227,3 +227,80 @@ def plot_tdt(
     finally:
         plt.close(fig)
     return len(series)
+
+
+# --------------------------------------------------------------------------- several methods
+COMPARISON_KEYS = (*ACCURACY_KEYS, "tdt", "tae", "opw")
+COMPARISON_HEADERS = (
+    "Method",
+    "Abs Rel",
+    "Sq Rel",
+    "RMSE",
+    "RMSE (log)",
+    "δ<1.25",
+    "δ<1.25²",
+    "δ<1.25³",
+    "TDT",
+    "TAE",
+    "OPW",
+)
+
+
+def comparison_caption(results: Sequence[tuple[str, Mapping[str, object]]]) -> str:
+    """What produced the table's numbers: the benchmark, alignment, crop, cap, protocols and
+    the flow (from the first method; a setting that differs between methods is listed per
+    method)."""
+
+    def describe(result: Mapping[str, object]) -> dict[str, str]:
+        s = result.get("settings", {}) or {}
+        return {
+            "benchmark": str(s.get("benchmark") or "none"),
+            "alignment": str(s.get("align", "median-frame")),
+            "crop": str(s.get("crop")),
+            "depth": cap_label(float(s.get("min_depth", 1e-3)), float(s.get("cap", 80.0))),
+            "TDT protocol": str(s.get("protocol")) if result.get("tdt") is not None else "-",
+            "TAE protocol": str(result.get("tae_protocol") or "-"),
+            "OPW protocol": str(result.get("opw_protocol") or "-"),
+            "OPW flow": str(result.get("opw_flow") or "-"),
+        }
+
+    described = [(label, describe(r)) for label, r in results]
+    first = described[0][1]
+    parts = []
+    for key, value in first.items():
+        values = {d[key] for _, d in described}
+        if len(values) == 1:
+            parts.append(f"{key} {value}")
+        else:
+            parts.append(f"{key} " + ", ".join(f"{label}: {d[key]}" for label, d in described))
+    return (
+        "Depth accuracy and temporal consistency. Abs Rel, Sq Rel, RMSE, RMSE (log), TDT, "
+        "TAE, OPW: lower is better; δ: higher is better. " + "; ".join(parts) + "."
+    )
+
+
+def comparison_markdown(results: Sequence[tuple[str, Mapping[str, object]]]) -> str:
+    """One Markdown table of every method × metric, its caption above it."""
+    body = [
+        [label, *(_fmt(r.get(k), 4 if k in ("tae", "opw") else 3) for k in COMPARISON_KEYS)]
+        for label, r in results
+    ]
+    return comparison_caption(results) + "\n\n" + _table(COMPARISON_HEADERS, body) + "\n"
+
+
+def comparison_csv(results: Sequence[tuple[str, Mapping[str, object]]]) -> str:
+    """The same table as CSV (full precision, empty cells where a metric was not computed),
+    the caption as a first ``#`` comment line."""
+    buf = io.StringIO()
+    buf.write("# " + comparison_caption(results) + "\n")
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(("method", *COMPARISON_KEYS, "frames", "tae_frames", "opw_frames"))
+    for label, r in results:
+        cells = [label]
+        for key in (*COMPARISON_KEYS, "frames", "tae_frames", "opw_frames"):
+            value = _clean(r.get(key))
+            cells.append(
+                "" if value is None else repr(value) if isinstance(value, float) else str(value)
+            )
+        writer.writerow(cells)
+    return buf.getvalue()
