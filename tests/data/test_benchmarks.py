@@ -200,3 +200,18 @@ def test_tum_bad_inputs(tmp_path):
         list_layout("tum", folder)
     with pytest.raises(ConfigError, match="layout"):
         list_layout("nope", folder)
+
+
+# -- splits shipped with the package ---------------------------------------------------------
+def test_shipped_splits_by_name():
+    from flowgru.data.splits import SPLIT_NAMES, read_split, split_path
+
+    sizes = {"eigen": 697, "eigen-first-frame": 675, "eigen-test-drives": 28, "eigen-tmpr": 27}
+    for name in SPLIT_NAMES:
+        assert split_path(name).is_file(), name
+    for name, count in sizes.items():
+        assert len(read_split(name).entries) == count, name
+    assert read_split("eigen").format == "monodepth"
+    assert read_split("eigen-first-frame").format == "image_paths"
+    with pytest.raises(DataError, match="not found"):
+        read_split("eigen-nope")

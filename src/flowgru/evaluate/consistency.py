@@ -77,6 +77,7 @@ class Extras:
         if s.align in VIDEO_ALIGNMENTS:
             for seq, frames, exists, preds in plan:
                 self.fits[seq.key] = self._fit(seq, frames, exists, preds)
+                preds.release()
         # VDA's TAE is scored apart from the walk (``finish``): it does not need TDT's pairs
         self.tae = (s.tdt or s.tae_protocol == "vda") and s.tae != "off"
         if self.tae:
@@ -94,6 +95,7 @@ class Extras:
         if self.vda:
             for seq, frames, exists, preds in plan:
                 self.vda_fits[seq.key] = self._vda_fit(seq, frames, exists, preds)
+                preds.release()
 
     def _vda_fit(self, seq, frames, exists, preds) -> tuple[float, float, tuple[int, int]]:
         """VDA's clip fit over the frames with a prediction; and the cropped GT size."""
@@ -127,6 +129,7 @@ class Extras:
                     pairs.append(vda_pair(p_depth, depth, K, poses[p_frame], poses[frame]))
                 previous = (frame, depth)
             out[seq.key] = {"tae": vda_clip_tae(pairs), "tae_frames": len(pairs)}
+            preds.release()
         return out
 
     def _fit(self, seq, frames, exists, preds) -> tuple[float, float]:

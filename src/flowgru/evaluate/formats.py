@@ -183,6 +183,12 @@ class SequencePredictions:
             self._array = array
         return self._array
 
+    def release(self) -> None:
+        """Drop a per-video array read into memory (an ``.npz``: T×H×W, up to ~1 GB for 192
+        ScanNet frames at 1296×968); the next ``read`` loads it again. Each pass over the
+        sequences calls it when done with a sequence, so one video is held at a time."""
+        self._array = None
+
     def exists(self, frame: int) -> bool:
         if self.video is not None:
             return frame in self.sequence.images

@@ -568,6 +568,7 @@ def evaluate_detailed(
                 records.append(scorer.frame(frame))
                 bar.update(1)
             no_valid += scorer.no_valid
+            preds.release()
     finally:
         bar.close()
     with_gt = sum(
