@@ -244,6 +244,33 @@ def p_ckpt_pt_model_is_list(t):
     return _predict(t, "--out", str(t / "o"), ckpt=t / "l.pt"), [f"{t}/l.pt", "'model' is a list"]
 
 
+def p_duplicate_frame_numbers(t):
+    f = write_frames(t / "frames")
+    (f / "0000000001.png").write_bytes((f / "2.png").read_bytes())
+    argv = _predict(t, "--out", str(t / "o"), frames=f)
+    return argv, [f"{t}/frames/1.png", "same frame as", "0000000001.png"]
+
+
+def p_min_depth_beyond_png(t):
+    return _predict(t, "--out", str(t / "o"), "--min-depth", "1e9"), [
+        "--min-depth",
+        "[0, 255.996)",
+        "1000000000.0",
+    ]
+
+
+def p_min_depth_nan(t):
+    return _predict(t, "--out", str(t / "o"), "--min-depth", "nan"), ["--min-depth", "finite"]
+
+
+def p_fps_nan(t):
+    return _predict(t, "--out", str(t / "o"), "--fps", "nan"), ["--fps", "finite", "nan"]
+
+
+def p_fps_negative(t):
+    return _predict(t, "--out", str(t / "o"), "--fps", "-5"), ["--fps", "(0, 1000]", "-5"]
+
+
 # ------------------------------------------------------------------------------ train
 def t_existing_run(t):
     (t / "run").mkdir()
@@ -319,6 +346,13 @@ def t_resume_other_width(t):
 
 
 # ------------------------------------------------------------------------------ evaluate
+def e_kitti_duplicate_frame(t):
+    root = kitti_root(t / "data")
+    data = root / DATE / DRIVE / "image_02" / "data"
+    (data / "1.png").write_bytes((data / "0000000002.png").read_bytes())
+    return _evaluate(t, root=root), [f"{data}/1.png", "same frame as", "0000000001.png"]
+
+
 def e_pred_missing(t):
     return _evaluate(t, pred=t / "nopred"), [f"{t}/nopred", "not found"]
 
@@ -648,6 +682,11 @@ CASES = [
         p_ckpt_config_kernel_float,
         p_ckpt_nan_weights,
         p_ckpt_pt_model_is_list,
+        p_duplicate_frame_numbers,
+        p_min_depth_beyond_png,
+        p_min_depth_nan,
+        p_fps_nan,
+        p_fps_negative,
         t_existing_run,
         t_out_is_file,
         t_config_missing,
@@ -663,6 +702,7 @@ CASES = [
         t_resume_and_force,
         t_resume_other_width,
         e_pred_missing,
+        e_kitti_duplicate_frame,
         e_data_missing,
         e_split_missing,
         e_split_empty,

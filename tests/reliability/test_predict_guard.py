@@ -111,3 +111,55 @@ def test_image_folder_order_reaches_the_outputs(tmp_path, tiny_checkpoint):
         _predict(padded, "--out", out2, "--checkpoint", tiny_checkpoint, "--flow", "farneback") == 0
     )
     assert snapshot(out / "depth") == snapshot(out2 / "depth")
+
+
+def _mkv(path, frames: int = 40):
+    from flowgru.infer.sinks import h264_writer
+
+    rng = np.random.default_rng(0)
+    writer = h264_writer(path, 48, 32, 10.0, 8)
+    for _ in range(frames):
+        writer.send(rng.integers(0, 255, (32, 48, 3), dtype=np.uint8).tobytes())
+    writer.close()
+    return path
+
+
+def test_truncated_video_warns_and_fails_under_strict(tmp_path, tiny_checkpoint, capsys):
+    """A Matroska file cut short keeps its header (40 frames) but decodes to fewer."""
+    video = _mkv(tmp_path / "clip.mkv")
+    video.write_bytes(video.read_bytes()[: video.stat().st_size // 4])
+    out = tmp_path / "out"
+    ck = ["--checkpoint", tiny_checkpoint, "--flow", "farneback"]
+    assert _predict(video, "--out", out, *ck) == 0
+    err = capsys.readouterr().err
+    assert "warning" in err and str(video) in err and "of the 40 frames" in err
+    summary = json.loads((out / "summary.json").read_text())
+    decoded = summary["frames"]
+    assert 0 < decoded < 38 and "of the 40 frames" in summary["warnings"][0]
+    assert _predict(video, "--out", out, *ck, "--strict", "--force") == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--strict" in err and f"decoded {decoded} of the 40" in err
+    assert not (out / ".flowgru_progress" / "clip.json").exists()  # a re-run recomputes it
+
+
+def test_whole_video_has_no_warning(tmp_path, tiny_checkpoint, capsys):
+    video = _mkv(tmp_path / "clip.mkv", frames=6)
+    out = tmp_path / "out"
+    argv = [video, "--out", out, "--checkpoint", tiny_checkpoint, "--flow", "farneback"]
+    assert _predict(*argv, "--strict") == 0
+    assert "warning" not in capsys.readouterr().err
+
+
+def test_resume_recomputes_for_another_fps_or_preset(tmp_path, frames, tiny_checkpoint):
+    out = tmp_path / "out"
+    argv = ["predict", str(frames), "--out", str(out), "--checkpoint", str(tiny_checkpoint)]
+    argv += ["--quiet", "--device", "cpu", "--flow", "farneback"]
+
+    def skipped(*extra) -> int:
+        assert main([*argv, *extra]) == 0
+        return json.loads((out / "summary.json").read_text())["frames_skipped"]
+
+    assert skipped("--fps", "5") == 0
+    assert skipped("--fps", "5") == 3  # same settings: trusted
+    assert skipped("--fps", "12") == 0  # another frame rate: the video is made again
+    assert skipped("--fps", "12", "--video-preset", "medium") == 0

@@ -101,6 +101,11 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     p.add_argument("--min-depth", type=float, default=1e-3, help="lower clamp of the depth, metres")
     p.add_argument("--force", action="store_true", help="recompute completed sequences")
     p.add_argument(
+        "--strict",
+        action="store_true",
+        help="exit 1 when a video decodes to fewer frames than it announces (default: warn)",
+    )
+    p.add_argument(
         "--cuts",
         default="auto",
         metavar="auto|off|FILE",
@@ -156,6 +161,7 @@ def run(args: argparse.Namespace) -> int:
         force=args.force,
         quiet=args.quiet,
         cuts=args.cuts,
+        strict=args.strict,
     )
     summary = predict(options)
     if not args.quiet:

@@ -90,7 +90,13 @@ def _frame_files(folder: Path) -> dict[int, Path]:
     for path in folder.iterdir():
         match = _FRAME.match(path.name)
         if match:
-            files[int(match.group(1))] = path
+            other = files.setdefault(int(match.group(1)), path)
+            if other != path:  # 1.png beside 0000000001.png: which one wins is listing order
+                first, second = sorted((other, path))
+                raise DataError(
+                    f"{second}: names the same frame as {first} (numbers equal but for zero "
+                    "padding); keep one of them"
+                )
     return files
 
 

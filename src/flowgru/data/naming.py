@@ -34,3 +34,30 @@ def natural_key(name: str | os.PathLike) -> tuple:
 def natural_sorted(names) -> list:
     """``sorted(names, key=natural_key)``."""
     return sorted(names, key=natural_key)
+
+
+def index_key(name: str | os.PathLike) -> tuple:
+    """The frame a name stands for: its stem with numbers compared by value (``1.png``,
+    ``01.jpg`` and ``0000000001.png`` are the same frame)."""
+    stem = PurePath(name).stem
+    return tuple(
+        int(chunk) if i % 2 else chunk.casefold()
+        for i, chunk in enumerate(_DIGITS.split(stem))
+        if chunk or i % 2
+    )
+
+
+def check_unique_frames(paths) -> None:
+    """DataError naming both files when two names stand for one frame (``1.png`` beside
+    ``0000000001.png``): which one is read would depend on the listing order."""
+    from flowgru.errors import DataError
+
+    seen: dict[tuple, object] = {}
+    for path in sorted(paths, key=str):
+        key = index_key(path)
+        if key in seen:
+            raise DataError(
+                f"{path}: names the same frame as {seen[key]} (numbers equal but for zero "
+                "padding or extension); keep one of them"
+            )
+        seen[key] = path

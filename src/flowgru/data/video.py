@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flowgru.data.naming import natural_sorted
+from flowgru.data.naming import check_unique_frames, natural_sorted
 from flowgru.data.sequence import image_size, png_size, read_rgb
 from flowgru.errors import DataError
 
@@ -115,6 +115,7 @@ def open_folder(path: str | os.PathLike) -> ImageFolder:
     )
     if not files:
         raise DataError(f"{path}: folder holds no images ({', '.join(IMAGE_EXTENSIONS)})")
+    check_unique_frames(files)
     size = image_size(files[0])
     _check_png_sizes(files, size)
     return ImageFolder(path=path, size=size, frame_count=len(files), files=files)

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from flowgru.choices import DEFAULT_X264_PRESET
+from flowgru.errors import DataError
 from flowgru.infer import jobs as job_lib
 from flowgru.infer import resume
 
@@ -41,6 +42,7 @@ class PredictOptions:
     force: bool = False
     quiet: bool = False
     cuts: str = "auto"  # auto | off | FILE (flowgru.infer.cuts)
+    strict: bool = False  # a video that decodes to fewer frames than it announces: exit 1
 
 
 def video_path(out: Path, jobs: list, job) -> Path:
@@ -66,7 +68,7 @@ def _streamer(o: PredictOptions):
         flow_params=flow_params,
         size=size,
         precision=o.precision,
-        device=device,
+        device=o.device,  # resolved again, with what auto chose: streamer.device_reason
         channels_last={"auto": None, "on": True, "off": False}[o.channels_last],
         min_depth=o.min_depth,
         backend=o.backend,
@@ -88,6 +90,35 @@ def _streamer(o: PredictOptions):
     return streamer, settings, checkpoint
 
 
+def check_options(o: PredictOptions) -> None:
+    """ConfigError naming the flag when a number is not finite or out of its range."""
+    from flowgru.numbers import PNG_MAX_DEPTH, check_number
+
+    check_number(o.fps, "--fps", low=0, high=1000, low_open=True, optional=True)
+    # depth is clamped to >= --min-depth and written as metres x 256 in 16 bits
+    check_number(o.min_depth, "--min-depth", low=0, high=PNG_MAX_DEPTH, high_open=True)
+
+
+# a video's frame count is its container's duration x fps, which can be off by a frame or two
+VIDEO_COUNT_SLACK = 2
+
+
+def short_video(job, decoded: int) -> str | None:
+    """The warning for a video that decoded to fewer frames than its header announces
+    (truncated or damaged), else None."""
+    expected = job.count
+    if job.info.get("kind") != "video" or expected is None:
+        return None
+    if decoded >= expected - VIDEO_COUNT_SLACK:
+        return None
+    from flowgru.outputs import show
+
+    return (
+        f"{show(job.info['files'][0])}: decoded {decoded} of the {expected} frames its header "
+        "announces (truncated or damaged file); depth was written for those decoded"
+    )
+
+
 def _legacy_predict_folder(folder: Path) -> bool:
     """An --out written by a flowgru predict from before ``.flowgru_outputs.json``."""
     return (folder / resume.PROGRESS_DIR).is_dir() and (folder / "summary.json").is_file()
@@ -103,6 +134,7 @@ def predict(o: PredictOptions) -> dict[str, Any]:
     from flowgru.model.checkpoint import resolve_checkpoint
     from flowgru.outputs import OutputFolder
 
+    check_options(o)
     out = Path(o.out)
     job_lib.check_out_folder(out)
     kind, jobs = job_lib.discover_jobs(o.input, job_lib.parse_cameras(o.cameras), o.fps)
@@ -117,6 +149,8 @@ def predict(o: PredictOptions) -> dict[str, Any]:
     if o.flow == "dis":
         job_lib.check_dis_sizes(jobs, Path(o.input))
     streamer, settings, checkpoint = _streamer(o)
+    # a resumed sequence must match every setting that changes an output, the video's too
+    settings["video"] = {"fps": o.fps, "preset": o.video_preset} if o.video else None
     folder.record()
     folder.remove_orphans()  # temporary files (.NAME.XXXXXXXX.part) of a killed run
     sinks: list[Any] = [DepthPngSink(out)] + ([NpySink(out)] if o.npy else [])
@@ -129,6 +163,7 @@ def predict(o: PredictOptions) -> dict[str, Any]:
     total = None if any(j.count is None for j in jobs) else sum(j.count for j in jobs)
     bar = tqdm(total=total, unit="frame", desc="predict", disable=o.quiet, file=sys.stderr)
     times, records, start = StageTimes(), [], time.perf_counter()
+    warnings: list[str] = []
     try:
         for job in jobs:
             video = video_path(out, jobs, job) if o.video else None
@@ -144,6 +179,12 @@ def predict(o: PredictOptions) -> dict[str, Any]:
             seq_times = stream(streamer, job, sinks, progress=bar, overlap=o.overlap)
             found = streamer.cuts.end() if streamer.cuts is not None else []
             times.add(seq_times)
+            short = short_video(job, seq_times.frames)
+            if short is not None:
+                if o.strict:
+                    raise DataError(f"{short} (--strict)")
+                print(f"flowgru predict: warning: {short}", file=sys.stderr)
+                warnings.append(short)
             resume.write_marker(out, job, seq_times.frames, settings)
             records.append(
                 {"key": job.key, "frames": seq_times.frames, "skipped": False, "cuts": found}
@@ -155,6 +196,7 @@ def predict(o: PredictOptions) -> dict[str, Any]:
         bar.close()
     run = {"kind": kind, "jobs": jobs, "records": records, "times": times}
     summary = _summary(o, streamer, settings, checkpoint, run, time.perf_counter() - start)
+    summary["warnings"] = warnings
     write_summary(out / "summary.json", summary)
     return summary
 

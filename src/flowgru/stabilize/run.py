@@ -25,7 +25,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from flowgru.data.naming import natural_sorted
+from flowgru.data.naming import check_unique_frames, natural_sorted
 from flowgru.errors import DataError
 from flowgru.evaluate.accuracy import check_prediction
 from flowgru.evaluate.formats import FRAME_EXTENSIONS, read_map, read_video_array, to_depth
@@ -79,6 +79,7 @@ def list_predictions(pred: str | os.PathLike, png_scale: float = 256.0) -> Predi
     files = [p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in FRAME_EXTENSIONS]
     pngs = [p for p in files if p.suffix.lower() == ".png"]
     files = natural_sorted(pngs or files)  # predict's folder holds .png and .npy: take one
+    check_unique_frames(files)
     arrays = [p for p in folder.iterdir() if p.suffix.lower() == ".npz"]
     if not files and len(arrays) == 1:
         return PredictionList(arrays[0], array=read_video_array(arrays[0]))
