@@ -96,7 +96,8 @@ def test_scannet_accuracy_benchmark_strides_and_crops(tmp_path):
         "--no-tdt",
     )
     assert m["frames"] == 3 and m["abs_rel"] < 1e-3
-    assert m["settings"]["align"] == "scale-shift-video" and m["settings"]["layout"] == "scannet"
+    assert m["settings"]["align"] == "vda-clip" and m["settings"]["layout"] == "scannet"
+    assert m["settings"]["accuracy_mean"] == "clips" and m["scenes"]["scene0000_00"]["a1"] == 1.0
 
 
 def _tum(folder: Path, n: int = 4, hw=(24, 32)):
@@ -217,7 +218,7 @@ def test_several_methods_in_one_table(tmp_path, capsys):
     assert main([*args, "--csv", str(table_csv)]) == 0
     text = md.read_text()
     assert "| exact |" in text and "| noisy |" in text and capsys.readouterr().out == text
-    for phrase in ("benchmark bonn", "alignment scale-shift-video", "OPW protocol nvds"):
+    for phrase in ("benchmark bonn", "alignment vda-clip", "OPW protocol nvds"):
         assert phrase in text
     assert "OPW flow farneback" in text and "TAE protocol flowgru" in text
     lines = table_csv.read_text().splitlines()

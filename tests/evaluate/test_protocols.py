@@ -335,3 +335,55 @@ def test_runner_vda_tae_and_nvds_opw_equal_the_protocols(drive, tmp_path):
     default = evaluate(tmp_path / "pred", drive, crop="none", tdt_flow="gt", pred_kind="disparity")
     assert (default["tae_protocol"], default["opw_protocol"]) == ("flowgru", "flowgru")
     assert default["tae"] != pytest.approx(out["tae"], rel=1e-3)
+
+
+def test_accuracy_mean_over_clips_and_the_vda_accuracy_fit():
+    """Scene a: Abs Rel 0.1, 0.3; scene b: 0.5. Over frames 0.3, over clips (0.2 + 0.5)/2."""
+    from flowgru.evaluate.consistency import scene_accuracy
+
+    records = [
+        {"sequence": "a", "abs_rel": 0.1},
+        {"sequence": "a", "abs_rel": 0.3},
+        {"sequence": "b", "abs_rel": 0.5},
+        {"sequence": "b", "abs_rel": None},
+    ]
+    summary = {"abs_rel": 0.3, "settings": {}}
+    scene_accuracy(summary, records, ("abs_rel",), clips=True)
+    assert summary["abs_rel"] == pytest.approx(0.35)
+    assert summary["scenes"]["a"]["abs_rel"] == pytest.approx(0.2)
+    # the fit sees only pixels inside the crop's mask: an outlier outside changes nothing
+    fit = VdaClipFit(10.0)
+    gt = np.full((1, 3), 2.0)
+    pred = np.array([[0.5, 0.5, 99.0]])
+    fit.add(pred, gt, np.array([[True, True, False]]))
+    gt2, pred2 = np.array([[4.0]]), np.array([[0.25]])
+    fit.add(pred2, gt2)
+    s, t = fit.solve()
+    assert s == pytest.approx(1.0, rel=1e-6) and t == pytest.approx(0.0, abs=1e-7)
+
+
+def test_runner_vda_clip_alignment_recovers_an_affine_disparity(drive):
+    """Disparity 3/gt + 0.05 on a synthetic drive: the vda-clip fit undoes it (Abs Rel ~ 0)."""
+    from flowgru.data.groundtruth import list_sequences
+    from flowgru.evaluate.runner import evaluate
+
+    (seq,) = list_sequences(drive)
+    gts = np.stack([seq.ground_truth(f) for f in seq.frames])
+    disp = np.where(gts > 0, 3.0 / np.maximum(gts, 1e-3) + 0.05, 0.06).astype(np.float32)
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as tmp:
+        pred = Path(tmp) / (str(seq.rel_dir) + ".npy")
+        pred.parent.mkdir(parents=True)
+        np.save(pred, disp)
+        out = evaluate(
+            Path(tmp),
+            drive,
+            crop="none",
+            pred_kind="disparity",
+            align="vda-clip",
+            tdt=False,
+            accuracy_mean="clips",
+        )
+    assert out["abs_rel"] < 1e-4 and out["settings"]["align"] == "vda-clip"

@@ -89,7 +89,7 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     p.add_argument("--png-scale", type=float, default=256.0, help="PNG value per unit (256)")
     p.add_argument(
         "--align",
-        choices=("median-frame", "scale-video", "scale-shift-video", "none"),
+        choices=("median-frame", "scale-video", "scale-shift-video", "vda-clip", "none"),
         default=None,
         help="how predictions are scaled to the ground truth",
     )

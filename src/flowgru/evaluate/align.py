@@ -7,6 +7,9 @@
   (1/depth for depth outputs) and y = 1/gt;
 - ``scale-shift-video``: one scale and shift per video, ``min Σ (s·x + t − y)²`` in disparity
   (the alignment of Video Depth Anything's TAE and of relative depth benchmarks);
+- ``vda-clip``: Video Depth Anything's accuracy fit (its ``eval.py``): one scale and shift per
+  video over the valid pixels in the crop, the prediction floored at 1e-3 first, the target
+  1/(gt + 1e-8); depth = clip(1 / max(s·p + t, 1e-3), 1e-3, cap) (``tae.VdaClipFit``);
 - ``none``: the prediction as it is, for metric models.
 
 The video fits accumulate five sums (Σx, Σy, Σx², Σxy, n), so they need constant memory and
@@ -24,8 +27,8 @@ from flowgru.errors import ConfigError, DataError
 from flowgru.evaluate.accuracy import resize_depth, valid_mask
 from flowgru.evaluate.formats import to_disparity
 
-ALIGNMENTS = ("median-frame", "scale-video", "scale-shift-video", "none")
-VIDEO_ALIGNMENTS = ("scale-video", "scale-shift-video")
+ALIGNMENTS = ("median-frame", "scale-video", "scale-shift-video", "vda-clip", "none")
+VIDEO_ALIGNMENTS = ("scale-video", "scale-shift-video", "vda-clip")
 
 
 def check_alignment(align: str) -> str:

@@ -6,11 +6,11 @@ source of every choice is in ``source`` and in docs/benchmarks.md.
 
 | name | layout | clip | cap | crop | alignment | TAE / OPW |
 | --- | --- | --- | --- | --- | --- | --- |
-| ``scannet-tae`` | scannet, first 20 scenes (sorted) | first 192 frames, scored 10..179 | 10 m | scannet | per clip (vda) | vda / off |
-| ``scannet`` | scannet, first 100 scenes (sorted) | every 3rd of the first 270: 90 | 10 m | scannet | scale-shift-video | flowgru / nvds |
-| ``sintel`` | sintel, final pass | first 100 | 70 m | none | scale-shift-video | flowgru / nvds |
-| ``bonn`` | bonn | first 110 | 10 m | none | scale-shift-video | flowgru / nvds |
-| ``kitti-eigen`` | kitti, the Eigen test drives | first 110 | 80 m | kitti-vda | scale-shift-video | flowgru / nvds |
+| ``scannet-tae`` | scannet, first 20 scenes (sorted) | first 192 frames, scored 10..179 | 10 m | scannet | vda-clip | vda / off |
+| ``scannet`` | scannet, first 100 scenes (sorted) | every 3rd of the first 270: 90 | 10 m | scannet | vda-clip | flowgru / nvds |
+| ``sintel`` | sintel, final pass | first 100 | 70 m | none | vda-clip | flowgru / nvds |
+| ``bonn`` | bonn | first 110 | 10 m | none | vda-clip | flowgru / nvds |
+| ``kitti-eigen`` | kitti, the Eigen test drives | first 110 | 80 m | kitti-vda | vda-clip | flowgru / nvds |
 """  # noqa: E501
 
 from __future__ import annotations
@@ -29,7 +29,12 @@ class Benchmark:
     source: str = ""
 
 
-_VIDEO = {"align": "scale-shift-video", "min_depth": 1e-3, "pairs_in_selection": True}
+_VIDEO = {
+    "align": "vda-clip",
+    "accuracy_mean": "clips",
+    "min_depth": 1e-3,
+    "pairs_in_selection": True,
+}
 
 BENCHMARKS = {
     b.name: b

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from flowgru.errors import ConfigError, DataError
-from flowgru.evaluate.accuracy import check_prediction, resize_depth, valid_mask
+from flowgru.evaluate.accuracy import check_prediction, crop_mask, resize_depth, valid_mask
 from flowgru.evaluate.align import (
     VIDEO_ALIGNMENTS,
     DisparityFit,
@@ -72,6 +72,7 @@ class Extras:
     def __init__(self, s, plan) -> None:
         self.s = s
         self.fits: dict[str, tuple[float, float]] = {}
+        self.fit_sizes: dict[str, tuple[int, int]] = {}  # vda-clip: the GT size fitted at
         self.geometry: dict[str, tuple[np.ndarray, dict[int, np.ndarray]]] = {}
         self.tae_skipped: str | None = None
         if s.align in VIDEO_ALIGNMENTS:
@@ -133,6 +134,8 @@ class Extras:
         return out
 
     def _fit(self, seq, frames, exists, preds) -> tuple[float, float]:
+        if self.s.align == "vda-clip":
+            return self._vda_accuracy_fit(seq, frames, exists, preds)
         fit = DisparityFit()
         for frame in frames:
             if exists[frame] and seq.has_ground_truth(frame):
@@ -148,9 +151,27 @@ class Extras:
                 )
         return fit.solve(self.s.align == "scale-shift-video", where=f"{seq.key} ({preds.format})")
 
+    def _vda_accuracy_fit(self, seq, frames, exists, preds) -> tuple[float, float]:
+        """VDA's accuracy fit: valid GT pixels inside the crop, prediction resized to the GT."""
+        fit = VdaClipFit(self.s.cap)
+        for frame in frames:
+            if exists[frame] and seq.has_ground_truth(frame):
+                raw = check_prediction(preds.read(frame), preds.name(frame))
+                gt = np.asarray(seq.ground_truth(frame), dtype=np.float64)
+                disp = resize_depth(to_disparity(raw, self.s.pred_kind), *gt.shape)
+                inside = crop_mask(gt.shape[0], gt.shape[1], self.s.crop)
+                fit.add(disp, gt, inside)
+                self.fit_sizes[seq.key] = gt.shape
+        return fit.solve(where=f"{seq.key} ({preds.format})")
+
     def depth(self, seq, raw: np.ndarray) -> np.ndarray:
         """The depth map the metrics see: the raw output converted (``pred_kind``), and for
         the video alignments scaled (and shifted) in disparity and clamped."""
+        if seq.key in self.fits and self.s.align == "vda-clip":
+            scale, shift = self.fits[seq.key]
+            disp = resize_depth(to_disparity(raw, self.s.pred_kind), *self.fit_sizes[seq.key])
+            depth = vda_depth(disp, scale, shift, self.s.cap)
+            return np.clip(depth, self.s.min_depth, self.s.cap).astype(np.float32)
         if seq.key in self.fits:
             scale, shift = self.fits[seq.key]
             return apply_disparity_fit(
@@ -298,3 +319,25 @@ def summary_keys(
     out["opw_flow"] = opw_flow if out.get("opw") is not None else None
     out["scenes"] = scenes
     return out
+
+
+def scene_accuracy(summary: dict, records: list[dict], keys, *, clips: bool = False) -> None:
+    """Each scene's mean accuracy (over its frames with a value) into ``summary["scenes"]``;
+    with ``clips`` the dataset's accuracy becomes the mean over scenes of those means (VDA's
+    ``eval.py``), instead of the mean over all frames."""
+    scenes = summary.setdefault("scenes", {})
+    per_scene: dict[str, dict[str, float]] = {}
+    for key in keys:
+        by_scene: dict[str, list[float]] = {}
+        for r in records:
+            if r.get(key) is not None and np.isfinite(float(r[key])):
+                by_scene.setdefault(str(r.get("sequence")), []).append(float(r[key]))
+        for scene, values in by_scene.items():
+            per_scene.setdefault(scene, {})[key] = float(np.mean(values))
+    for scene, values in per_scene.items():
+        scenes.setdefault(scene, {}).update(values)
+    if clips and per_scene:
+        for key in keys:
+            values = [v[key] for v in per_scene.values() if key in v]
+            summary[key] = float(np.mean(values)) if values else None
+        summary["settings"]["accuracy_mean"] = "clips"

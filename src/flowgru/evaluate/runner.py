@@ -111,11 +111,14 @@ class EvalSettings:
     benchmark: str | None = None
     clip_start: int = 0
     clip_frames: int | None = None
+    accuracy_mean: str = "frames"  # or "clips": the mean of each video's mean (VDA's eval.py)
 
     def validate(self) -> EvalSettings:
         if not self.median_scaling:
             self.align = "none"
         consistency.check_settings(self)
+        if self.accuracy_mean not in ("frames", "clips"):
+            raise ConfigError(f"accuracy_mean must be frames or clips, got {self.accuracy_mean!r}")
         if self.clip_start < 0 or (self.clip_frames is not None and self.clip_frames < 1):
             raise ConfigError(
                 f"need clip_start >= 0 and clip_frames >= 1, got {self.clip_start}, "
@@ -589,6 +592,7 @@ def evaluate_detailed(
     summary = result_dict(aggregate(records), settings_out)
     vda = extra.finish(plan)
     summary.update(consistency.summary_keys(records, s, vda, settings_out.get("opw_flow")))
+    consistency.scene_accuracy(summary, records, ACCURACY_KEYS, clips=s.accuracy_mean == "clips")
     summary["settings"]["missing_predictions"] = len(missing)
     summary["settings"]["absent_split_entries"] = len(absent)
     return Evaluation(summary=summary, records=records)

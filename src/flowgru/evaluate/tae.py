@@ -155,10 +155,12 @@ class VdaClipFit:
         self.n = 0
         self.sp = self.sy = self.spp = self.spy = 0.0
 
-    def add(self, pred: np.ndarray, gt: np.ndarray) -> None:
+    def add(self, pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None) -> None:
         """``pred`` (disparity, as ``vda_prediction`` returns it) and ``gt`` (metres), both
-        cropped to one size."""
-        mask = vda_valid(gt, self.max_depth)
+        cropped to one size (or ``mask`` says which pixels are inside the crop)."""
+        mask = (
+            vda_valid(gt, self.max_depth) if mask is None else mask & vda_valid(gt, self.max_depth)
+        )
         p = np.maximum(np.asarray(pred, dtype=np.float64), VDA_FLOOR)[mask]
         y = 1.0 / (np.asarray(gt, dtype=np.float64)[mask] + VDA_GT_EPS)
         self.n += p.size
