@@ -260,6 +260,53 @@ def cuda_device(device: torch.device) -> CudaDevice:
     return cuda_devices()[index]
 
 
+def cuda_unavailable_reason() -> str:
+    """Why there is no CUDA device to use, in a few words."""
+    if torch.version.cuda is None:
+        return "this PyTorch build has no CUDA"
+    return "no CUDA device is visible (driver, CUDA_VISIBLE_DEVICES)"
+
+
+def auto_device() -> tuple[torch.device, str]:
+    """What ``--device auto`` picks, and why: the first visible CUDA device, else the CPU."""
+    gpus = cuda_devices()
+    if gpus:
+        gpu = gpus[torch.cuda.current_device()] if len(gpus) > 1 else gpus[0]
+        return torch.device("cuda", gpu.index), f"auto: {describe_cuda(gpu)}"
+    return torch.device("cpu"), f"auto: the CPU, as {cuda_unavailable_reason()}"
+
+
+def describe_cuda(gpu: CudaDevice) -> str:
+    major, minor = gpu.capability
+    return f"cuda:{gpu.index} ({gpu.name}, sm_{major}{minor})"
+
+
+# -- TF32: fp32 matmuls and convolutions on Ampere+ tensor cores ---------------------------
+def tf32_default(precision: str) -> bool:
+    """TF32 by default only where the run already trades precision (bf16): ``fp32`` means
+    IEEE fp32, so its results reproduce the CPU's (and the TF import's) to ~1e-6."""
+    return precision != "fp32"
+
+
+def set_tf32(enabled: bool) -> bool:
+    """Let CUDA's fp32 matmuls and cuDNN's fp32 convolutions run as TF32 (``enabled``) or
+    keep them IEEE fp32, explicitly: PyTorch's own defaults differ (convs TF32, matmuls not).
+    Process-wide; nothing changes on the CPU. Returns :func:`tf32_enabled`."""
+    torch.backends.cuda.matmul.allow_tf32 = bool(enabled)
+    torch.backends.cudnn.allow_tf32 = bool(enabled)
+    return tf32_enabled()
+
+
+def tf32_enabled() -> bool:
+    """fp32 matmuls and convs may both run as TF32 (PyTorch's setting, not the GPU's)."""
+    return bool(torch.backends.cuda.matmul.allow_tf32 and torch.backends.cudnn.allow_tf32)
+
+
+def tf32_in_use(device: torch.device) -> bool:
+    """fp32 work on ``device`` runs as TF32: a CUDA device of sm_80 or later with TF32 on."""
+    return device.type == "cuda" and cuda_device(device).tf32 and tf32_enabled()
+
+
 # -- precision ----------------------------------------------------------------------------
 @dataclass(frozen=True)
 class PrecisionChoice:
@@ -332,9 +379,16 @@ def describe(device: torch.device | None = None) -> dict:
         "int8": int8_inference(),
         "native_kernels": native_ok if native_ok else native_why,
         "cuda": [
-            {"index": d.index, "name": d.name, "capability": list(d.capability), "bf16": d.bf16}
+            {
+                "index": d.index,
+                "name": d.name,
+                "capability": list(d.capability),
+                "bf16": d.bf16,
+                "tf32_capable": d.tf32,
+            }
             for d in cuda_devices()
         ],
+        "tf32_enabled": tf32_enabled() if torch.cuda.is_available() else None,
     }
     if device is not None:
         choice = choose_precision(device)

@@ -172,9 +172,12 @@ def run(args: argparse.Namespace) -> int:
             if fps
             else ""
         )
+        where = f" on {summary['device']}"
+        if summary.get("device_reason", "requested") != "requested":
+            where += f" ({summary['device_reason']})"  # what --device auto chose, and why
         print(
-            f"{summary['frames']} frames in {summary['seconds']:.1f} s{speed}; outputs in "
-            f"{args.out}",
+            f"{summary['frames']} frames in {summary['seconds']:.1f} s{where}{speed}; outputs "
+            f"in {args.out}",
             file=sys.stderr,
         )
     return 0

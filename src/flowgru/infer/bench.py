@@ -93,8 +93,11 @@ class _NetworkCase:
             precision="fp32" if onnx else precision,
             device=device,
             backend="eager" if onnx else backend,
+            tf32=False,  # IEEE fp32 (CUDA), as the fp32 conv peak it is scored against
         )
         self.precision = precision if onnx else self.streamer.precision
+        self.device = str(self.streamer.device)  # where the row runs: onnxruntime's on the CPU
+        self.provider = "pytorch"
         # the first frame (no flow) starts the sequence; later rounds cycle through the rest
         prepared = [self.streamer.prepare(f) for f in synthetic_frames(frames + 1, *size, seed=1)]
         self.first, self.prepared = prepared[0], prepared[1:]
@@ -116,6 +119,7 @@ class _NetworkCase:
         if int8:
             path = quantize_int8(path, Path(self.tmp.name, "step.int8.onnx"))
         self.session = onnx_session(path)
+        self.provider = self.session.get_providers()[0]  # CPUExecutionProvider
         w, h = size
         self.feed = {
             "frame": np.random.default_rng(0).random((1, 3, h, w), np.float32),
@@ -287,6 +291,8 @@ def time_stream(
         "frames": frames,
         "precision": streamer.precision,
         "backend": backend,
+        "device": str(streamer.device),
+        "tf32": streamer.tf32,
         "video_preset": video_preset,
     }
     with tempfile.TemporaryDirectory() as tmp:
@@ -387,6 +393,9 @@ def run_bench(args) -> dict[str, Any]:
         "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
         "host": _host(device),
+        # the network rows and the conv peak run with TF32 off: "fp32" is IEEE fp32 there
+        # on every GPU; the stream rows run as predict does (each row's "tf32")
+        "tf32": False,
         "network": [],
         "flow": [],
     }
@@ -526,29 +535,48 @@ def _report_network(cases, flops, size, results) -> None:
         flop = flops[case.width]
         peak_key = _peak_key(case.precision, results["peak"])
         achieved = flop / (stats["ms_per_frame_median"] / 1000.0)
+        # a row on another device than the peak's (onnxruntime's CPU rows of a CUDA bench)
+        # has no efficiency: its FLOP rate is not a fraction of that peak
+        device = getattr(case, "device", None) or results.get("device")
+        provider = getattr(case, "provider", "pytorch")
+        peak = results["peak"][peak_key] if device == results.get("device") else None
         row = {
             "width": case.width,
             "variant": case.variant,
             "params": case.params,
             "precision": case.precision,
             "backend": case.backend,
+            "device": device,
+            "provider": provider,
+            "tf32": case.session is None and bool(getattr(case.streamer, "tf32", False)),
             "channels_last": case.session is None and case.streamer.channels_last,
             "size": list(size),
             "frames": len(case.samples),
             **stats,
             "gflop": round(flop / 1e9, 3),
             "tflops": round(achieved / 1e12, 4),
-            "efficiency": round(achieved / (results["peak"][peak_key]["tflops"] * 1e12), 6),
-            "efficiency_median": round(
-                achieved / (results["peak"][peak_key]["tflops_median"] * 1e12), 6
-            ),
-            "efficiency_paired": round(  # each frame against the probe burst before it
+            "efficiency": None if peak is None else round(achieved / (peak["tflops"] * 1e12), 6),
+            "efficiency_median": None
+            if peak is None
+            else round(achieved / (peak["tflops_median"] * 1e12), 6),
+            "efficiency_paired": None
+            if peak is None
+            else round(  # each frame against the probe burst before it
                 paired_efficiency(flop, [ms / 1000.0 for ms in case.samples], case.probe_rates),
                 6,
             ),
-            "efficiency_reference": f"{peak_key} conv peak",
+            "efficiency_reference": f"{peak_key} conv peak"
+            if peak is not None
+            else f"none: ran on {device} ({provider}), the peak is {results['device']}'s",
         }
         results["network"].append(row)
+        if peak is None:
+            print(
+                f"  width {case.width:g} {case.precision} {case.backend} on {device} "
+                f"({provider}): {stats['ms_per_frame_median']:.1f} ms, "
+                f"{achieved / 1e12:.3f} TFLOP/s (not scored against {results['device']}'s peak)"
+            )
+            continue
         print(
             f"  width {case.width:g} ({case.params:,} params, {flop / 1e9:.1f} GFLOP) "
             f"{case.precision} {case.backend}: {stats['ms_per_frame_median']:.1f} ms, "

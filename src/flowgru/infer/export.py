@@ -25,6 +25,7 @@ uint8 activations calibrated on synthetic frames) copy for onnxruntime.
 
 from __future__ import annotations
 
+import copy
 import logging
 import os
 import warnings
@@ -123,6 +124,11 @@ def check_onnx(path: str | os.PathLike, graph: StepGraph, inputs_list) -> dict[s
     return diffs
 
 
+def _cpu_copy(model: nn.Module) -> nn.Module:
+    """A copy of ``model`` in eval mode, contiguous, on the CPU; ``model`` is untouched."""
+    return copy.deepcopy(model).cpu().eval().to(memory_format=torch.contiguous_format)
+
+
 def export_onnx(
     model: nn.Module,
     path: str | os.PathLike,
@@ -141,7 +147,9 @@ def export_onnx(
         raise ConfigError(f"opset must be >= {MIN_OPSET} (grid_sample), got {opset}")
     if width < 4 or height < 4:
         raise ConfigError(f"export size must be at least 4x4, got {width}x{height}")
-    model = model.cpu().eval().to(memory_format=torch.contiguous_format)
+    # traced from a CPU copy: the caller's model keeps its device, memory format, mode and
+    # checks (a CUDA model moved to the CPU in place would leave its streamer broken)
+    model = _cpu_copy(model)
     checks_before = getattr(model, "check_inputs", None)
     if checks_before is not None:
         model.check_inputs = False  # data-dependent validation cannot be traced

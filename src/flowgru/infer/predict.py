@@ -227,7 +227,9 @@ def _summary(o, streamer, settings, checkpoint, run, seconds: float) -> dict[str
         "overlap": o.overlap,
         "device": str(device),
         "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
+        "device_reason": streamer.device_reason,
         "torch_threads": torch.get_num_threads(),
+        "tf32": streamer.tf32,  # fp32 convs/matmuls as TF32 (CUDA; off for fp32 by default)
         # the network's at the end: an overlapped stream may keep one less (infer/cores.py)
         "network_threads": times.network_threads or None,
         "model": {

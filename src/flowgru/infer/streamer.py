@@ -53,15 +53,47 @@ from flowgru.infer.int8 import int8_copy
 
 def resolve_device(name: str | None) -> torch.device:
     """``auto`` (CUDA when available), ``cpu``, ``cuda`` or ``cuda:N``."""
+    return resolve_device_with_reason(name)[0]
+
+
+def resolve_device_with_reason(name: str | torch.device | None) -> tuple[torch.device, str]:
+    """(:func:`resolve_device`, why: what ``auto`` chose and why, or ``"requested"``)."""
+    if isinstance(name, torch.device):
+        return name, "requested"
     name = (name or "auto").lower()
     if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name.startswith("cuda") and not torch.cuda.is_available():
-        raise ConfigError(f"device {name!r} requested but CUDA is not available")
+        return capability.auto_device()
     try:
-        return torch.device(name)
+        device = torch.device(name)
     except RuntimeError:
-        raise ConfigError(f"unknown device {name!r}; use cpu, cuda or auto") from None
+        raise ConfigError(f"unknown device {name!r}; use cpu, cuda, cuda:N or auto") from None
+    if device.type == "cuda":
+        gpus = capability.cuda_devices()
+        if not gpus:
+            raise ConfigError(
+                f"device {name!r} requested but {capability.cuda_unavailable_reason()}"
+            )
+        if device.index is not None and device.index >= len(gpus):
+            raise ConfigError(
+                f"device {name!r} requested but only {len(gpus)} CUDA device"
+                f"{'s are' if len(gpus) != 1 else ' is'} visible (cuda:0"
+                f"{f'..cuda:{len(gpus) - 1}' if len(gpus) > 1 else ''})"
+            )
+    elif device.type != "cpu":
+        raise ConfigError(f"unknown device {name!r}; use cpu, cuda, cuda:N or auto")
+    return device, "requested"
+
+
+def configure_cuda(device: torch.device, precision: str, tf32: bool | None = None) -> bool:
+    """The process-wide CUDA settings of a stream on ``device``: TF32 explicitly
+    (:func:`flowgru.capability.tf32_default` unless ``tf32`` says), and cuDNN's autotuner on
+    (a stream's frames keep one size: each new size is tuned once). Returns whether fp32 work
+    runs as TF32 there (False on the CPU)."""
+    if device.type != "cuda":
+        return False
+    capability.set_tf32(capability.tf32_default(precision) if tf32 is None else tf32)
+    torch.backends.cudnn.benchmark = True
+    return capability.tf32_in_use(device)
 
 
 # -- precision -------------------------------------------------------------------------------
@@ -182,11 +214,15 @@ class DepthStreamer:
         precision: ``fp32``, ``bf16`` (autocast; the state stays float32), ``int8`` (an
             AMX-INT8 encoder calibrated on a synthetic drive, the rest bf16; CPU) or ``auto``
             (:func:`resolve_precision`); ``self.precision`` holds the resolved one.
-        device: a torch device or name (``auto``, ``cpu``, ``cuda``).
+        device: a torch device or name (``auto``, ``cpu``, ``cuda``, ``cuda:N``);
+            ``self.device_reason`` says what ``auto`` chose and why.
         channels_last: channels-last memory format (default on: faster for every width and
             precision on CPU, where oneDNN's convolutions are NHWC-native).
         min_depth: lower clamp of the output depth, metres.
         backend: ``eager``, ``jit`` or ``compile`` (module docstring).
+        tf32: on CUDA, fp32 convs and matmuls as TF32 (``None``: only for bf16; fp32 stays
+            IEEE fp32); ``self.tf32`` says whether fp32 work runs as TF32. The setting, and
+            cuDNN's autotuner (on for CUDA streams), are process-wide.
     """
 
     def __init__(
@@ -200,15 +236,17 @@ class DepthStreamer:
         channels_last: bool | None = None,
         min_depth: float = 1e-3,
         backend: str = "eager",
+        tf32: bool | None = None,
     ) -> None:
         if precision not in PRECISION_CHOICES:
             raise ConfigError(f"precision must be one of {PRECISION_CHOICES}, got {precision!r}")
         if backend not in BACKENDS:
             raise ConfigError(f"backend must be one of {BACKENDS}, got {backend!r}")
-        self.device = device if isinstance(device, torch.device) else resolve_device(device)
+        self.device, self.device_reason = resolve_device_with_reason(device)
         self.precision, self.precision_reason = resolve_precision_with_reason(
             precision, self.device
         )
+        self.tf32 = configure_cuda(self.device, self.precision, tf32)
         self.channels_last = True if channels_last is None else bool(channels_last)
         self.backend_name = backend
         self.size = size

@@ -1,0 +1,148 @@
+"""The inference side's device logic without a GPU: ``--device`` resolution (what ``auto``
+chose and why), TF32 set explicitly per precision, bench rows labelled with their device and
+provider, export leaving the caller's model where it was. ``torch.cuda`` is mocked through
+:mod:`flowgru.capability`, the one module that asks it."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from flowgru import capability
+from flowgru.errors import ConfigError
+from flowgru.infer import streamer as streamer_mod
+from flowgru.infer.streamer import configure_cuda, resolve_device_with_reason
+
+GPUS = [
+    capability.CudaDevice(0, "Tesla T4", (7, 5), 16 << 30),
+    capability.CudaDevice(1, "NVIDIA A100", (8, 0), 80 << 30),
+]
+
+
+@pytest.fixture
+def gpus(monkeypatch):
+    monkeypatch.setattr(capability, "cuda_devices", lambda: GPUS)
+    monkeypatch.setattr(torch.cuda, "current_device", lambda: 0)
+    return GPUS
+
+
+@pytest.fixture
+def cuda_flags():
+    """Leaves PyTorch's process-wide TF32 and cuDNN flags as they were."""
+    before = (
+        torch.backends.cuda.matmul.allow_tf32,
+        torch.backends.cudnn.allow_tf32,
+        torch.backends.cudnn.benchmark,
+    )
+    yield
+    matmul, conv, benchmark = before
+    torch.backends.cuda.matmul.allow_tf32 = matmul
+    torch.backends.cudnn.allow_tf32 = conv
+    torch.backends.cudnn.benchmark = benchmark
+
+
+def test_auto_says_what_it_chose(gpus):
+    device, reason = resolve_device_with_reason("auto")
+    assert device == torch.device("cuda", 0)
+    assert reason == "auto: cuda:0 (Tesla T4, sm_75)"
+    assert resolve_device_with_reason("cuda:1") == (torch.device("cuda", 1), "requested")
+
+
+def test_auto_on_a_machine_without_cuda_says_so(monkeypatch):
+    monkeypatch.setattr(capability, "cuda_devices", lambda: [])
+    device, reason = resolve_device_with_reason("auto")
+    assert device == torch.device("cpu")
+    assert reason.startswith("auto: the CPU, as ") and "CUDA" in reason
+    with pytest.raises(ConfigError, match="requested but .*CUDA"):
+        resolve_device_with_reason("cuda")
+
+
+def test_a_gpu_that_is_not_there_is_refused_in_one_line(gpus):
+    with pytest.raises(ConfigError) as refusal:
+        resolve_device_with_reason("cuda:2")
+    assert str(refusal.value) == (
+        "device 'cuda:2' requested but only 2 CUDA devices are visible (cuda:0..cuda:1)"
+    )
+    for name in ("gpu", "mps:0"):
+        with pytest.raises(ConfigError, match="unknown device"):
+            resolve_device_with_reason(name)
+
+
+@pytest.mark.parametrize(
+    ("index", "precision", "tf32", "expected"),
+    [
+        (1, "fp32", None, False),  # fp32 means IEEE fp32, even on an A100
+        (1, "bf16", None, True),  # the rest of a bf16 run may use TF32
+        (1, "fp32", True, True),  # asked for
+        (0, "bf16", None, False),  # a T4 has no TF32
+    ],
+)
+def test_tf32_is_set_explicitly(gpus, cuda_flags, index, precision, tf32, expected):
+    torch.backends.cudnn.benchmark = False
+    in_use = configure_cuda(torch.device("cuda", index), precision, tf32)
+    assert in_use is expected
+    wanted = capability.tf32_default(precision) if tf32 is None else tf32
+    assert torch.backends.cuda.matmul.allow_tf32 is wanted  # PyTorch's default: off
+    assert torch.backends.cudnn.allow_tf32 is wanted  # PyTorch's default: on
+    assert torch.backends.cudnn.benchmark is True  # a stream keeps one size: tune it once
+
+
+def test_a_cpu_stream_touches_no_cuda_setting(cuda_flags):
+    from flowgru.model import FlowGRU, ModelConfig
+
+    torch.backends.cudnn.benchmark = False
+    streamer = streamer_mod.DepthStreamer(FlowGRU(ModelConfig(width=0.125)), device="cpu")
+    assert streamer.tf32 is False and streamer.device_reason == "requested"
+    assert torch.backends.cudnn.benchmark is False
+
+
+def test_bench_rows_on_another_device_are_labelled_not_scored():
+    from types import SimpleNamespace
+
+    from flowgru.infer.bench import _report_network
+
+    def case(backend, device, provider, session):
+        return SimpleNamespace(
+            width=1.0,
+            variant="official",
+            params=1,
+            precision="fp32",
+            backend=backend,
+            device=device,
+            provider=provider,
+            session=session,
+            streamer=SimpleNamespace(channels_last=True, tf32=False),
+            samples=[100.0, 100.0],
+            probe_rates=[1e12, 1e12],
+        )
+
+    cases = [
+        case("eager", "cuda:0", "pytorch", None),
+        case("onnxruntime", "cpu", "CPUExecutionProvider", object()),
+    ]
+    results = {"device": "cuda:0", "peak": {"fp32": {"tflops": 10, "tflops_median": 9}}}
+    results["network"] = []
+    _report_network(cases, {1.0: 1e9}, (8, 8), results)
+    gpu, ort = results["network"]
+    assert (gpu["device"], gpu["provider"], gpu["tf32"]) == ("cuda:0", "pytorch", False)
+    assert gpu["efficiency"] == pytest.approx(1e10 / 10e12)
+    assert (ort["device"], ort["provider"]) == ("cpu", "CPUExecutionProvider")
+    assert ort["efficiency"] is None and ort["efficiency_paired"] is None
+    assert ort["efficiency_reference"].startswith("none: ran on cpu (CPUExecutionProvider)")
+
+
+def test_export_leaves_the_callers_model_as_it_was(tmp_path):
+    pytest.importorskip("onnx")
+    from flowgru.infer.export import export_onnx
+    from flowgru.model import FlowGRU, ModelConfig
+
+    model = FlowGRU(ModelConfig(width=0.125)).to(memory_format=torch.channels_last).train()
+    before = {name: (p, p.data_ptr()) for name, p in model.named_parameters()}
+    export_onnx(model, tmp_path / "step.onnx", width=16, height=8, check=False, dynamic=False)
+    assert (tmp_path / "step.onnx").is_file()
+    assert model.training and model.check_inputs
+    for name, p in model.named_parameters():
+        assert p is before[name][0] and p.data_ptr() == before[name][1], name
+    conv = model.encoder.rgb.modules()
+    weights = [m.weight for m in conv if isinstance(m, torch.nn.Conv2d)]
+    assert weights and all(w.is_contiguous(memory_format=torch.channels_last) for w in weights)
