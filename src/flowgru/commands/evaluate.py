@@ -23,6 +23,9 @@ prediction at t-1 is warped by the backward flow of frame t; --protocol paper: c
 confidence, TDT over all pixels; official: channel mean, TDT over confident pixels, maps
 resized to 1242x376 (see flowgru.evaluate.temporal).
 Use --cap 50 --min-depth 1 for the paper's 1-50 m rows.
+--benchmark scannet-tae|scannet|sintel|bonn|kitti-eigen reads that dataset's own layout and
+fixes frames, cap, crop and alignment as the video-depth papers do; --tae-protocol vda and
+--opw-protocol nvds reproduce Video Depth Anything's TAE and NVDS's OPW (docs/benchmarks.md).
 """
 
 
@@ -36,7 +39,10 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
         help="folder of predictions; repeat as NAME=DIR to compare several methods in one table",
     )
     p.add_argument(
-        "--data", required=True, metavar="ROOT", help="KITTI raw, synthetic or Cityscapes root"
+        "--data",
+        required=True,
+        metavar="ROOT",
+        help="KITTI raw, synthetic or Cityscapes root; with --benchmark, that dataset's root",
     )
     p.add_argument(
         "--benchmark",

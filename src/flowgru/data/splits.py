@@ -113,7 +113,8 @@ def read_split(path: str | os.PathLike) -> Split:
     try:
         lines = path.read_text(encoding="utf-8").splitlines()
     except FileNotFoundError:
-        raise DataError(f"{path}: split file not found") from None
+        shipped = ", ".join(SPLIT_NAMES)
+        raise DataError(f"{path}: split file not found (shipped splits: {shipped})") from None
     except UnicodeDecodeError as exc:
         raise DataError(f"{path}: split file is not UTF-8 text ({exc.reason})") from None
     except OSError as exc:
