@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 
 import pytest
 import torch
 
+from flowgru import capability
 from flowgru.ops import native
 
 BF16, F32 = torch.bfloat16, torch.float32
@@ -39,24 +41,34 @@ def mode(request, monkeypatch):
     if request.param == "torch":
         monkeypatch.setattr(native, "_library", None)
     elif native.library() is None:
-        pytest.skip("no C compiler here")
+        pytest.skip(_unavailable())
     return request.param
 
 
+def _unavailable() -> str:
+    allowed, why = capability.native_kernels()
+    return f"no native kernels here: {why or 'the build failed'}"
+
+
+needs_compiler = pytest.mark.skipif(
+    not capability.native_kernels()[0] or shutil.which(os.environ.get("CC") or "cc") is None,
+    reason=_unavailable(),
+)
+
+
+@needs_compiler
 def test_kernels_build_where_a_compiler_exists():
-    if shutil.which("cc") is None:
-        pytest.skip("no C compiler here")
     assert native.library() is not None
 
 
+@needs_compiler
 def test_build_into_a_fresh_cache_and_without_a_compiler(tmp_path, monkeypatch):
-    if shutil.which("cc") is None:
-        pytest.skip("no C compiler here")
     monkeypatch.setenv("FLOWGRU_CACHE", str(tmp_path))
     built = native._build()
     assert built.is_file() and built.parent.parent == tmp_path / "native"
     assert native._build() == built  # found, not built again
-    assert [p.name for p in built.parent.iterdir()] == ["flowgru_native.so"]  # no partial file
+    names = sorted(p.name for p in built.parent.iterdir())
+    assert names == ["flowgru_native.sha256", "flowgru_native.so"]  # no partial file
     monkeypatch.setenv("FLOWGRU_CACHE", str(tmp_path / "other"))
     monkeypatch.setenv("CC", str(tmp_path / "no-such-compiler"))
     monkeypatch.setattr(native, "_library", native._UNSET)
@@ -135,10 +147,36 @@ def test_gru_update(mode, n, h, w):
     assert torch.equal(native.gru_update(u32, tanh, aligned), ref32)
 
 
+@needs_compiler
+def test_a_tampered_or_shared_cache_is_never_loaded(tmp_path, monkeypatch):
+    """The cached library is loaded only when its bytes match the digest its build recorded
+    and it and its folder are this user's alone; otherwise it is rebuilt, and a folder others
+    may write is not built into."""
+    monkeypatch.setenv("FLOWGRU_CACHE", str(tmp_path))
+    built = native._build()
+    key = native._key()
+    assert native._trusted(built, key)
+    original = built.read_bytes()
+    built.write_bytes(original + b"\0")  # another library under the same name
+    assert not native._trusted(built, key)
+    rebuilt = native._build()
+    assert rebuilt == built and rebuilt.read_bytes() == original  # rebuilt in place
+    built.with_name(native.DIGEST).write_text(f"{key} {'0' * 64}\n")  # a forged record
+    assert not native._trusted(built, key)
+    assert native._build() == built and native._trusted(built, key)
+    built.parent.chmod(0o777)  # a folder anyone may write: not trusted, not built into
+    try:
+        assert not native._trusted(built, key)
+        elsewhere = native._build()
+        assert elsewhere.parent != built.parent and elsewhere.is_file()
+    finally:
+        built.parent.chmod(0o700)
+
+
 @pytest.mark.parametrize("threads", [1, 2, 3])
 def test_results_do_not_depend_on_threads(threads):
     if native.library() is None:
-        pytest.skip("no C compiler here")
+        pytest.skip(_unavailable())
     before = torch.get_num_threads()
     maps = [_map(2, 64, 48), _map(3, 64, 48, seed=1)]
     ref = torch.cat(maps, 1).to(BF16)
@@ -169,8 +207,10 @@ def test_the_fused_copy_takes_the_kernels(monkeypatch):
     from flowgru.infer.fuse import fusion_available, inference_copy
     from flowgru.model import FlowGRU, ModelConfig
 
-    if native.library() is None or not fusion_available(torch.device("cpu")):
-        pytest.skip("no C compiler or no oneDNN bf16 here")
+    if native.library() is None:
+        pytest.skip(_unavailable())
+    if not fusion_available(torch.device("cpu")):
+        pytest.skip("no fused bf16 copy on this CPU (flowgru.capability.bf16_fusion)")
     seen = []
     fits = native._fits
     monkeypatch.setattr(native, "_fits", lambda maps: seen.append(fits(maps)) or seen[-1])

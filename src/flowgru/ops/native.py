@@ -37,11 +37,13 @@ from pathlib import Path
 import torch
 
 from flowgru import capability
+from flowgru.atomic import write_text
 from flowgru.ops.cat import _compiling
 
 _log = logging.getLogger(__name__)
 _SOURCE = Path(__file__).with_name("native.c")
 _FLAGS = ["-ffp-contract=off", "-fopenmp", "-shared", "-fPIC"]
+DIGEST = "flowgru_native.sha256"  # beside the library: the build key and the library's SHA-256
 _UNSET = object()
 _library: object = _UNSET  # ctypes.CDLL, None where unavailable, _UNSET before the first try
 
@@ -68,27 +70,54 @@ def _cache_dir() -> Path:
     return Path(root, "native")
 
 
-def _build() -> Path:
-    """The compiled library, built into the cache where it is not there yet (atomically: a
-    concurrent build by another process leaves one whole file)."""
+def _key() -> str:
+    """What the library is built from: the C source, compiler and flags, and the CPU."""
     compiler = os.environ.get("CC") or "cc"
-    source = _SOURCE.read_bytes()
-    key = hashlib.sha256(
-        b"\0".join(
-            [
-                source,
-                " ".join([compiler, *_flags()]).encode(),
-                " ".join(sorted(capability.cpu_flags())).encode() or platform.processor().encode(),
-            ]
-        )
-    ).hexdigest()[:16]
-    target = _cache_dir() / key / "flowgru_native.so"
-    if target.exists():
-        return target
+    flags = " ".join(sorted(capability.cpu_flags())) or platform.processor()
+    parts = [_SOURCE.read_bytes(), " ".join([compiler, *_flags()]).encode(), flags.encode()]
+    return hashlib.sha256(b"\0".join(parts)).hexdigest()
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _private(path: Path) -> bool:
+    """``path`` belongs to this user and no one else may write it (always true without uids)."""
+    if not hasattr(os, "getuid"):
+        return True
+    st = path.stat()
+    return st.st_uid == os.getuid() and not st.st_mode & 0o022
+
+
+def _trusted(target: Path, key: str) -> bool:
+    """A cached library may be loaded: it and its folder are private to this user, and its
+    recorded digest (``DIGEST``, written by the build from the same key) matches its bytes.
+    Anything else in a shared or writable ``FLOWGRU_CACHE`` could hand over code."""
     try:
-        target.parent.mkdir(parents=True, exist_ok=True)
-        folder = target.parent
-    except OSError:  # a read-only cache: build for this process only
+        record = target.with_name(DIGEST).read_text(encoding="ascii").split()
+        return _private(target) and _private(target.parent) and record == [key, _digest(target)]
+    except (OSError, UnicodeDecodeError):
+        return False
+
+
+def _build() -> Path:
+    """The compiled library: the cached one where :func:`_trusted`, else built into the cache
+    (atomically: a concurrent build by another process leaves one whole file) with its digest
+    recorded; into a private temporary folder where the cache folder is not this user's
+    alone or cannot be written."""
+    compiler = os.environ.get("CC") or "cc"
+    key = _key()
+    target = _cache_dir() / key[:16] / "flowgru_native.so"
+    if target.exists() and _trusted(target, key):
+        return target
+    folder = target.parent
+    try:
+        folder.mkdir(parents=True, exist_ok=True, mode=0o700)
+        usable = _private(folder) and os.access(folder, os.W_OK)
+    except OSError:
+        usable = False
+    if not usable:  # build for this process only
         folder = Path(tempfile.mkdtemp(prefix="flowgru-native-"))
         target = folder / "flowgru_native.so"
     with tempfile.NamedTemporaryFile(dir=folder, suffix=".so", delete=False) as tmp:
@@ -101,7 +130,10 @@ def _build() -> Path:
             text=True,
             timeout=120,
         )
+        os.chmod(partial, 0o755)
+        record = f"{key} {_digest(partial)}\n"
         os.replace(partial, target)
+        write_text(target.with_name(DIGEST), record)
     finally:
         partial.unlink(missing_ok=True)
     return target
