@@ -3,6 +3,7 @@ the thread counts come back, and the outputs are the bytes of the sequential str
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 
 import cv2
@@ -18,8 +19,10 @@ from flowgru.model.checkpoint import load_model
 
 
 @pytest.fixture
-def two_threads():
-    """torch on 2 threads and OpenCV on 2 for the test (a split needs 2), then as before."""
+def two_threads(monkeypatch):
+    """A 2-core machine: torch on 2 threads and OpenCV on 2 for the test (a split needs 2),
+    then as before."""
+    monkeypatch.setattr(cores.os, "cpu_count", lambda: 2)
     before = Split.current()
     Split(2, 2).apply()
     yield
@@ -80,9 +83,15 @@ def test_only_where_the_outputs_do_not_depend_on_threads(two_threads):
 def test_split_stream_gives_the_sequential_bytes(monkeypatch, tmp_path, two_threads):
     monkeypatch.setattr(cores, "WARM_FRAMES", 1)
     monkeypatch.setattr(cores, "TRIAL_FRAMES", 2)
-    applied = []
-    original_apply = Split.apply
+    applied, cv_calls = [], []
+    original_apply, set_cv = Split.apply, cv2.setNumThreads
     monkeypatch.setattr(Split, "apply", lambda self: (applied.append(self), original_apply(self)))
+
+    def record_cv(n: int) -> None:  # which stage threads were alive when OpenCV's count changed
+        cv_calls.append([t.name for t in threading.enumerate() if t.name.startswith("flowgru-")])
+        set_cv(n)
+
+    monkeypatch.setattr(cv2, "setNumThreads", record_cv)
     frames = list(synthetic_frames(12, 320, 128, seed=1, speed=3.0))  # 1 warm, 4 trials of 2
     job = StreamJob("x", lambda: iter(frames), lambda i: Path("depth", f"{i:010d}.png"))
     files = {}
@@ -93,10 +102,13 @@ def test_split_stream_gives_the_sequential_bytes(monkeypatch, tmp_path, two_thre
         files[overlap] = {p.relative_to(root): p.read_bytes() for p in root.rglob("*.png")}
         assert times.network_threads in (1, 2)
         if overlap:
-            assert streamer.core_split in (Split(2, 2), Split(1, 1))  # for later streams
+            assert streamer.core_split in (Split(2, 1), Split(1, 1))  # for later streams
     assert Split(1, 1) in applied  # the stream ran frames on one torch thread
     assert len(files[True]) == 12 and files[True] == files[False]
     assert (torch.get_num_threads(), cv2.getNumThreads()) == (2, 2)  # restored
+    # OpenCV's threads: set once before the stages started and restored after they joined,
+    # never while a stage thread could be inside DIS (that crashed OpenCV)
+    assert cv_calls == [[], []]
 
 
 def test_a_later_stream_starts_with_the_streamers_choice(monkeypatch, two_threads):
@@ -114,7 +126,7 @@ def test_a_later_stream_starts_with_the_streamers_choice(monkeypatch, two_thread
     torch.set_num_threads(4)  # the threads changed since the choice: it is tried again
     try:
         again = CoreSplit.for_streamer(streamer)
-        assert again.options == [Split(4, 2), Split(3, 1)]
+        assert again.options == [Split(4, 1), Split(3, 1)]
         again.restore()
     finally:
         torch.set_num_threads(2)
@@ -151,37 +163,3 @@ def test_the_trials_run_again_later_and_may_change_the_choice(monkeypatch, two_t
     assert seen == [options[0], options[1], options[1], options[0], options[1], options[0]]
     assert split.choice == options[0]
     split.restore()
-
-
-def test_opencv_threads_may_change_while_dis_runs_in_another_thread(two_threads):
-    """What CoreSplit does between frames: the read thread's DIS keeps its results."""
-    import threading
-    import time
-
-    import numpy as np
-
-    first, second = (
-        cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in synthetic_frames(2, 320, 128, seed=1)
-    )
-    expected = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM).calc(
-        second, first, None
-    )
-    stop, results = threading.Event(), []
-
-    def flows() -> None:
-        dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
-        while not stop.is_set():
-            results.append(np.array_equal(dis.calc(second, first, None), expected))
-
-    worker = threading.Thread(target=flows)
-    worker.start()
-    try:
-        end, switches = time.perf_counter() + 1.0, 0
-        while time.perf_counter() < end:
-            Split(2, 1 + switches % 2).apply()
-            switches += 1
-            time.sleep(0.001)
-    finally:
-        stop.set()
-        worker.join()
-    assert switches > 100 and len(results) > 5 and all(results)

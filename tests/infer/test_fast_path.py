@@ -65,6 +65,8 @@ def test_precision_auto_follows_cpu_flags_and_the_isa_cap(monkeypatch, flags, ca
     monkeypatch.setattr(capability, "_cpuinfo", lambda: ("test CPU", frozenset(flags)))
     monkeypatch.setattr(capability, "_mkldnn_bf16", lambda: "avx512bw" in flags)
     monkeypatch.setattr(capability, "is_x86", lambda: True)
+    monkeypatch.delenv("ONEDNN_MAX_CPU_ISA", raising=False)  # CI's emulation: not this test's
+    monkeypatch.delenv("DNNL_MAX_CPU_ISA", raising=False)
     monkeypatch.setenv("FLOWGRU_CPU", cap)
     assert resolve_precision("auto", CPU) == expected
     assert resolve_precision("fp32", CPU) == "fp32" and resolve_precision("bf16", CPU) == "bf16"

@@ -11,10 +11,12 @@ bundled model 21.5 against 20.0 fps, a width-0.5 model 13.9 against 15.0, the fu
 and its load, so :class:`CoreSplit` tries each on the stream's own frames, keeps the faster,
 and tries again every ``EVERY_FRAMES`` frames.
 
-``cv2.setNumThreads`` is called from the network's thread while the read thread may be inside
-DIS. OpenCV's pthreads pool (the backend of the opencv-python wheels) reconfigures itself under
-the lock that a running job holds. A stress run on this machine saw no failure and no changed
-result: 8,292 switches during 730 DIS calls and 3,441 area resizes in two other threads.
+OpenCV's thread count is never changed while a stage thread runs: ``cv2.setNumThreads`` while
+another thread is inside DIS crashed the process (a segmentation fault in about one of three
+1-second stress runs, AMD EPYC, AVX2, opencv-python-headless 5.1). The overlapped stream of a
+CPU model therefore gives OpenCV the cores torch does not use (at least one) before its stages
+start, keeps that count throughout, and restores it after they have joined
+(:meth:`CoreSplit.start`, :meth:`CoreSplit.restore`); the trials change torch's threads only.
 
 It changes only the speed. It runs where the outputs are the same bytes on any thread count
 (bf16 and int8, eager, on the CPU; ``tests/infer/test_fast_path.py``, which checks it on the
@@ -24,6 +26,7 @@ ends. ``--no-overlap`` (``stream(overlap=False)``) keeps the thread counts fixed
 
 from __future__ import annotations
 
+import os
 import statistics
 import threading
 import time
@@ -85,9 +88,11 @@ class CoreSplit:
         choice: Split | None = None,
         rounds: int | None = None,
         every: int | None = None,
+        cv_threads: int | None = None,
     ) -> None:
         self.original = Split.current()
-        self.owner = bool(options) and _OWNER.acquire(blocking=False)
+        self.owner = bool(options) and _OWNER.acquire(blocking=False)  # else in start()
+        self.cv_threads = cv_threads  # OpenCV's, fixed for the whole stream (start())
         self.options = options if self.owner else []
         self.trial = max(2, TRIAL_FRAMES if trial is None else trial)
         self.trials = len(self.options) * max(1, ROUNDS if rounds is None else rounds)
@@ -100,17 +105,35 @@ class CoreSplit:
 
     @classmethod
     def for_streamer(cls, streamer, **kwargs) -> CoreSplit:
-        """All threads, or one torch thread less and one OpenCV thread, where that changes
-        nothing but the speed; no options (nothing tried) otherwise. The streamer's earlier
+        """All torch threads or one less, where that changes nothing but the speed; no options
+        (nothing tried) otherwise. On the CPU, OpenCV gets the cores torch does not use (at
+        least one) for the whole stream. The streamer's earlier
         choice (``streamer.core_split``, set by the overlapped stream) starts the stream, and
         the trials run only ``every`` frames in."""
         now = Split.current()
+        cv = None  # a CUDA network leaves the CPU to OpenCV as it is
+        if streamer.device.type == "cpu":
+            cv = max(1, (os.cpu_count() or 1) - now.torch_threads)
         if not thread_invariant(streamer) or now.torch_threads < 2:
-            return cls([], **kwargs)
+            return cls([], cv_threads=cv, **kwargs)
+        cv = 1 if cv is None else cv
         choice = getattr(streamer, "core_split", None)  # made with this many threads?
         if choice is not None and now.torch_threads - choice.torch_threads not in (0, 1):
             choice = None
-        return cls([now, Split(now.torch_threads - 1, 1)], choice=choice, **kwargs)
+        options = [Split(now.torch_threads, cv), Split(now.torch_threads - 1, cv)]
+        if choice is not None and choice not in options:
+            choice = None
+        return cls(options, choice=choice, cv_threads=cv, **kwargs)
+
+    def start(self) -> None:
+        """Before the stream's stages start: OpenCV's thread count for the whole stream (by
+        the one CoreSplit that owns the thread counts; call :meth:`restore` after)."""
+        if self.cv_threads is None:
+            return
+        if not self.owner and not self.options:
+            self.owner = _OWNER.acquire(blocking=False)
+        if self.owner and cv2.getNumThreads() != self.cv_threads:
+            cv2.setNumThreads(self.cv_threads)
 
     def _trial(self, index: int) -> int | None:
         """The trial frame ``index`` runs in (counted from the present round of trials)."""
@@ -144,6 +167,7 @@ class CoreSplit:
         self._last = now
 
     def restore(self) -> None:
+        """The thread counts as they were; call it after the stages' threads have joined."""
         if self.owner:
             self.original.apply()
             self.owner = False

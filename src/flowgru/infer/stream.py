@@ -269,11 +269,12 @@ def _run_overlapped(streamer, job, sinks, times, progress, on_frame, queue_size)
     producer = _Stage("flowgru-read-flow", read_and_flow, prepared_q, stop)
     writer_out: queue.Queue = queue.Queue()
     writer = _Stage("flowgru-write", write_all, writer_out, threading.Event())
+    split = CoreSplit.for_streamer(streamer)  # the network's threads: tried, the faster kept
+    split.start()  # OpenCV's threads, fixed before any stage runs OpenCV
     producer.start()
     writer.start()
     index = 0
     error: BaseException | None = None
-    split = CoreSplit.for_streamer(streamer)  # the network's threads: tried, the faster kept
     try:
         while True:
             item = _get(prepared_q, producer)
@@ -307,7 +308,6 @@ def _run_overlapped(streamer, job, sinks, times, progress, on_frame, queue_size)
         times.network_threads = torch.get_num_threads()
         if split.choice is not None:  # later streams start with it
             streamer.core_split = split.choice
-        split.restore()
         stop.set()
         while producer.is_alive():  # unblock a producer waiting on a full queue
             with contextlib.suppress(queue.Empty):
@@ -320,6 +320,7 @@ def _run_overlapped(streamer, job, sinks, times, progress, on_frame, queue_size)
             except queue.Full:
                 continue
         writer.join()
+        split.restore()  # after the stages: no thread is inside OpenCV now
         ended = writer_out.get_nowait() if not writer_out.empty() else None
         if error is None and ended is not None and ended.error is not None:
             raise ended.error
