@@ -127,6 +127,12 @@ def test_sintel_bad_files(tmp_path):
     dpt.write_bytes(dpt.read_bytes()[:-8])
     with pytest.raises(DataError, match="frame_0002.dpt.*truncated"):
         read_dpt(dpt)
+    (seq,) = list_layout("sintel", tmp_path)
+    cam = tmp_path / "training/camdata_left/alley_1/frame_0003.cam"
+    M = np.array([[200.0, 0, 4], [0, 200, 3], [0, 0, 1]])  # another focal length
+    cam.write_bytes(cam.read_bytes()[:4] + M.tobytes() + cam.read_bytes()[76:])
+    with pytest.raises(DataError, match="frame_0003.cam.*intrinsics differ"):
+        camera_geometry(seq)
     cam = tmp_path / "training/camdata_left/alley_1/frame_0001.cam"
     cam.write_bytes(b"\0\0\0\0" + cam.read_bytes()[4:])
     with pytest.raises(DataError, match="frame_0001.cam.*tag"):

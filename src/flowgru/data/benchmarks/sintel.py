@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flowgru.data.benchmarks.common import FileDepth, FrameCamera, pick
+from flowgru.data.benchmarks.common import FileDepth, pick
 from flowgru.data.sequence import Sequence, image_size
 from flowgru.errors import DataError
 
@@ -105,11 +105,26 @@ def read_forward_flow(root: str | os.PathLike, scene: str, frame: int) -> np.nda
 
 
 @dataclass(frozen=True)
-class CamPoses:
-    paths: dict[int, Path] = field(repr=False)
+class SintelCamera:
+    """K and poses from the scene's ``.cam`` files; TAE takes one K per sequence, so a scene
+    whose intrinsics change between frames is an error naming the first that differs."""
 
-    def __call__(self, frame: int) -> np.ndarray:
-        return cam_to_world(read_cam(self.paths[frame])[1])
+    paths: dict[int, Path] = field(repr=False)
+    size: tuple[int, int]
+
+    def geometry(self) -> tuple[np.ndarray, dict[int, np.ndarray]]:
+        K, poses = None, {}
+        for frame, path in sorted(self.paths.items()):
+            M, N = read_cam(path)
+            if K is None:
+                K = M
+            elif not np.allclose(M, K, rtol=1e-9, atol=0):
+                raise DataError(
+                    f"{path}: intrinsics differ from the scene's first frame; TAE needs one K "
+                    "per sequence"
+                )
+            poses[frame] = cam_to_world(N)
+        return K, poses
 
 
 def _training(root: Path) -> Path:
@@ -153,10 +168,7 @@ def list_sintel_sequences(
         first = depth[min(depth)]
         size = read_dpt(first).shape
         cams = {f: train / "camdata_left" / scene / f"frame_{f:04d}.cam" for f in numbers}
-        M = read_cam(cams[numbers[0]])[0] if cams[numbers[0]].is_file() else None
-        camera = None
-        if M is not None:
-            camera = FrameCamera(M, size, tuple(numbers), CamPoses(cams))
+        camera = SintelCamera(cams, size) if cams[numbers[0]].is_file() else None
         sequences.append(
             Sequence(
                 key=scene,
