@@ -57,7 +57,7 @@ def test_scannet_tae_equals_the_vda_protocol(tmp_path):
     disp = (0.7 / np.maximum(gts, 0.5) + 0.02 + rng.normal(0, 0.003, gts.shape)).astype(np.float32)
     pred = tmp_path / "pred"
     pred.mkdir()
-    np.savez(pred / "scene0000_00.npz", depths=disp)
+    np.savez(pred / "scene0000_00_depths.npz", depths=disp)  # as VDA's run.py names it
     m = _run(
         tmp_path,
         "--benchmark",

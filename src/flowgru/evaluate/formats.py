@@ -10,7 +10,7 @@ that exists for the sequence's first predicted frame decides, for the whole sequ
 OpenEXR is not offered: the OpenCV build here has no EXR codec (convert to ``.npy``).
 
 Per video (as Video Depth Anything writes ``NAME_depths.npz``): one T×H×W array for the
-sequence, found at ``PRED/<rel_dir>.npz`` / ``PRED/<rel_dir>.npy`` or inside the folder
+sequence, found at ``PRED/<rel_dir>.npz`` / ``.npy`` / ``_depths.npz`` or inside the folder
 ``PRED/<rel_dir>/`` as its only ``*.npz`` / ``*.npy`` file; an ``.npz`` holds it under the
 key ``depths`` (or ``depth``, ``disparity``, or as its only array). Map ``i`` belongs to the
 sequence's ``i``-th frame; the array must have exactly as many maps as the sequence frames.
@@ -22,12 +22,12 @@ Values are what the method outputs (``pred_kind``): ``depth``, ``disparity`` or
 from __future__ import annotations
 
 import os
-import zipfile
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from flowgru.arrays import check_image_header, check_real, load_npy, load_npz_member
 from flowgru.errors import ConfigError, DataError
 
 PRED_KINDS = ("depth", "disparity", "inverse-depth")
@@ -71,13 +71,11 @@ def read_map(path: Path, png_scale: float = 256.0) -> np.ndarray:
         raise DataError(f"{path}: prediction not found")
     ext = path.suffix.lower()
     if ext == ".npy":
-        try:
-            array = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as exc:
-            raise DataError(f"{path}: not a readable .npy array ({exc})") from None
+        array = load_npy(path)  # header first: dtype, claimed size against the file
         if array.ndim == 3 and array.shape[0] == 1:
             array = array[0]
     elif ext in (".png", ".tif", ".tiff"):
+        check_image_header(path, "prediction")
         array = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_UNCHANGED)
         if array is None:
             what = "PNG" if ext == ".png" else "TIFF"
@@ -93,31 +91,18 @@ def read_map(path: Path, png_scale: float = 256.0) -> np.ndarray:
         raise DataError(f"{path}: unsupported prediction format {ext!r}")
     if array.ndim != 2:
         raise DataError(f"{path}: expected one H×W map, got shape {array.shape}")
-    if not np.issubdtype(array.dtype, np.number):
-        raise DataError(f"{path}: expected numbers, got dtype {array.dtype}")
+    check_real(array.dtype, str(path))  # strings, bools and complex are no depth
     return np.asarray(array, dtype=np.float32)
 
 
 def read_video_array(path: Path) -> np.ndarray:
     """The T×H×W array of a per-video file (``.npy`` memory-mapped, ``.npz`` loaded)."""
     path = Path(path)
-    try:
-        if path.suffix.lower() == ".npy":
-            array = np.load(path, mmap_mode="r", allow_pickle=False)
-        else:
-            with np.load(path, allow_pickle=False) as z:
-                names = list(z.files)
-                key = next((k for k in VIDEO_KEYS if k in names), None)
-                if key is None and len(names) == 1:
-                    key = names[0]
-                if key is None:
-                    raise DataError(
-                        f"{path}: no array named {' / '.join(VIDEO_KEYS)} (holds "
-                        f"{', '.join(names) or 'nothing'})"
-                    )
-                array = z[key]
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise DataError(f"{path}: not a readable array file ({exc})") from None
+    if path.suffix.lower() == ".npy":
+        array = load_npy(path, mmap=True)
+    else:
+        array = load_npz_member(path, VIDEO_KEYS)
+    check_real(array.dtype, str(path))
     if array.ndim == 4 and array.shape[1] == 1:
         array = array[:, 0]
     if array.ndim != 3:
@@ -127,8 +112,8 @@ def read_video_array(path: Path) -> np.ndarray:
 
 def _video_file(pred_dir: Path, rel_dir: Path) -> Path | None:
     base = pred_dir / rel_dir
-    for ext in (".npz", ".npy"):
-        candidate = base.with_name(base.name + ext)
+    for suffix in (".npz", ".npy", "_depths.npz"):  # _depths.npz: Video Depth Anything's name
+        candidate = base.with_name(base.name + suffix)
         if candidate.is_file():
             return candidate
     if base.is_dir():
