@@ -6,6 +6,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from flowgru import capability
 from flowgru.errors import ConfigError
 from flowgru.train import checkpoint as ckpt
 from flowgru.train import distributed as dist_utils
@@ -27,6 +28,8 @@ class FakeCuda:
         monkeypatch.setattr(cuda, "set_device", self.set_device)
         monkeypatch.setattr(cuda, "get_rng_state", self.get_rng_state)
         monkeypatch.setattr(cuda, "set_rng_state", self.set_rng_state)
+        gpus = [capability.CudaDevice(i, f"GPU {i}", (8, 0), 1 << 30) for i in range(self.count)]
+        monkeypatch.setattr(capability, "cuda_devices", lambda: gpus)
 
         def every_gpu(*_):
             raise AssertionError("the rank's own GPU only")
@@ -97,6 +100,7 @@ def test_one_gpu_per_local_rank_and_nccl(monkeypatch, torchrun_env):
     monkeypatch.setattr(dist_utils.dist, "init_process_group", init_process_group)
     info = dist_utils.init_distributed("auto")
     assert info.device == torch.device("cuda", 2) and fake.current == 2
+    assert info.device_reason == "auto: cuda:2 (GPU 2, sm_80)"
     assert (info.rank, info.world_size, info.local_rank, info.backend) == (6, 8, 2, "nccl")
     assert joined["backend"] == "nccl" and joined["device_id"] == torch.device("cuda", 2)
     assert (joined["rank"], joined["world_size"]) == (6, 8)
@@ -108,6 +112,7 @@ def test_single_process_on_a_gpu_machine(monkeypatch):
     FakeCuda(2).install(monkeypatch)
     info = dist_utils.init_distributed("auto")
     assert info.device == torch.device("cuda", 0) and not info.distributed
+    assert info.device_reason == "auto: cuda:0 (GPU 0, sm_80)"
     assert dist_utils.init_distributed("cpu").device == torch.device("cpu")
 
 
@@ -145,3 +150,73 @@ def test_rng_round_trip_on_the_cpu_is_exact():
     expected = torch.rand(5)
     ckpt.set_rng_state(state)
     assert torch.equal(torch.rand(5), expected)
+
+
+@pytest.fixture
+def cuda_flags():
+    before = (
+        torch.backends.cuda.matmul.allow_tf32,
+        torch.backends.cudnn.allow_tf32,
+        torch.backends.cudnn.benchmark,
+        torch.backends.cudnn.deterministic,
+        torch.are_deterministic_algorithms_enabled(),
+        torch.is_deterministic_algorithms_warn_only_enabled(),
+    )
+    yield
+    torch.backends.cuda.matmul.allow_tf32, torch.backends.cudnn.allow_tf32 = before[:2]
+    torch.backends.cudnn.benchmark, torch.backends.cudnn.deterministic = before[2:4]
+    torch.use_deterministic_algorithms(before[4], warn_only=before[5])
+
+
+@pytest.mark.parametrize(
+    ("setting", "device", "on", "benchmark"),
+    [
+        ("auto", "cpu", True, None),
+        ("auto", "cuda", False, True),  # off on CUDA: autotuned, no false promise
+        (True, "cuda", True, False),
+        (False, "cpu", False, None),
+    ],
+)
+def test_deterministic_means_what_it_says_per_device(cuda_flags, setting, device, on, benchmark):
+    from flowgru.train.state import apply_determinism
+
+    info = apply_determinism(setting, torch.device(device))
+    assert info["deterministic"] is on and torch.are_deterministic_algorithms_enabled() is on
+    assert info["cudnn_benchmark"] is benchmark
+    assert torch.backends.cudnn.benchmark is bool(benchmark)
+    if device == "cuda":  # the docs' promise: not bit-identical there, whatever the setting
+        assert "not bit for bit" in info["reproducibility"]
+        assert "grid_sample" in info["reproducibility"]
+    else:
+        assert info["reproducibility"].startswith("bit-identical")
+
+
+@pytest.mark.parametrize(
+    ("setting", "precision", "expected"),
+    [("auto", "fp32", False), ("auto", "bf16", True), (True, "fp32", True), (False, "bf16", False)],
+)
+def test_training_tf32_is_explicit(monkeypatch, cuda_flags, setting, precision, expected):
+    from flowgru.train.state import apply_tf32
+
+    FakeCuda(1).install(monkeypatch)  # an sm_80 GPU
+    assert apply_tf32(setting, precision, torch.device("cuda", 0)) is expected
+    assert torch.backends.cudnn.allow_tf32 is expected
+    assert torch.backends.cuda.matmul.allow_tf32 is expected
+    assert apply_tf32(setting, precision, torch.device("cpu")) is None
+
+
+def test_train_device_flag_and_the_config_keys(tmp_path):
+    import argparse
+
+    from flowgru.commands import train as train_cmd
+    from flowgru.train.config import config_from_dict
+
+    parser = argparse.ArgumentParser()
+    train_cmd.register(parser.add_subparsers(), "train")
+    args = parser.parse_args(["train", "--config", "x.yaml", "--device", "cpu"])
+    assert args.device == "cpu"
+    cfg = config_from_dict({"train": {"deterministic": True, "tf32": "auto"}})
+    assert cfg.train.deterministic is True and cfg.train.tf32 == "auto"
+    assert config_from_dict({}).train.deterministic == "auto"
+    with pytest.raises(ConfigError, match="train.tf32 must be auto, true or false"):
+        config_from_dict({"train": {"tf32": "fast"}})

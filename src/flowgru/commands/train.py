@@ -35,6 +35,12 @@ def register(subparsers, name: str = "train", help_text: str | None = None) -> N
         metavar="KEY=VALUE",
         help="override a config key, e.g. train.bptt=3",
     )
+    p.add_argument(
+        "--device",
+        choices=("auto", "cpu", "cuda"),
+        default=None,
+        help="train.device (auto: a GPU per process when there are enough, else the CPU)",
+    )
     p.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
     p.set_defaults(func=run)
 
@@ -47,7 +53,10 @@ def run(args: argparse.Namespace) -> int:
     keep_freed_memory()  # a step reuses the blocks of the step before: no page faults
     from flowgru.train.config import dump_config, load_config
 
-    cfg = load_config(args.config, args.overrides)
+    overrides = list(args.overrides)
+    if args.device is not None:
+        overrides.append(f"train.device={args.device}")
+    cfg = load_config(args.config, overrides)
     if args.print_config:
         print(dump_config(cfg), end="")
         return 0

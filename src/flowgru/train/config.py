@@ -95,7 +95,10 @@ class TrainConfig:
     ``.safetensors``) whose weights start the run (fine-tuning), ignored when resuming.
     ``progress``: a tqdm bar on stderr; ``tensorboard``: write ``OUT/tb``; ``channels_last``:
     the network's weights in the channels-last memory format (oneDNN's native layout on CPUs;
-    faster in fp32 and bf16, docs/performance.md)."""
+    faster in fp32 and bf16, docs/performance.md). ``deterministic``: ``auto`` (on on the CPU,
+    off with cuDNN autotuning on CUDA, where grid_sample's backward is nondeterministic
+    anyway), true or false (docs/training.md). ``tf32``: CUDA's fp32 convs and matmuls as
+    TF32 (``auto``: off for fp32, on for bf16)."""
 
     epochs: int = 200
     batch_size: int = 16
@@ -109,7 +112,8 @@ class TrainConfig:
     keep_last: int = 3
     max_steps: int | None = None
     init_from: str | None = None
-    deterministic: bool = True
+    deterministic: bool | str = "auto"
+    tf32: bool | str = "auto"
     progress: bool = True
     tensorboard: bool = True
     channels_last: bool = True
@@ -252,6 +256,9 @@ def _check(cfg: Config) -> None:
         raise ConfigError(f"optim.milestones must be ascending epochs >= 1, got {o.milestones}")
     if t.precision not in PRECISIONS:
         raise ConfigError(f"train.precision must be one of {list(PRECISIONS)}, got {t.precision!r}")
+    for key in ("deterministic", "tf32"):
+        if getattr(t, key) not in (True, False, "auto"):
+            raise ConfigError(f"train.{key} must be auto, true or false, got {getattr(t, key)!r}")
     if t.device not in DEVICES:
         raise ConfigError(f"train.device must be one of {list(DEVICES)}, got {t.device!r}")
     for key in ("epochs", "batch_size", "bptt", "log_every", "image_every", "ckpt_every"):
@@ -261,6 +268,20 @@ def _check(cfg: Config) -> None:
         raise ConfigError(f"train.keep_last must be >= 1, got {t.keep_last}")
     if t.max_steps is not None and t.max_steps < 1:
         raise ConfigError(f"train.max_steps must be null or >= 1, got {t.max_steps}")
+    for key, value, low, high in (
+        ("data.workers", d.workers, 0, 256),
+        ("data.samples", d.samples, 1, None),
+        ("data.frame_offset", d.frame_offset, 0, None),
+        ("val.every", v.every, 1, None),
+        ("val.frames", v.frames, 1, None),
+        ("val.sequences", v.sequences, 1, None),
+    ):
+        if value < low or (high is not None and value > high):
+            bound = f"in [{low}, {high}]" if high is not None else f">= {low}"
+            raise ConfigError(f"{key} must be {bound}, got {value}")
+    for key, size in (("data.crop", d.crop), ("val.size", v.size)):
+        if size is not None and max(size) > 16384:
+            raise ConfigError(f"{key} must be at most 16384 pixels a side, got {size}")
 
 
 def config_from_dict(data: dict[str, Any] | None) -> Config:
@@ -298,6 +319,40 @@ def config_from_dict(data: dict[str, Any] | None) -> Config:
 
 
 # --------------------------------------------------------------------------- overrides, files
+class _StrictLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses a key given twice in one mapping (YAML would keep the
+    last silently) and keys that are not names."""
+
+
+def _mapping(loader: _StrictLoader, node: yaml.MappingNode, deep: bool = False) -> dict:
+    loader.flatten_mapping(node)
+    seen: dict[Any, int] = {}
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=True)
+        if not isinstance(key, str):
+            raise yaml.constructor.ConstructorError(
+                None, None, f"key {key!r} is not a name", key_node.start_mark
+            )
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                None,
+                None,
+                f"key {key!r} given twice (first at line {seen[key] + 1})",
+                key_node.start_mark,
+            )
+        seen[key] = key_node.start_mark.line
+    return yaml.SafeLoader.construct_mapping(loader, node, deep=deep)
+
+
+_StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _mapping)
+
+
+def load_yaml(text: str) -> Any:
+    """YAML as plain data (safe: no tags that build objects), duplicate keys refused;
+    yaml.YAMLError, or RecursionError for absurdly deep nesting."""
+    return yaml.load(text, Loader=_StrictLoader)  # a SafeLoader subclass: no object tags
+
+
 def yaml_problem(exc: yaml.YAMLError) -> str:
     """A YAML error as one line: the problem and where (line, column)."""
     problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
@@ -366,9 +421,11 @@ def load_config(
     if name_or_path is not None:
         path = resolve_config(name_or_path)
         try:
-            data = yaml.safe_load(path.read_text(encoding="utf-8"))
+            data = load_yaml(path.read_text(encoding="utf-8"))
         except yaml.YAMLError as exc:
             raise ConfigError(f"{path}: not valid YAML ({yaml_problem(exc)})") from None
+        except RecursionError:
+            raise ConfigError(f"{path}: not a config: nested too deeply") from None
         except UnicodeDecodeError as exc:
             raise ConfigError(f"{path}: not a UTF-8 text file ({exc.reason})") from None
         if data is None:

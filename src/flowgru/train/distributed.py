@@ -22,6 +22,7 @@ class DistInfo:
     local_rank: int = 0
     device: torch.device = torch.device("cpu")
     backend: str | None = None
+    device_reason: str = "requested"  # what train.device auto chose, and why
 
     @property
     def is_main(self) -> bool:
@@ -74,8 +75,9 @@ def init_distributed(device: str = "auto") -> DistInfo:
     """Join the process group when launched by torchrun; a single-process DistInfo otherwise."""
     rank, world, local = env_world()
     dev = pick_device(device, local)
+    reason = "requested" if device != "auto" else _auto_reason(dev)
     if world <= 1:
-        return DistInfo(0, 1, 0, dev, None)
+        return DistInfo(0, 1, 0, dev, None, reason)
     backend = "nccl" if dev.type == "cuda" else "gloo"
     if not dist.is_initialized():
         kwargs: dict[str, Any] = {}
@@ -84,7 +86,15 @@ def init_distributed(device: str = "auto") -> DistInfo:
         dist.init_process_group(
             backend, init_method="env://", rank=rank, world_size=world, **kwargs
         )
-    return DistInfo(rank, world, local, dev, backend)
+    return DistInfo(rank, world, local, dev, backend, reason)
+
+
+def _auto_reason(device: torch.device) -> str:
+    from flowgru import capability
+
+    if device.type == "cuda":
+        return f"auto: {capability.describe_cuda(capability.cuda_device(device))}"
+    return f"auto: the CPU, as {capability.cuda_unavailable_reason()}"
 
 
 def cleanup() -> None:

@@ -10,7 +10,8 @@ runner is wrapped in DistributedDataParallel (one forward per backward), each pr
 ``batch_size / world_size`` clips of a DistributedSampler's share, and only rank 0 logs and
 writes checkpoints. Runs are deterministic for a seed: the clips are a function of (seed,
 epoch, index), the model is initialised from the seed, and a resumed run skips the batches of
-the epoch already done, so it ends with the same parameters as an uninterrupted one.
+the epoch already done, so it ends with the same parameters as an uninterrupted one (bit for
+bit on the CPU; on CUDA to rounding, :func:`flowgru.train.state.apply_determinism`).
 
 Outputs in ``out_dir``: ``checkpoints/ckpt_STEP.pt``, ``log.jsonl`` (one JSON object per
 line: ``event`` = ``start`` | ``train`` | ``val`` | ``checkpoint`` | ``end``), ``tb/``
@@ -194,12 +195,16 @@ def _train(cfg: Config, out_dir: Path, resume: bool, info: dist_utils.DistInfo) 
         ids = [device.index] if device.type == "cuda" else None
         runner = nn.parallel.DistributedDataParallel(runner, device_ids=ids)
     log = RunLog(out_dir, info.is_main, t.tensorboard)
+    if info.is_main and info.device_reason != "requested":
+        print(f"train.device {info.device_reason}", file=sys.stderr)  # what auto chose
     log.event(
         "start",
         step=run.step,
         epoch=run.epoch,
         world_size=info.world_size,
         device=str(device),
+        device_reason=info.device_reason,
+        **run.settings,  # deterministic, cudnn_benchmark, reproducibility, tf32
         resumed_from=resumed_from,
         batches_per_epoch=batches_per_epoch,
         total_steps=total_steps,
@@ -247,7 +252,7 @@ def _start(
     else:
         if t.init_from:
             _init_weights(run.net, t.init_from)
-        seed_everything(t.seed + info.rank, t.deterministic)
+        seed_everything(t.seed + info.rank)
     if info.is_main:  # after the resume checks: a refused resume leaves the run as it was
         write_text(out_dir / "config.yaml", dump_config(cfg))
     return latest or None
