@@ -22,4 +22,4 @@ PROTOCOLS = ("paper", "official")  # evaluation: eqs. 14-15 as printed, or the a
 # fractional Eigen crops, none, and the video benchmarks' pixel crops (evaluate.accuracy)
 CROPS = ("garg", "eigen", "none", "scannet", "kitti-vda", "nyu")
 # named video-depth benchmarks of flowgru evaluate --benchmark (flowgru.evaluate.benchmarks)
-BENCHMARKS = ("scannet-tae", "scannet", "sintel", "bonn", "kitti-eigen")
+BENCHMARKS = ("scannet-tae", "scannet", "sintel", "bonn", "kitti-eigen", "nyu")

@@ -221,3 +221,27 @@ def test_shipped_splits_by_name():
     assert read_split("eigen-first-frame").format == "image_paths"
     with pytest.raises(DataError, match="not found"):
         read_split("eigen-nope")
+
+
+# -- NYU-v2 sync sequences ---------------------------------------------------------------------
+def test_nyu_sync_layout(tmp_path):
+    scene = tmp_path / "sync" / "kitchen_0028b"
+    scene.mkdir(parents=True)
+    rng = np.random.default_rng(7)
+    maps = {}
+    for n in (0, 1, 2, 5):  # a gap: frames are numbered by position, named by stem
+        cv2.imwrite(str(scene / f"rgb_{n:05d}.jpg"), rng.integers(0, 255, (12, 16, 3), np.uint8))
+        mm = rng.integers(500, 9000, (12, 16)).astype(np.uint16)
+        cv2.imwrite(str(scene / f"sync_depth_{n:05d}.png"), mm)
+        maps[n] = mm
+    (seq,) = list_layout("nyu", tmp_path)
+    assert seq.key == "kitchen_0028b" and seq.frames == [0, 1, 2, 3]
+    assert seq.relative_path(3, ".npy") == Path("kitchen_0028b/rgb_00005.npy")
+    np.testing.assert_allclose(seq.ground_truth(3), maps[5] / 1000.0, rtol=1e-6)
+    assert seq.camera is None
+    with pytest.raises(DataError, match="no camera poses"):
+        camera_geometry(seq)
+    assert list_layout("nyu", scene, max_frames=2)[0].frames == [0, 1]
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(DataError, match="no NYU-v2 scene"):
+        list_layout("nyu", tmp_path / "empty")

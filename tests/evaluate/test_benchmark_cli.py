@@ -235,3 +235,30 @@ def test_several_methods_in_one_table(tmp_path, capsys):
     args[args.index(f"noisy={tmp_path / 'noisy'}")] = f"exact={tmp_path / 'noisy'}"
     assert main(args) != 0
     assert "'exact' given twice" in capsys.readouterr().err
+
+
+def test_nyu_benchmark(tmp_path):
+    """NYU-v2 sync sequences: the nyu crop keeps rows 45:471, columns 41:601 (here 45:60,
+    41:56 of a 60 x 56 frame); no poses, so TAE is skipped and says why."""
+    scene = tmp_path / "nyu" / "sync" / "office_0001"
+    scene.mkdir(parents=True)
+    pred = tmp_path / "pred" / "office_0001"
+    pred.mkdir(parents=True)
+    rng = np.random.default_rng(8)
+    for n in range(3):
+        cv2.imwrite(str(scene / f"rgb_{n:05d}.jpg"), rng.integers(0, 255, (60, 56, 3), np.uint8))
+        mm = rng.integers(800, 9000, (60, 56)).astype(np.uint16)
+        cv2.imwrite(str(scene / f"sync_depth_{n:05d}.png"), mm)
+        np.save(pred / f"rgb_{n:05d}.npy", mm.astype(np.float32) / 1000.0)
+    m = _run(
+        tmp_path,
+        "--benchmark",
+        "nyu",
+        "--data",
+        str(tmp_path / "nyu"),
+        "--pred",
+        str(tmp_path / "pred"),
+    )
+    assert m["frames"] == 3 and m["abs_rel"] < 1e-3 and m["settings"]["crop"] == "nyu"
+    assert m["tae"] is None and "no camera poses" in m["settings"]["tae_skipped"]
+    assert m["opw_protocol"] == "nvds" and m["opw_frames"] == 2

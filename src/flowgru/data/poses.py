@@ -29,6 +29,7 @@ from flowgru.data.calib import read_calib_file, read_kitti_calib
 from flowgru.errors import DataError
 
 EARTH_RADIUS = 6378137.0
+BENCHMARK_KINDS = ("scannet", "sintel", "tum", "bonn", "nyu")  # flowgru.data.benchmarks
 
 
 def _camera_number(sequence) -> int:
@@ -120,6 +121,11 @@ def camera_geometry(sequence) -> tuple[np.ndarray, dict[int, np.ndarray]]:
     sequence's own ``camera`` source, else the KITTI-layout files above."""
     if getattr(sequence, "camera", None) is not None:
         return sequence.camera.geometry()
+    if getattr(sequence, "kind", "kitti") in BENCHMARK_KINDS:
+        raise DataError(
+            f"{sequence.key}: the {sequence.kind} data has no camera poses for TAE; pass "
+            "--no-tae to score without it"
+        )
     camera = _camera_number(sequence)
     drive = _drive_dir(sequence)
     date_dir = drive.parent

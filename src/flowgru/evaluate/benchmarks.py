@@ -11,6 +11,7 @@ source of every choice is in ``source`` and in docs/benchmarks.md.
 | ``sintel`` | sintel, final pass | first 100 | 70 m | none | vda-clip | flowgru / nvds |
 | ``bonn`` | bonn | first 110 | 10 m | none | vda-clip | flowgru / nvds |
 | ``kitti-eigen`` | kitti, the Eigen test drives | first 110 | 80 m | kitti-vda | vda-clip | flowgru / nvds |
+| ``nyu`` | nyu (sync sequences) | first 500 | 10 m | nyu | vda-clip | - / nvds |
 """  # noqa: E501
 
 from __future__ import annotations
@@ -98,6 +99,15 @@ BENCHMARKS = {
             "Video Depth Anything's KITTI setting (110 frames, rows 0:374, columns 0:1242, "
             "80 m) on the drives of the Eigen test split (VDA's own KITTI scene list is not "
             "recorded in our sources)",
+        ),
+        Benchmark(
+            "nyu",
+            "nyu",
+            {"max_frames": 500},
+            {**_VIDEO, "cap": 10.0, "crop": "nyu", "opw_protocol": "nvds"},
+            "Video Depth Anything's NYUv2-500 setting (500 frames, rows 45:471, columns 41:601, "
+            "10 m) on NYU-v2's sync sequences (VDA's own NYU extraction is not recorded in "
+            "our sources); no poses, so no TAE",
         ),
     )
 }

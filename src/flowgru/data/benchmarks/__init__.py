@@ -8,6 +8,7 @@ root.
 | ``scannet`` | ``scannet`` | SensReader export: color/, depth/ (mm), pose/, intrinsic/ |
 | ``sintel`` | ``sintel`` | MPI Sintel training: clean/ or final/, depth/, camdata_left/ |
 | ``tum``, ``bonn`` | ``tum`` | rgb.txt, depth.txt, groundtruth.txt; depth PNG / 5000 |
+| ``nyu`` | ``nyu`` | NYU-v2 "sync" sequences: rgb_NNNNN.jpg, sync_depth_NNNNN.png (mm) |
 | ``kitti`` | ``flowgru.data.kitti`` | KITTI raw (and synthetic drives) |
 
 ``list_layout(layout, root, **options)`` dispatches (docs/benchmarks.md).
@@ -19,7 +20,7 @@ import os
 
 from flowgru.errors import ConfigError
 
-LAYOUTS = ("kitti", "scannet", "sintel", "tum", "bonn")
+LAYOUTS = ("kitti", "scannet", "sintel", "tum", "bonn", "nyu")
 
 
 def list_layout(layout: str, root: str | os.PathLike, **options) -> list:
@@ -36,6 +37,10 @@ def list_layout(layout: str, root: str | os.PathLike, **options) -> list:
         from flowgru.data.benchmarks.tum import list_tum_sequences
 
         return list_tum_sequences(root, kind=layout, **options)
+    if layout == "nyu":
+        from flowgru.data.benchmarks.nyu import list_nyu_sequences
+
+        return list_nyu_sequences(root, **options)
     if layout == "kitti":
         from flowgru.data.groundtruth import list_sequences
 
