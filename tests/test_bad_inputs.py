@@ -345,6 +345,31 @@ def t_resume_other_width(t):
     return _train(t, None, "--resume"), ["ckpt_00000001.pt", "cannot resume", "model.width=0.25"]
 
 
+def t_duplicate_yaml_key(t):
+    text = "train:\n  epochs: 1\n  epochs: 5\n"
+    return _train(t, text), [f"{t}/cfg.yaml", "'epochs' given twice", "line 3"]
+
+
+def t_yaml_key_not_a_name(t):
+    return _train(t, "train:\n  1: 2\n"), [f"{t}/cfg.yaml", "key 1 is not a name"]
+
+
+def t_yaml_nested_too_deeply(t):
+    return _train(t, "a: " + "[" * 20000 + "]" * 20000 + "\n"), [f"{t}/cfg.yaml", "too deeply"]
+
+
+def t_workers_negative(t):
+    return _train(t, None, "--set", "data.workers=-1"), ["data.workers", "in [0, 256]", "-1"]
+
+
+def t_val_every_zero(t):
+    return _train(t, None, "--set", "val.every=0"), ["val.every", ">= 1", "got 0"]
+
+
+def t_crop_huge(t):
+    return _train(t, None, "--set", "data.crop=[1000000,64]"), ["data.crop", "16384"]
+
+
 # ------------------------------------------------------------------------------ evaluate
 def e_kitti_duplicate_frame(t):
     root = kitti_root(t / "data")
@@ -484,6 +509,59 @@ def e_missing_prediction(t):
 
 def e_cap_below_min(t):
     return _evaluate(t, "--cap", "1", "--min-depth", "5"), ["cap > min_depth"]
+
+
+def _npy_predictions(t: Path) -> Path:
+    pred = write_predictions(t / "pred")
+    for png in (pred / SEQ).glob("*.png"):
+        np.save(png.with_suffix(".npy"), np.full((32, 48), 10.0, np.float32))
+        png.unlink()
+    return pred
+
+
+def e_complex_prediction(t):
+    pred = _npy_predictions(t)
+    path = pred / SEQ / "0000000001.npy"
+    np.save(path, np.full((32, 48), 10 + 1j, np.complex64))
+    return _evaluate(t, pred=pred), [str(path), "complex64", "real numbers"]
+
+
+def e_npy_header_claims_2_48_elements(t):
+    pred = _npy_predictions(t)
+    path = pred / SEQ / "0000000001.npy"
+    with open(path, "wb") as f:  # a valid header claiming 2^48 float32, 1 KiB of data
+        header = {"descr": "<f4", "fortran_order": False, "shape": (1 << 24, 1 << 24)}
+        np.lib.format.write_array_header_1_0(f, header)
+        f.write(b"\0" * 1024)
+    return _evaluate(t, pred=pred), [str(path), "header claims", "truncated"]
+
+
+def e_png_header_60000_square(t):
+    import struct
+    import zlib
+
+    pred = write_predictions(t / "pred")
+    path = pred / SEQ / "0000000002.png"
+    ihdr = struct.pack(">IIBBBBB", 60000, 60000, 16, 0, 0, 0, 0)
+    chunk = b"IHDR" + ihdr
+    png = b"\x89PNG\r\n\x1a\n" + struct.pack(">I", 13) + chunk
+    path.write_bytes(png + struct.pack(">I", zlib.crc32(chunk)))
+    return _evaluate(t, pred=pred), [str(path), "60000x60000", "more than"]
+
+
+def s_string_array(t):
+    (t / "v.npy").parent.mkdir(exist_ok=True)
+    np.save(t / "v.npy", np.array([[["1.5"] * 48] * 32] * 3))
+    return _stab(t, t / "o", pred=t / "v.npy"), [f"{t}/v.npy", "<U3", "real numbers"]
+
+
+def s_frames_of_another_aspect(t):
+    frames = write_frames(t / "frames", size=(32, 32))
+    return _stab(t, t / "o", frames=frames), [f"{t}/frames", "aspect ratios differ"]
+
+
+def s_png_scale_zero(t):
+    return _stab(t, t / "o") + ["--png-scale", "0"], ["--png-scale", "> 0", "got 0"]
 
 
 # ------------------------------------------------------------------------------ flow
@@ -701,6 +779,12 @@ CASES = [
         t_set_without_equals,
         t_resume_and_force,
         t_resume_other_width,
+        t_duplicate_yaml_key,
+        t_yaml_key_not_a_name,
+        t_yaml_nested_too_deeply,
+        t_workers_negative,
+        t_val_every_zero,
+        t_crop_huge,
         e_pred_missing,
         e_kitti_duplicate_frame,
         e_data_missing,
@@ -724,6 +808,12 @@ CASES = [
         e_rgb_prediction,
         e_missing_prediction,
         e_cap_below_min,
+        e_complex_prediction,
+        e_npy_header_claims_2_48_elements,
+        e_png_header_60000_square,
+        s_string_array,
+        s_frames_of_another_aspect,
+        s_png_scale_zero,
         f_workers_zero,
         f_root_missing,
         f_tiny_frames,

@@ -174,3 +174,24 @@ def test_fuzz_trainer_checkpoint(tmp_path, name):
     assert errors > TRIES // 2
     for _, value in results:
         assert isinstance(value, dict) and "model" in value
+
+
+def test_fuzz_prediction_arrays(tmp_path):
+    """.npy per frame and .npz per video: every damage is refused by the header checks or
+    read back as a real array of the size its (valid) header gives."""
+    import io
+
+    from flowgru.evaluate.formats import read_map, read_video_array
+
+    buf = io.BytesIO()
+    np.save(buf, np.linspace(1, 80, 32 * 48, dtype=np.float32).reshape(32, 48))
+    results, errors = _fuzz(tmp_path, "m.npy", buf.getvalue(), read_map, seed=11)
+    assert errors > 0
+    for _, result in results:
+        assert result.dtype == np.float32 and result.ndim == 2
+    buf = io.BytesIO()
+    np.savez(buf, depths=np.ones((3, 16, 24), np.float32))
+    results, errors = _fuzz(tmp_path, "v.npz", buf.getvalue(), read_video_array, seed=12)
+    assert errors > 0
+    for _, result in results:
+        assert result.ndim == 3 and result.dtype.kind in "iuf"

@@ -46,14 +46,13 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from flowgru.errors import ConfigError
+    from flowgru.numbers import check_number
     from flowgru.stabilize import StabilizerParams, stabilize
 
+    check_number(args.png_scale, "--png-scale", low=0, low_open=True)
     params = StabilizerParams()
     if args.strength is not None:
-        if not 0.0 <= args.strength <= 1.0:
-            raise ConfigError(f"--strength must lie in [0, 1], got {args.strength}")
-        params.w_max = args.strength
+        params.w_max = check_number(args.strength, "--strength", low=0, high=1)
     bar = tqdm(unit="frame", desc="stabilize", disable=args.quiet, file=sys.stderr)
     try:
         summary = stabilize(

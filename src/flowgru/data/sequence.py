@@ -71,9 +71,15 @@ def read_rgb(path: str | Path) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise DataError(f"{path}: image not found")
+    from flowgru.arrays import check_image_header, to_rgb8
+
+    check_image_header(path, "frame")
     image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise DataError(f"{path}: not a readable image (corrupt or truncated)")
+    if image is None:  # 32-bit float TIFFs decode only unchanged
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if image is None:
+            raise DataError(f"{path}: not a readable image (corrupt or truncated)")
+        return to_rgb8(image, path)
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 

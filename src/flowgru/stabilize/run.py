@@ -25,6 +25,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from flowgru.arrays import load_npy
 from flowgru.data.naming import check_unique_frames, natural_sorted
 from flowgru.errors import DataError
 from flowgru.evaluate.accuracy import check_prediction
@@ -84,7 +85,7 @@ def list_predictions(pred: str | os.PathLike, png_scale: float = 256.0) -> Predi
     if not files and len(arrays) == 1:
         return PredictionList(arrays[0], array=read_video_array(arrays[0]))
     if len(files) == 1 and files[0].suffix.lower() == ".npy":
-        array = np.load(files[0], mmap_mode="r", allow_pickle=False)
+        array = load_npy(files[0], mmap=True)
         if array.ndim == 3 and array.shape[0] > 1:
             return PredictionList(files[0], array=array)
     if not files:
@@ -156,6 +157,17 @@ class _Run:
             )
         return depth
 
+    def check_aspect(self, frame: tuple[int, int], depth: tuple[int, int]) -> None:
+        """DataError when frames and maps differ in aspect ratio by more than 1 % (as in
+        ``evaluate``): the frames would be distorted to the maps' size, not rescaled."""
+        (fh, fw), (dh, dw) = frame, depth
+        if abs((fw / fh) / (dw / dh) - 1.0) > 0.01:
+            raise DataError(
+                f"{self.source.path}: frames are {fw}x{fh}, the maps of {self.preds.source} "
+                f"{dw}x{dh}; their aspect ratios differ by more than 1 %: these maps were not "
+                "made from these frames"
+            )
+
     def run(self) -> None:
         """Every frame; DataError when frames and maps do not match one to one."""
         from flowgru.infer.stream import FrameResult
@@ -170,6 +182,8 @@ class _Run:
                 )
             depth = self.depth(index)
             small = rgb
+            if index == 0:
+                self.check_aspect(rgb.shape[:2], depth.shape)
             if rgb.shape[:2] != depth.shape:
                 small = cv2.resize(rgb, depth.shape[::-1], interpolation=cv2.INTER_AREA)
             t1 = time.perf_counter()

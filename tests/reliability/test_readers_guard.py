@@ -1,0 +1,54 @@
+"""Readers check headers and kinds before use (``flowgru.arrays``); what they still accept."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from flowgru.arrays import load_npy, load_npz_member, to_rgb8
+from flowgru.data.sequence import read_rgb
+from flowgru.errors import DataError
+
+
+def test_float32_tiff_frame_is_read_not_called_corrupt(tmp_path):
+    gray = np.linspace(0, 1, 20 * 30, dtype=np.float32).reshape(20, 30)
+    cv2.imwrite(str(tmp_path / "f.tif"), gray)
+    rgb = read_rgb(tmp_path / "f.tif")
+    assert rgb.shape == (20, 30, 3) and rgb.dtype == np.uint8
+    assert rgb[0, 0, 0] == 0 and rgb[-1, -1, 0] == 255  # [0, 1] floats scaled to 0..255
+
+
+def test_sixteen_bit_and_alpha_images_become_rgb8(tmp_path):
+    image = np.zeros((4, 5, 4), np.uint16)
+    image[..., 2] = 65535  # red in BGR(A)
+    rgb = to_rgb8(image, tmp_path / "x.png")
+    assert rgb.shape == (4, 5, 3) and (rgb[..., 0] == 255).all() and (rgb[..., 2] == 0).all()
+    with pytest.raises(DataError, match="NaN"):
+        to_rgb8(np.full((2, 2), np.nan, np.float32), tmp_path / "n.tif")
+
+
+@pytest.mark.parametrize("array", [np.ones((3, 3), bool), np.array(["1.0", "2.0"])])
+def test_npy_of_no_real_numbers_is_refused(tmp_path, array):
+    np.save(tmp_path / "a.npy", array)
+    with pytest.raises(DataError, match="expected real numbers"):
+        load_npy(tmp_path / "a.npy")
+
+
+def test_truncated_npy_is_named_before_reading(tmp_path):
+    np.save(tmp_path / "a.npy", np.ones((10, 10), np.float32))
+    data = (tmp_path / "a.npy").read_bytes()
+    (tmp_path / "a.npy").write_bytes(data[:-40])
+    with pytest.raises(DataError, match=r"claims shape \(10, 10\) \(400 bytes"):
+        load_npy(tmp_path / "a.npy", mmap=True)
+
+
+def test_npz_member_too_big_for_memory(tmp_path, monkeypatch):
+    np.savez(tmp_path / "v.npz", depths=np.ones((2, 8, 8), np.float32))
+    import flowgru.arrays
+
+    monkeypatch.setattr(flowgru.arrays, "available_memory", lambda: 600)
+    with pytest.raises(DataError, match="needs 0.0 GiB, more than half"):
+        load_npz_member(tmp_path / "v.npz", ("depths",))
+    monkeypatch.setattr(flowgru.arrays, "available_memory", lambda: None)
+    assert load_npz_member(tmp_path / "v.npz", ("depths",)).shape == (2, 8, 8)
