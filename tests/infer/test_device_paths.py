@@ -146,3 +146,25 @@ def test_export_leaves_the_callers_model_as_it_was(tmp_path):
     conv = model.encoder.rgb.modules()
     weights = [m.weight for m in conv if isinstance(m, torch.nn.Conv2d)]
     assert weights and all(w.is_contiguous(memory_format=torch.channels_last) for w in weights)
+
+
+def test_demo_takes_a_device_and_refuses_a_missing_one_first(tmp_path, capsys, monkeypatch):
+    from flowgru.cli import main
+
+    monkeypatch.setattr(capability, "cuda_devices", lambda: [])
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--frames", "2", "--device", "cuda"]) == 1
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith("flowgru demo: error: device 'cuda' requested but ")
+    assert not out.exists()  # nothing rendered
+
+
+def test_train_auto_device_is_said(tmp_path, capsys, monkeypatch):
+    from flowgru.train import distributed as dist_utils
+
+    for key in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "LOCAL_WORLD_SIZE"):
+        monkeypatch.delenv(key, raising=False)
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    info = dist_utils.init_distributed("auto")
+    assert info.device == torch.device("cpu")
+    assert info.device_reason.startswith("auto: the CPU, as ")

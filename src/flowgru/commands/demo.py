@@ -23,6 +23,12 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=4242, help="seed of the drive (unseen)")
     p.add_argument("--frames", type=int, default=60, help="frames of the drive")
     p.add_argument("--flow", default="dis", help="flow backend the models see (dis)")
+    p.add_argument(
+        "--device",
+        default="cpu",
+        metavar="cpu|cuda|auto",
+        help="torch device of the two models (default cpu: the demo's numbers as documented)",
+    )
     p.set_defaults(func=run)
     return p
 
@@ -31,8 +37,10 @@ def run(args: argparse.Namespace) -> int:
     from flowgru.infer.heap import keep_freed_memory
 
     keep_freed_memory()  # a step reuses the blocks of the step before: no page faults
+    from flowgru.infer.streamer import resolve_device
     from flowgru.outputs import demo_folder
 
+    resolve_device(args.device)  # a device that is not there: refused before any work
     start = time.perf_counter()
     out: Path = args.out
     owned = demo_folder(out)  # refuses a foreign metrics.json, pred/, ... before any work
@@ -56,7 +64,9 @@ def _run(args: argparse.Namespace, out: Path, start: float) -> int:
     seq = demo.render_drive(out / "data", args.seed, args.frames, size)
     print("streaming the drive through the bundled models")
     for label, (model, model_size) in models.items():
-        demo.predict_sequence(model, model_size, seq, roots[label], flow=args.flow)
+        demo.predict_sequence(
+            model, model_size, seq, roots[label], flow=args.flow, device=args.device
+        )
     demo.write_ground_truth(seq, roots[demo.GROUND_TRUTH])
     demo.write_video(out / "demo.mp4", seq, roots)
     print("scoring (Eigen metrics, TDT with the ground-truth flow)")

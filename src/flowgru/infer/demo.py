@@ -38,8 +38,11 @@ def render_drive(out: Path, seed: int, frames: int, size: tuple[int, int]):
     return list_sequences(out)[0]
 
 
-def predict_sequence(model, size, seq, pred_root: Path, flow: str = "dis") -> None:
-    """Depth PNGs of every frame of ``seq`` under ``pred_root`` (the ``predict`` engine)."""
+def predict_sequence(
+    model, size, seq, pred_root: Path, flow: str = "dis", device: str = "cpu"
+) -> None:
+    """Depth PNGs of every frame of ``seq`` under ``pred_root`` (the ``predict`` engine, fp32
+    on ``device``)."""
     from flowgru.infer.sinks import DepthPngSink
     from flowgru.infer.stream import StreamJob, stream
     from flowgru.infer.streamer import DepthStreamer
@@ -50,7 +53,7 @@ def predict_sequence(model, size, seq, pred_root: Path, flow: str = "dis") -> No
         lambda i: seq.relative_path(seq.frames[i], ".png"),
         count=len(seq.frames),
     )
-    streamer = DepthStreamer(model, flow=flow, size=size, precision="fp32")
+    streamer = DepthStreamer(model, flow=flow, size=size, precision="fp32", device=device)
     stream(streamer, job, [DepthPngSink(pred_root)])
 
 
