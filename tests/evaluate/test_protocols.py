@@ -387,3 +387,10 @@ def test_runner_vda_clip_alignment_recovers_an_affine_disparity(drive):
             accuracy_mean="clips",
         )
     assert out["abs_rel"] < 1e-4 and out["settings"]["align"] == "vda-clip"
+
+
+def test_too_small_maps_are_one_line_errors():
+    with pytest.raises(DataError, match="at least 2x2"):
+        nvds_warp(np.zeros((1, 4)), np.zeros((1, 4, 2)))
+    with pytest.raises(DataError, match="too small"):
+        vda_tae(np.ones((2, 16, 30)), np.ones((2, 16, 30)), np.eye(3), [np.eye(4)] * 2)

@@ -103,7 +103,13 @@ class Extras:
         fit, size = VdaClipFit(self.s.cap), None
         for frame in frames:
             if exists[frame] and seq.has_ground_truth(frame):
-                gt = vda_crop(np.asarray(seq.ground_truth(frame), dtype=np.float64), VDA_CROP)
+                gt = np.asarray(seq.ground_truth(frame), dtype=np.float64)
+                if gt.shape[0] <= 16 or gt.shape[1] <= 22:
+                    raise DataError(
+                        f"{seq.key}: frame {frame}'s ground truth is {gt.shape[1]}x{gt.shape[0]}"
+                        ", too small for VDA's crop of 8 rows and 11 columns off each side"
+                    )
+                gt = vda_crop(gt, VDA_CROP)
                 size = size or gt.shape
                 raw = check_prediction(preds.read(frame), preds.name(frame))
                 fit.add(vda_prediction(to_disparity(raw, self.s.pred_kind), size), gt)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from flowgru.errors import DataError
 from flowgru.evaluate.temporal import TDT_EPS, TDT_THRESHOLD, _as_nchw, confidence_mask
 from flowgru.ops.warp import backward_warp, resize_flow, resize_image
 
@@ -92,7 +93,7 @@ def nvds_warp(values: np.ndarray, flow: np.ndarray) -> np.ndarray:
     f = torch.as_tensor(np.asarray(flow, dtype=np.float64))
     h, w = f.shape[:2]
     if h < 2 or w < 2:
-        raise ValueError(f"OPW needs frames of at least 2x2 pixels, got {w}x{h}")
+        raise DataError(f"OPW needs frames of at least 2x2 pixels, got {w}x{h}")
     gx = torch.arange(w, dtype=torch.float64)[None, :] + f[..., 0]
     gy = torch.arange(h, dtype=torch.float64)[:, None] + f[..., 1]
     grid = torch.stack([2.0 * gx / (w - 1) - 1.0, 2.0 * gy / (h - 1) - 1.0], dim=-1)[None]
