@@ -168,3 +168,21 @@ def test_train_auto_device_is_said(tmp_path, capsys, monkeypatch):
     info = dist_utils.init_distributed("auto")
     assert info.device == torch.device("cpu")
     assert info.device_reason.startswith("auto: the CPU, as ")
+
+
+def test_keep_leaves_the_callers_cuda_settings(gpus, cuda_flags, monkeypatch):
+    """The trainer's validation streams on the run's device without resetting its TF32 and
+    cuDNN choices (train.tf32, train.deterministic) for the rest of the run."""
+    from flowgru.model import FlowGRU, ModelConfig
+
+    calls = []
+    monkeypatch.setattr(streamer_mod, "configure_cuda", lambda *a: calls.append(a))
+    model = FlowGRU(ModelConfig(width=0.125))
+    monkeypatch.setattr(model, "to", lambda *a, **k: model)  # no GPU to move it to
+    torch.backends.cuda.matmul.allow_tf32 = torch.backends.cudnn.allow_tf32 = True
+    streamer = streamer_mod.DepthStreamer(
+        model, flow=None, device=torch.device("cuda", 1), channels_last=False, tf32="keep"
+    )
+    assert calls == [] and streamer.tf32 is True  # the A100 with TF32 as the run left it
+    streamer_mod.DepthStreamer(model, flow=None, device=torch.device("cuda", 1))
+    assert len(calls) == 1

@@ -222,7 +222,8 @@ class DepthStreamer:
         backend: ``eager``, ``jit`` or ``compile`` (module docstring).
         tf32: on CUDA, fp32 convs and matmuls as TF32 (``None``: only for bf16; fp32 stays
             IEEE fp32); ``self.tf32`` says whether fp32 work runs as TF32. The setting, and
-            cuDNN's autotuner (on for CUDA streams), are process-wide.
+            cuDNN's autotuner (on for CUDA streams), are process-wide: ``tf32="keep"``
+            leaves both as the caller set them (the trainer's validation).
     """
 
     def __init__(
@@ -236,7 +237,7 @@ class DepthStreamer:
         channels_last: bool | None = None,
         min_depth: float = 1e-3,
         backend: str = "eager",
-        tf32: bool | None = None,
+        tf32: bool | str | None = None,
     ) -> None:
         if precision not in PRECISION_CHOICES:
             raise ConfigError(f"precision must be one of {PRECISION_CHOICES}, got {precision!r}")
@@ -246,7 +247,10 @@ class DepthStreamer:
         self.precision, self.precision_reason = resolve_precision_with_reason(
             precision, self.device
         )
-        self.tf32 = configure_cuda(self.device, self.precision, tf32)
+        if tf32 == "keep":
+            self.tf32 = self.device.type == "cuda" and capability.tf32_in_use(self.device)
+        else:
+            self.tf32 = configure_cuda(self.device, self.precision, tf32)
         self.channels_last = True if channels_last is None else bool(channels_last)
         self.backend_name = backend
         self.size = size

@@ -37,8 +37,14 @@ def validate(model, cfg: Config, device: torch.device, precision: str = "fp32") 
     provider = flow_provider(v.root, v.flow or cfg.data.flow, None)
     size = None if v.size is None else (int(v.size[1]), int(v.size[0]))
     was_training = model.training
-    streamer = DepthStreamer(
-        model, flow=None, size=size, precision=precision, device=device, channels_last=False
+    streamer = DepthStreamer(  # TF32 and cuDNN as the run set them (train.tf32/deterministic)
+        model,
+        flow=None,
+        size=size,
+        precision=precision,
+        device=device,
+        channels_last=False,
+        tf32="keep",
     )
     records: list[dict] = []
     try:
