@@ -138,3 +138,47 @@ def test_static_export_and_int8_copy(tmp_path):
     depth32, _ = onnx_session(dynamic).run(OUTPUT_NAMES, feed)
     # int8 is an approximation: close in the mean, not to the last bit
     assert np.abs(depth8 - depth32).mean() < 0.1 * np.abs(depth32).mean()
+
+
+@pytest.mark.parametrize(
+    "change,message",
+    [
+        (lambda out: out + 0.5, "differs from PyTorch's by up to 0.5"),
+        (lambda out: out * np.nan, "onnxruntime's depth holds NaN"),
+    ],
+)
+def test_check_failure_leaves_the_old_file(tmp_path, monkeypatch, change, message):
+    """onnxruntime giving other or non-finite numbers fails the export and replaces nothing."""
+    import flowgru.infer.export as export
+
+    real = export.onnx_session
+
+    class Session:
+        def __init__(self, path):
+            self.inner = real(path)
+
+        def get_inputs(self):
+            return self.inner.get_inputs()
+
+        def run(self, names, feed):
+            depth, state = self.inner.run(names, feed)
+            return [change(depth), state]
+
+    monkeypatch.setattr(export, "onnx_session", Session)
+    path = tmp_path / "step.onnx"
+    path.write_bytes(b"old")
+    with pytest.raises(export.ExportError, match=message):
+        export_onnx(_model(), path, width=24, height=16, dynamic=False)
+    assert path.read_bytes() == b"old" and sorted(p.name for p in tmp_path.iterdir()) == [
+        "step.onnx"
+    ]
+
+
+def test_non_finite_pytorch_output_names_the_weights(tmp_path, monkeypatch):
+    import flowgru.infer.export as export
+
+    real = export._run_torch
+    monkeypatch.setattr(export, "_run_torch", lambda g, i: [a * np.nan for a in real(g, i)])
+    with pytest.raises(export.ExportError, match="weights of --checkpoint are broken"):
+        export_onnx(_model(), tmp_path / "s.onnx", width=24, height=16, dynamic=False)
+    assert not any(tmp_path.iterdir())

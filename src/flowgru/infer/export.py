@@ -120,8 +120,29 @@ def check_onnx(path: str | os.PathLike, graph: StepGraph, inputs_list) -> dict[s
         for name, a, b in zip(OUTPUT_NAMES, got, want):
             if a.shape != b.shape:
                 raise ExportError(f"{path}: ONNX {name} has shape {a.shape}, PyTorch {b.shape}")
-            diffs[name] = max(diffs[name], float(np.abs(a - b).max()))
+            if not np.isfinite(b).all():
+                raise ExportError(
+                    f"PyTorch's {name} holds NaN or infinite values on the check inputs: the "
+                    "weights of --checkpoint are broken; nothing written"
+                )
+            if not np.isfinite(a).all():
+                raise ExportError(
+                    f"onnxruntime's {name} holds NaN or infinite values where PyTorch's is "
+                    "finite: the graph is wrong; nothing written"
+                )
+            diff = float(np.abs(a - b).max())
+            tolerance = CHECK_ATOL + CHECK_RTOL * float(np.abs(b).max())
+            if diff > tolerance:
+                raise ExportError(
+                    f"onnxruntime's {name} differs from PyTorch's by up to {diff:.3g} (more than "
+                    f"{tolerance:.3g}); nothing written"
+                )
+            diffs[name] = max(diffs[name], diff)
     return diffs
+
+
+# how far onnxruntime may differ from PyTorch (float32 both; the tests see ~1e-5)
+CHECK_ATOL, CHECK_RTOL = 1e-3, 1e-3
 
 
 def _cpu_copy(model: nn.Module) -> nn.Module:
@@ -179,6 +200,13 @@ def export_onnx(
                 )
             except Exception as exc:  # the exporter raises many types
                 raise ExportError(f"ONNX export failed: {exc}") from None
+            diffs = None
+            if check:  # on the temporary file: a graph that fails replaces nothing
+                checks = [inputs, example_inputs(model, width, height, seed=1)]
+                if dynamic:  # a second size, of other residues mod 4 than the first
+                    other = (width + 3 if width % 4 != 1 else width + 2, height + 1)
+                    checks.append(example_inputs(model, *other, seed=2))
+                diffs = check_onnx(tmp, graph, checks)
         result: dict[str, Any] = {
             "onnx": str(path),
             "opset": opset,
@@ -189,13 +217,10 @@ def export_onnx(
             "config": model.config.to_dict(),
             "bytes": path.stat().st_size,
         }
-        if check:
-            checks = [inputs, example_inputs(model, width, height, seed=1)]
-            if dynamic:  # a second size, of other residues mod 4 than the first
-                other = (width + 3 if width % 4 != 1 else width + 2, height + 1)
-                checks.append(example_inputs(model, *other, seed=2))
+        if diffs is not None:
+            if dynamic:
                 result["checked_sizes"] = [[width, height], list(other)]
-            result["max_abs_diff"] = check_onnx(path, graph, checks)
+            result["max_abs_diff"] = diffs
         return result
     finally:
         if checks_before is not None:
