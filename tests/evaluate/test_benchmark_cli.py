@@ -262,3 +262,36 @@ def test_nyu_benchmark(tmp_path):
     assert m["frames"] == 3 and m["abs_rel"] < 1e-3 and m["settings"]["crop"] == "nyu"
     assert m["tae"] is None and "no camera poses" in m["settings"]["tae_skipped"]
     assert m["opw_protocol"] == "nvds" and m["opw_frames"] == 2
+
+
+def test_kitti_eigen_benchmark_on_an_eigen_test_drive(tmp_path, capsys):
+    """A synthetic drive renamed to one of the Eigen test drives: ``kitti-eigen`` selects it
+    through the shipped split (the 27 others absent: an error naming the split, or scored
+    with --allow-missing), 110-frame clips, the kitti-vda crop, and VDA's TAE on request."""
+    from flowgru.data.synthetic import render, writer
+
+    src = tmp_path / "synth"
+    intr = render.Intrinsics.kitti(64, 24)
+    writer.write_calib(src, intr)
+    writer.write_drive(src, 1, 3, intr)
+    root = tmp_path / "kitti"
+    root.mkdir()
+    (src / writer.DATE).rename(root / "2011_09_26")  # calibration and the drive
+    (root / "2011_09_26" / writer.drive_name(1)).rename(
+        root / "2011_09_26" / "2011_09_26_drive_0002_sync"
+    )
+    drive = root / "2011_09_26" / "2011_09_26_drive_0002_sync"
+    gt = drive / "proj_depth" / "groundtruth" / "image_02"
+    pred = tmp_path / "pred" / "2011_09_26" / "2011_09_26_drive_0002_sync" / "image_02"
+    pred.mkdir(parents=True)
+    for f in range(3):
+        depth = cv2.imread(str(gt / f"{f:010d}.png"), cv2.IMREAD_UNCHANGED) / 256.0
+        np.save(pred / f"{f:010d}.npy", np.where(depth > 0, depth, 50.0).astype(np.float32))
+    args = ["evaluate", "--benchmark", "kitti-eigen", "--data", str(root)]
+    args += ["--pred", str(tmp_path / "pred"), "--tdt-flow", "gt", "--quiet"]
+    assert main(args) != 0
+    err = capsys.readouterr().err.strip()
+    assert "eigen-test-drives" in err and "--allow-missing" in err and len(err.splitlines()) == 1
+    m = _run(tmp_path, *args[1:-1], "--allow-missing", "--tae-protocol", "vda")
+    assert m["frames"] == 3 and m["abs_rel"] < 1e-3 and m["settings"]["crop"] == "kitti-vda"
+    assert m["tae_protocol"] == "vda" and m["tae_frames"] == 2 and m["opw_protocol"] == "nvds"
