@@ -122,8 +122,12 @@ def nvds_weight(image: np.ndarray, warped: np.ndarray) -> np.ndarray:
 def nvds_pair_opw(disparity, prev_disparity, image, prev_image, flow) -> float:
     """``pair_t`` of frame t: 10 · mean over all pixels of weight · |n(Ŵ D_{t−1}) − n(D_t)|,
     with ``flow`` the backward flow of frame t (into t − 1), all at one size H×W."""
-    warped_disp = nvds_warp(prev_disparity, flow)
-    warped_rgb = nvds_warp(prev_image, flow)
+    prev = np.concatenate(
+        [np.asarray(prev_disparity, np.float64)[..., None], np.asarray(prev_image, np.float64)],
+        axis=-1,
+    )
+    warped = nvds_warp(prev, flow)  # one pass: the channels are sampled independently
+    warped_disp, warped_rgb = warped[..., 0], warped[..., 1:]
     weight = nvds_weight(image, warped_rgb)
     diff = np.abs(nvds_normalise(warped_disp) - nvds_normalise(disparity))
     return float(NVDS_SCALE * np.mean(weight * diff))

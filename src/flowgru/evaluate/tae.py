@@ -219,12 +219,14 @@ def vda_reproject(depth: np.ndarray, K: np.ndarray, T_dst_src: np.ndarray) -> np
         u = np.round(moved[0] * fx / moved[2] + cx)  # np.round: half to even, as torch.round
         v = np.round(moved[1] * fy / moved[2] + cy)
         inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)  # False for NaN
-    index = (v[inside].astype(np.int64) * w + u[inside].astype(np.int64))[::-1]
-    values = moved[2][inside][::-1]
+    index = v[inside].astype(np.int64) * w + u[inside].astype(np.int64)
+    values = moved[2][inside]
+    # the last write in source order: per target pixel, the largest source position
+    last = np.full(h * w, -1, dtype=np.int64)
+    np.maximum.at(last, index, np.arange(index.size))
     out = np.zeros(h * w)
-    if index.size:
-        unique, first = np.unique(index, return_index=True)  # first of the reversed = last
-        out[unique] = values[first]
+    hit = last >= 0
+    out[hit] = values[last[hit]]
     return out.reshape(h, w)
 
 
