@@ -68,6 +68,9 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("runs") / stem
     is_main = os.environ.get("RANK", "0") == "0"
     owned = train_run_folder(out, cfg, args.config, args.force)  # before anything is deleted
+    from flowgru.budget import check_train_memory
+
+    check_train_memory(cfg)  # a crop or batch that cannot fit: refused before any work
     prepare_run_dir(out, args.resume, args.force, is_main=is_main)
     summary = train(cfg, out, resume=args.resume)
     if is_main:

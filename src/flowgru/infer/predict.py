@@ -99,6 +99,30 @@ def check_options(o: PredictOptions) -> None:
     check_number(o.min_depth, "--min-depth", low=0, high=PNG_MAX_DEPTH, high_open=True)
 
 
+def _check_memory(o: PredictOptions, jobs: list, settings: dict, device) -> None:
+    """Refuse, before the first frame, a run size whose step cannot fit in memory."""
+    from flowgru.budget import check_fits, device_memory, predict_bytes
+    from flowgru.outputs import show
+
+    free = device_memory(device)
+    for job in jobs:
+        h, w = job.info["size"]
+        if settings["size"] is not None:
+            w, h = settings["size"]
+        what = (
+            f"--size {w}x{h}"
+            if settings["size"] is not None
+            else f"{show(job.info['files'][0])}: a frame of {w}x{h}"
+        )
+        need = predict_bytes(w, h, settings["config"]["width"])
+        check_fits(
+            need,
+            f"{what} (model width {settings['config']['width']:g})",
+            "choose a smaller --size",
+            available=free,
+        )
+
+
 # a video's frame count is its container's duration x fps, which can be off by a frame or two
 VIDEO_COUNT_SLACK = 2
 
@@ -149,6 +173,7 @@ def predict(o: PredictOptions) -> dict[str, Any]:
     if o.flow == "dis":
         job_lib.check_dis_sizes(jobs, Path(o.input))
     streamer, settings, checkpoint = _streamer(o)
+    _check_memory(o, jobs, settings, streamer.device)
     # a resumed sequence must match every setting that changes an output, the video's too
     settings["video"] = {"fps": o.fps, "preset": o.video_preset} if o.video else None
     folder.record()

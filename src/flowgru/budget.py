@@ -1,0 +1,80 @@
+"""Peak memory estimated from the run's size, model width and batch before anything is
+allocated: a run that cannot fit is refused in one line stating the estimate and what is
+available, instead of allocating until the allocator fails.
+
+The figures are bytes per pixel measured on the CPU (fp32, peak RSS of one step, and of a
+forward and backward pass of a clip for training), fitted as ``a + b x width`` and rounded
+down: the estimate is a lower bound, so a refusal is certain to be right, while a run just
+under the line may still need more (threads, the video writer, the optimiser state).
+"""
+
+from __future__ import annotations
+
+from flowgru.arrays import available_memory, gib
+from flowgru.errors import ConfigError
+
+# bytes per pixel of one inference step (frames, flow, activations, state), a + b x width
+INFER_BYTES = (200.0, 350.0)
+# bytes per pixel and frame of the graph training keeps for the backward pass
+TRAIN_BYTES = (250.0, 2200.0)
+
+
+def predict_bytes(width: int, height: int, model_width: float) -> int:
+    a, b = INFER_BYTES
+    return int(width * height * (a + b * model_width))
+
+
+def train_bytes(crop: tuple[int, int], batch: int, frames: int, model_width: float) -> int:
+    """``batch`` clips of ``frames`` frames in the graph at once, ``crop`` = (h, w)."""
+    a, b = TRAIN_BYTES
+    return int(crop[0] * crop[1] * batch * frames * (a + b * model_width))
+
+
+def check_fits(needed: int, what: str, hint: str, available: int | None = None) -> None:
+    """ConfigError when ``needed`` bytes exceed the memory available now."""
+    free = available_memory() if available is None else available
+    if free is not None and needed > free:
+        raise ConfigError(
+            f"{what} needs about {gib(needed)} of memory, {gib(free)} are available; {hint}"
+        )
+
+
+def device_memory(device) -> int | None:
+    """Free bytes on ``device``: a CUDA GPU's free memory, else the host's available RAM."""
+    if getattr(device, "type", str(device)) == "cuda":
+        import torch
+
+        try:
+            return int(torch.cuda.mem_get_info(device)[0])
+        except Exception:  # no driver, a device that went away: do not guess
+            return None
+    return available_memory()
+
+
+def check_train_memory(cfg) -> None:
+    """Refuse a training config whose clips cannot fit: ``data.crop`` x the per-process
+    batch x the frames kept for back-propagation (``train.bptt``, at most a clip)."""
+    import os
+
+    import torch
+
+    d, t = cfg.data, cfg.train
+    world = max(1, int(os.environ.get("WORLD_SIZE", "1") or 1))
+    batch = max(1, t.batch_size // world)
+    frames = max(1, min(t.bptt, d.clip_length))
+    device = t.device
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    if str(device).startswith("cuda"):
+        local = int(os.environ.get("LOCAL_RANK", "0") or 0)
+        device = torch.device("cuda", local) if str(device) == "cuda" else torch.device(device)
+    else:
+        device = torch.device("cpu")
+    need = train_bytes(tuple(d.crop), batch, frames, cfg.model.width)
+    check_fits(
+        need,
+        f"data.crop {d.crop[0]}x{d.crop[1]} (height x width) with {batch} clip(s) of {frames} "
+        f"frame(s) per process (model width {cfg.model.width:g})",
+        "use a smaller data.crop, train.batch_size or train.bptt",
+        available=device_memory(device),
+    )
