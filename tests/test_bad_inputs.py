@@ -581,6 +581,48 @@ def f_tiny_frames(t):
     return argv, ["0000000000.png", "12x12"]
 
 
+# ------------------------------------------------------------------------------ messages
+def m_newline_in_folder_name(t):
+    argv = _predict(t, "--out", str(t / "o"), frames=t / "a\nb")
+    return argv, [f"{t}/a\\nb", "not found"]
+
+
+def m_pickle_of_a_blocked_module(t):
+    import os
+
+    class Call:
+        def __reduce__(self):
+            return (os.system, ("touch " + str(t / "PWNED"),))
+
+    (t / "s.pt").write_bytes(pickle.dumps({"model": Call()}, protocol=2))
+    argv = _predict(t, "--out", str(t / "o"), ckpt=t / "s.pt")
+    return argv, [f"{t}/s.pt", "refused to load: the file asks to run code", "system"]
+
+
+def m_pickle_of_protocol_zero_code(t):
+    (t / "p0.pt").write_bytes(b"(S'true'\nios\nsystem\n.")
+    argv = _predict(t, "--out", str(t / "o"), ckpt=t / "p0.pt")
+    return argv, [f"{t}/p0.pt", "refused to load: the file asks to run code"]
+
+
+def m_cap_inf(t):
+    return _evaluate(t, "--cap", "inf"), ["--cap", "finite", "inf"]
+
+
+def m_evaluate_png_scale_zero(t):
+    return _evaluate(t, "--png-scale", "0"), ["--png-scale", "> 0"]
+
+
+def m_demo_frames_zero(t):
+    return ["demo", "--out", str(t / "d"), "--frames", "0"], ["--frames", "[2, 100000]", "got 0"]
+
+
+def m_flow_workers_huge(t):
+    root = kitti_root(t / "data", velodyne=False)
+    argv = ["flow", "--data", str(root), "--workers", "100000", "--no-progress"]
+    return argv, ["--workers", "[1, 256]"]
+
+
 # ------------------------------------------------------------------------------ outputs
 # one rule (flowgru.outputs): no output is, lies inside or contains an input; nothing flowgru
 # did not write is replaced
@@ -817,6 +859,13 @@ CASES = [
         f_workers_zero,
         f_root_missing,
         f_tiny_frames,
+        m_newline_in_folder_name,
+        m_pickle_of_a_blocked_module,
+        m_pickle_of_protocol_zero_code,
+        m_cap_inf,
+        m_evaluate_png_scale_zero,
+        m_demo_frames_zero,
+        m_flow_workers_huge,
         o_predict_depth_symlink_to_input,
         o_predict_out_parent_of_input,
         o_predict_out_holds_checkpoint,

@@ -74,6 +74,14 @@ def os_error_message(exc: OSError) -> str:
     return f"{where}{other}: {problem}{hint}".replace("\n", " ")
 
 
+def one_line(message: str) -> str:
+    """``message`` as one printable line: control characters (a newline or an escape in a
+    file name) are shown escaped, so a name can never split or forge an error line."""
+    if message.isprintable():
+        return message
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in message)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     first = next((a for a in argv if not a.startswith("-")), None)
@@ -85,10 +93,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except FlowGRUError as exc:
-        print(f"flowgru {args.command}: error: {exc}", file=sys.stderr)
+        print(f"flowgru {args.command}: error: {one_line(str(exc))}", file=sys.stderr)
         return 1
     except OSError as exc:  # a read-only or full disk, a path through a file, ...
-        print(f"flowgru {args.command}: error: {os_error_message(exc)}", file=sys.stderr)
+        print(f"flowgru {args.command}: error: {one_line(os_error_message(exc))}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print(f"flowgru {args.command}: interrupted", file=sys.stderr)

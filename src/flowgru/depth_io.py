@@ -39,7 +39,7 @@ def encode_depth_png(depth: np.ndarray) -> bytes:
     if depth.ndim != 2:
         raise DataError(f"depth map must be H×W, got shape {depth.shape}")
     if not np.isfinite(depth).all():
-        raise DataError("depth map contains NaN or Inf")
+        raise NonFiniteDepth("depth map contains NaN or Inf")
     raw = np.clip(np.round(depth * depth.dtype.type(DEPTH_SCALE)), 0, 65535).astype(np.uint16)
     ok, buf = cv2.imencode(".png", raw)
     if not ok:
@@ -47,6 +47,17 @@ def encode_depth_png(depth: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
+class NonFiniteDepth(DataError):
+    """A depth map to be written holds NaN or Inf (the writer names the file)."""
+
+
 def write_depth_png(path: str | os.PathLike, depth: np.ndarray) -> None:
     """Write an H×W depth map in metres atomically as a uint16 PNG (metres × 256)."""
-    write_bytes(path, encode_depth_png(depth))
+    try:
+        data = encode_depth_png(depth)
+    except NonFiniteDepth:
+        bad = int((~np.isfinite(np.asarray(depth, np.float64))).sum())
+        raise NonFiniteDepth(
+            f"{path}: depth map to write holds NaN or Inf ({bad} pixel(s))"
+        ) from None
+    write_bytes(path, data)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 import pickle
+import re
 from pathlib import Path
 from typing import Any
 
@@ -73,23 +74,56 @@ def load_torch_file(path: str | os.PathLike) -> Any:
         with torch.serialization.safe_globals(_numpy_globals()):
             return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
-        detail = str(exc)
-        if "Unsupported global" in detail:
+        detail = _unpickler_detail(str(exc))
+        if _REFUSED.search(detail) and not _garbage_opcode(detail):
             raise CheckpointError(
                 f"{path}: refused to load: the file asks to run code or build objects other "
-                f"than tensors ({_global_name(detail)}); only weights are loaded"
+                f"than tensors ({detail}); only weights are loaded"
             ) from None
-        raise CheckpointError(f"{path}: not a readable checkpoint ({_first_line(exc)})") from None
+        raise CheckpointError(f"{path}: not a readable checkpoint ({detail})") from None
     except Exception as exc:  # torch raises many types for corrupt or truncated files
         raise CheckpointError(f"{path}: not a readable checkpoint ({_first_line(exc)})") from None
 
 
-def _global_name(detail: str) -> str:
-    """The ``GLOBAL module.name`` torch reports for a refused pickle, if it says one."""
-    marker = "Unsupported global: GLOBAL "
-    if marker in detail:
-        return "global " + detail.split(marker, 1)[1].split()[0]
-    return "not a weights-only pickle"
+# what torch's weights-only unpickler says when a pickle asks for more than data: a global
+# (a function or class, blocked module or not), an opcode that builds objects, a foreign
+# persistent id
+_REFUSED = re.compile(
+    r"^global |unsupported operand|persistent_load|can only build|unsupported class|"
+    r"trying to (load|call|build)",
+    re.IGNORECASE,
+)
+
+
+def _garbage_opcode(detail: str) -> bool:
+    """True for "Unsupported operand N" where N is no pickle opcode at all: a damaged or
+    foreign file, not a pickle asking for code."""
+    import pickletools
+
+    found = re.match(r"unsupported operand (\d+)", detail, re.IGNORECASE)
+    if not found:
+        return False
+    codes = {ord(op.code) if isinstance(op.code, str) else op.code for op in pickletools.opcodes}
+    return int(found.group(1)) not in codes
+
+
+def _unpickler_detail(message: str) -> str:
+    """The one fact in torch's many-line weights-only error, without its advice (which is
+    to re-run with ``weights_only=False``, i.e. to run the code)."""
+    found = re.search(r"GLOBAL\s*:?\s*(?:GLOBAL\s+)?([\w.]+)", message)
+    if found:
+        return f"global {found.group(1)}"
+    if "WeightsUnpickler error:" in message:
+        tail = message.split("WeightsUnpickler error:", 1)[1]
+        lines = [line.strip() for line in tail.splitlines() if line.strip()]
+        if lines:
+            return lines[0][:160]
+    lines = [
+        line.strip()
+        for line in message.splitlines()
+        if line.strip() and "weights_only" not in line and "torch.load" not in line
+    ]
+    return (lines[0] if lines else "not a weights-only pickle")[:160]
 
 
 def _first_line(exc: BaseException) -> str:

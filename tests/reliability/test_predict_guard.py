@@ -163,3 +163,24 @@ def test_resume_recomputes_for_another_fps_or_preset(tmp_path, frames, tiny_chec
     assert skipped("--fps", "5") == 3  # same settings: trusted
     assert skipped("--fps", "12") == 0  # another frame rate: the video is made again
     assert skipped("--fps", "12", "--video-preset", "medium") == 0
+
+
+def test_non_finite_depth_names_the_weights_and_precision(tmp_path, frames, capsys):
+    """Finite weights that overflow: the one line names the map, the checkpoint, the option."""
+    import torch
+
+    from flowgru.model import FlowGRU, ModelConfig
+    from flowgru.model.checkpoint import save_weights
+
+    torch.manual_seed(0)
+    model = FlowGRU(ModelConfig(width=0.125, output_bias=8.0))
+    with torch.no_grad():
+        for p in model.parameters():
+            p.fill_(3e38)  # finite, but every product overflows
+    ckpt = tmp_path / "huge.safetensors"
+    save_weights(ckpt, model)
+    out = tmp_path / "out"
+    assert _predict(frames, "--out", out, "--checkpoint", ckpt, "--precision", "fp32") == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "NaN or Inf" in err and "0000000000.png" in err
+    assert f"--checkpoint {ckpt}" in err and "--precision fp32" in err

@@ -38,8 +38,11 @@ def run(args: argparse.Namespace) -> int:
 
     keep_freed_memory()  # a step reuses the blocks of the step before: no page faults
     from flowgru.infer.streamer import resolve_device
+    from flowgru.numbers import check_number
     from flowgru.outputs import demo_folder
 
+    check_number(args.frames, "--frames", low=2, high=100000, integer=True)  # TDT needs pairs
+    check_number(args.seed, "--seed", low=0, integer=True)
     resolve_device(args.device)  # a device that is not there: refused before any work
     start = time.perf_counter()
     out: Path = args.out

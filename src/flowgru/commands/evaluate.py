@@ -169,8 +169,12 @@ def run(args: argparse.Namespace) -> int:
     from flowgru.atomic import write_text
     from flowgru.evaluate import report
     from flowgru.evaluate.runner import evaluate_detailed
+    from flowgru.numbers import check_number
     from flowgru.outputs import prepare_files
 
+    check_number(args.cap, "--cap", low=0, low_open=True, optional=True)
+    check_number(args.min_depth, "--min-depth", low=0, optional=True)
+    check_number(args.png_scale, "--png-scale", low=0, low_open=True)
     methods = _methods(args.pred, args.label)
     if len(methods) > 1 and (args.per_frame or args.plot):
         raise ConfigError("--per-frame and --plot take one --pred; drop them to compare methods")

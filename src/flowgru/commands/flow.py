@@ -18,7 +18,6 @@ from pathlib import Path
 from typing import Any
 
 from flowgru.choices import DIS_PRESETS, FLOW_METHODS
-from flowgru.errors import ConfigError
 
 _WORKER: dict[str, Any] = {}
 
@@ -65,9 +64,9 @@ def run(args: argparse.Namespace) -> int:
     from flowgru.data.groundtruth import list_sequences
     from flowgru.flow.backends import check_dis_size, get_backend
     from flowgru.flow.cache import cache_folder, cache_path, read_cached_flo, write_params
+    from flowgru.numbers import check_number
 
-    if args.workers < 1:
-        raise ConfigError(f"--workers must be at least 1, got {args.workers}")
+    check_number(args.workers, "--workers", low=1, high=256, integer=True)
     params = {"preset": args.preset} if args.method == "dis" else {}
     backend = get_backend(args.method, **params)
     cache_dir = args.cache if args.cache is not None else args.data / "flow_cache"

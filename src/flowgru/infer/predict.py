@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from flowgru.choices import DEFAULT_X264_PRESET
+from flowgru.depth_io import NonFiniteDepth
 from flowgru.errors import DataError
 from flowgru.infer import jobs as job_lib
 from flowgru.infer import resume
@@ -201,7 +202,15 @@ def predict(o: PredictOptions) -> dict[str, Any]:
             bar.set_postfix_str(job.key, refresh=False)
             if streamer.cuts is not None:
                 streamer.cuts.begin(job.key)
-            seq_times = stream(streamer, job, sinks, progress=bar, overlap=o.overlap)
+            try:
+                seq_times = stream(streamer, job, sinks, progress=bar, overlap=o.overlap)
+            except NonFiniteDepth as exc:  # name what made it: the weights and the precision
+                raise NonFiniteDepth(
+                    f"{exc}: the network's output for {job.key} is not finite; made by "
+                    f"--checkpoint {o.checkpoint or 'flowgru'} at --precision "
+                    f"{streamer.precision} (try --precision fp32; weights trained to diverge "
+                    "give this too)"
+                ) from None
             found = streamer.cuts.end() if streamer.cuts is not None else []
             times.add(seq_times)
             short = short_video(job, seq_times.frames)
