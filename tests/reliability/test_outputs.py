@@ -162,3 +162,13 @@ def test_import_tf_refuses_an_out_that_is_its_checkpoint(tmp_path, release_copy,
     err = capsys.readouterr().err
     assert "--out is the input checkpoint" in err and err.count("\n") == 1
     assert snapshot(release_copy) == before
+
+
+def test_import_tf_removes_its_killed_runs_temporary_files(tmp_path, release_copy):
+    out = tmp_path / "m.safetensors"
+    orphan = tmp_path / ".m.safetensors.k2j4h5g6.part.safetensors"  # a killed import's
+    other = tmp_path / ".n.safetensors.k2j4h5g6.part.safetensors"  # another file's: kept
+    orphan.write_bytes(b"half")
+    other.write_bytes(b"half")
+    assert main(["import-tf", str(release_copy / "model.ckpt"), "--out", str(out)]) == 0
+    assert out.is_file() and not orphan.exists() and other.exists()

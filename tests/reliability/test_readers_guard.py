@@ -52,3 +52,24 @@ def test_npz_member_too_big_for_memory(tmp_path, monkeypatch):
         load_npz_member(tmp_path / "v.npz", ("depths",))
     monkeypatch.setattr(flowgru.arrays, "available_memory", lambda: None)
     assert load_npz_member(tmp_path / "v.npz", ("depths",)).shape == (2, 8, 8)
+
+
+def test_tf_index_offset_beyond_the_shard_is_one_clear_error():
+    import dataclasses
+    import os
+    from pathlib import Path
+
+    from flowgru.errors import CheckpointError
+    from flowgru.tfimport.bundle import TFCheckpoint
+
+    shared = (
+        os.environ.get("FLOWGRU_SHARED") or Path(__file__).resolve().parents[2] / ".." / "shared"
+    )
+    prefix = Path(shared) / "reference" / "release_tf" / "model.ckpt"
+    if not prefix.with_suffix(".ckpt.index").is_file():
+        pytest.skip("release reference not found")
+    ckpt = TFCheckpoint(prefix)
+    name = next(iter(ckpt.entries))
+    ckpt.entries[name] = dataclasses.replace(ckpt.entries[name], offset=2**64 - 1)
+    with pytest.raises(CheckpointError, match="damaged index"):
+        ckpt.read(name)

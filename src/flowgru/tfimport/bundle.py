@@ -263,12 +263,23 @@ class TFCheckpoint:
                 f"{self.index_path}: {name} has dtype enum {entry.dtype}, not a numeric tensor"
             )
         dtype = np.dtype(_DTYPES[entry.dtype]).newbyteorder("<")
-        count = int(np.prod(entry.shape, dtype=np.int64))
-        if count * dtype.itemsize != entry.size:
+        count = 1
+        for n in entry.shape:  # Python ints: a forged shape cannot overflow
+            count *= int(n)
+        if any(int(n) < 0 for n in entry.shape) or count * dtype.itemsize != entry.size:
             raise CheckpointError(
                 f"{self.index_path}: {name} holds {entry.size} bytes for shape {entry.shape}"
             )
         shard = self.shard_path(entry.shard)
+        try:
+            have = shard.stat().st_size
+        except OSError as exc:
+            raise CheckpointError(f"{shard}: cannot read data shard ({exc.strerror})") from None
+        if entry.offset + entry.size > have:  # before seeking: an offset of 2^64-1 is no error
+            raise CheckpointError(
+                f"{shard}: truncated data file or damaged index ({name} needs bytes "
+                f"{entry.offset}..{entry.offset + entry.size}, the file has {have})"
+            )
         try:
             with open(shard, "rb") as f:
                 f.seek(entry.offset)
