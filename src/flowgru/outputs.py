@@ -141,7 +141,7 @@ class OutputFolder:
         folder: PathLike,
         flag: str = "--out",
         command: str = "",
-        legacy: Callable[[Path], bool] | None = None,
+        legacy: Callable[[Path], bool | list[str]] | None = None,
     ) -> None:
         self.folder = Path(folder)
         self.flag = flag
@@ -161,8 +161,12 @@ class OutputFolder:
                     f"{show(marker)}: unreadable record of what flowgru wrote in "
                     f"{show(self.folder)}; delete it only if flowgru made the folder"
                 ) from None
-        elif self.existed and legacy is not None and legacy(self.folder):
-            self.whole = True
+        elif self.existed and legacy is not None:
+            found = legacy(self.folder)  # True: the whole folder; names: those entries
+            if found is True:
+                self.whole = True
+            elif found:
+                self.created = {_rel(e) for e in found}
 
     def owns(self, rel: PathLike) -> bool:
         """True when the planned path ``rel`` lies under (or is) an entry flowgru created."""
@@ -348,6 +352,7 @@ def demo_folder(out: PathLike) -> OutputFolder:
         legacy=lambda f: all((f / n).exists() for n in ("data", "pred", "metrics.json")),
     )
     owned.claim(DEMO_OUTPUTS)
+    owned.remove_orphans()  # a killed demo's temporary files
     return owned
 
 
@@ -356,13 +361,15 @@ def synth_folder(out: PathLike, date: str) -> OutputFolder:
     calibration) or new; other entries of the root are left alone."""
     out = Path(out)
 
-    def legacy(folder: Path) -> bool:
+    def legacy(folder: Path) -> list[str]:
         calib = folder / date / "calib_cam_to_cam.txt"
         try:
-            return calib.read_text()[:32].startswith("calib_time: 01-Jan-2000")
+            ours = calib.read_text()[:32].startswith("calib_time: 01-Jan-2000")
         except (OSError, UnicodeDecodeError):
-            return False
+            ours = False
+        return [date] if ours else []
 
     owned = OutputFolder(out, "--out", "synth", legacy=legacy)
     owned.claim([date])
+    owned.remove_orphans()  # a killed run's temporary files, under DATE only
     return owned

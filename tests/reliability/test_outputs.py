@@ -172,3 +172,17 @@ def test_import_tf_removes_its_killed_runs_temporary_files(tmp_path, release_cop
     other.write_bytes(b"half")
     assert main(["import-tf", str(release_copy / "model.ckpt"), "--out", str(out)]) == 0
     assert out.is_file() and not orphan.exists() and other.exists()
+
+
+def test_synth_adds_drives_to_its_own_root_and_cleans_only_there(tmp_path):
+    out = tmp_path / "s"
+    argv = ["synth", "--out", str(out), "--frames", "2", "--size", "32x24"]
+    assert main(argv) == 0
+    (out / MARKER).unlink()  # a root written before the marker existed: its DATE is known
+    orphan = out / "2000_01_01" / ".x.png.abcdefgh.part"
+    foreign = out / ".mine.txt.abcdefgh.part"
+    orphan.write_bytes(b"")
+    foreign.write_bytes(b"theirs")
+    assert main([*argv, "--seed", "1"]) == 0
+    assert not orphan.exists() and foreign.read_bytes() == b"theirs"
+    assert len(list((out / "2000_01_01").glob("*_sync"))) == 2

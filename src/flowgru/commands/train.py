@@ -72,6 +72,8 @@ def run(args: argparse.Namespace) -> int:
 
     check_train_memory(cfg)  # a crop or batch that cannot fit: refused before any work
     prepare_run_dir(out, args.resume, args.force, is_main=is_main)
+    if is_main:
+        owned.remove_orphans()  # config.yaml, log.jsonl, ... of a killed run: one pattern
     summary = train(cfg, out, resume=args.resume)
     if is_main:
         owned.record()  # .flowgru_outputs.json: what --force may delete later
