@@ -184,3 +184,20 @@ def test_non_finite_depth_names_the_weights_and_precision(tmp_path, frames, caps
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "NaN or Inf" in err and "0000000000.png" in err
     assert f"--checkpoint {ckpt}" in err and "--precision fp32" in err
+
+
+def test_resume_recomputes_for_another_backend_or_cuts_file(tmp_path, frames, tiny_checkpoint):
+    out, cuts = tmp_path / "out", tmp_path / "cuts.txt"
+    cuts.write_text("1\n")
+    argv = ["predict", str(frames), "--out", str(out), "--checkpoint", str(tiny_checkpoint)]
+    argv += ["--quiet", "--device", "cpu", "--flow", "farneback", "--no-video"]
+
+    def skipped(*extra) -> int:
+        assert main([*argv, *extra]) == 0
+        return json.loads((out / "summary.json").read_text())["frames_skipped"]
+
+    assert skipped("--cuts", str(cuts)) == 0
+    assert skipped("--cuts", str(cuts)) == 3
+    cuts.write_text("2\n")  # same file name, other cuts: other maps
+    assert skipped("--cuts", str(cuts)) == 0
+    assert skipped("--cuts", str(cuts), "--backend", "jit") == 0

@@ -177,6 +177,15 @@ def predict(o: PredictOptions) -> dict[str, Any]:
     _check_memory(o, jobs, settings, streamer.device)
     # a resumed sequence must match every setting that changes an output, the video's too
     settings["video"] = {"fps": o.fps, "preset": o.video_preset} if o.video else None
+    settings["backend"] = o.backend  # jit and compile fuse ops: other roundings
+    settings["device"] = streamer.device.type
+    if o.cuts not in ("auto", "off"):  # a cuts file edited since: its content counts
+        import hashlib
+
+        settings["cuts"] = {
+            "file": o.cuts,
+            "sha256": hashlib.sha256(Path(o.cuts).read_bytes()).hexdigest()[:16],
+        }
     folder.record()
     folder.remove_orphans()  # temporary files (.NAME.XXXXXXXX.part) of a killed run
     sinks: list[Any] = [DepthPngSink(out)] + ([NpySink(out)] if o.npy else [])
