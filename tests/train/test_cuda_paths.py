@@ -220,3 +220,39 @@ def test_train_device_flag_and_the_config_keys(tmp_path):
     assert config_from_dict({}).train.deterministic == "auto"
     with pytest.raises(ConfigError, match="train.tf32 must be auto, true or false"):
         config_from_dict({"train": {"tf32": "fast"}})
+
+
+def test_the_trainer_waits_for_the_gpu_at_logging_steps_only(monkeypatch, tmp_path):
+    """frames_per_s counts the GPU work still queued when a report is due, and only then
+    does the trainer wait (one host sync per log_every, none per update)."""
+    from flowgru.train import loop as loop_mod
+    from flowgru.train.config import config_from_dict
+
+    waits, steps = [], []
+    monkeypatch.setattr(loop_mod, "_wait_for", lambda device: waits.append(len(steps)))
+    cfg = config_from_dict(
+        {
+            "model": {"width": 0.125},
+            "data": {
+                "kind": "toy",
+                "crop": [16, 24],
+                "clip_length": 1,
+                "chunk_size": 1,
+                "samples": 8,
+                "workers": 0,
+            },
+            "train": {
+                "batch_size": 1,
+                "log_every": 3,
+                "progress": False,
+                "tensorboard": False,
+                "device": "cpu",
+                "max_steps": 7,
+                "ckpt_every": 1000,
+            },
+        }
+    )
+    monkeypatch.setattr(loop_mod._Loop, "batch", lambda self, batch: steps.append(0) or [])
+    monkeypatch.setattr(loop_mod._Loop, "report", lambda self, lr: None)
+    loop_mod.train(cfg, tmp_path / "run")
+    assert len(steps) == 7 and waits == [3, 6, 7]  # after steps 3, 6 and the last

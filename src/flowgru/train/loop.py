@@ -324,11 +324,14 @@ class _Loop:
             outputs = self.batch(batch)
             run.step += 1
             run.batch += 1
+            reporting = run.step % t.log_every == 0 or run.step == self.total_steps
+            if reporting:  # the queued GPU work counts in frames_per_s (the report reads anyway)
+                _wait_for(self.info.device)
             self.meter.frames += self.cfg.data.clip_length * t.batch_size
             self.meter.seconds += time.perf_counter() - tic
             if self.bar is not None:
                 self.bar.update(1)
-            if run.step % t.log_every == 0 or run.step == self.total_steps:
+            if reporting:
                 self.report(lr)
             if self.info.is_main and run.step % t.image_every == 0:
                 self.log.samples(outputs, batch["frames"], run.step)
@@ -377,6 +380,12 @@ class _Loop:
                 loss=f"{means.get('total', math.nan):.4f}", lr=f"{lr:.2e}", fps=f"{fps:.1f}"
             )
         self.meter.reset()
+
+
+def _wait_for(device: torch.device) -> None:
+    """Wait for the work queued on a CUDA ``device`` (a host sync: at logging steps only)."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
 
 
 def _run_validation(net, cfg: Config, info, log: RunLog, step: int, epoch: int) -> dict:
