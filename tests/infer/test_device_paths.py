@@ -186,3 +186,31 @@ def test_keep_leaves_the_callers_cuda_settings(gpus, cuda_flags, monkeypatch):
     assert calls == [] and streamer.tf32 is True  # the A100 with TF32 as the run left it
     streamer_mod.DepthStreamer(model, flow=None, device=torch.device("cuda", 1))
     assert len(calls) == 1
+
+
+def test_bench_says_what_auto_chose(monkeypatch, capsys):
+    import argparse
+
+    from flowgru.infer import bench
+
+    monkeypatch.setattr(capability, "cuda_devices", lambda: [])
+    stop = RuntimeError("stop after the device")
+    monkeypatch.setattr(bench, "_runnable_precisions", lambda *a: (_ for _ in ()).throw(stop))
+    args = argparse.Namespace(
+        size="64x32",
+        width="0.125",
+        precision="fp32",
+        backend="eager",
+        flow_size="64x32",
+        stream="none",
+        frames=1,
+        warmup=0,
+        rounds=1,
+        stream_frames=2,
+        threads=None,
+        device="auto",
+        onnx=False,
+    )
+    with pytest.raises(RuntimeError, match="stop after the device"):
+        bench.run_bench(args)
+    assert capsys.readouterr().out.startswith("device auto: the CPU, as ")

@@ -354,7 +354,7 @@ def run_bench(args) -> dict[str, Any]:
     from flowgru.atomic import write_text
     from flowgru.choices import BACKENDS, PRECISION_CHOICES
     from flowgru.errors import ConfigError
-    from flowgru.infer.streamer import resolve_device
+    from flowgru.infer.streamer import resolve_device_with_reason
     from flowgru.size import parse_size
 
     size = parse_size(args.size)
@@ -375,7 +375,9 @@ def run_bench(args) -> dict[str, Any]:
         raise ConfigError("--frames and --rounds must be >= 1, --warmup >= 0, --stream-frames >= 2")
     if args.threads:
         torch.set_num_threads(args.threads)
-    device = resolve_device(args.device)
+    device, device_reason = resolve_device_with_reason(args.device)
+    if device_reason != "requested":
+        print(f"device {device_reason}")  # what auto chose, and why
     onnx = args.onnx
     if onnx is None:
         try:
@@ -387,6 +389,7 @@ def run_bench(args) -> dict[str, Any]:
 
     results: dict[str, Any] = {
         "device": str(device),
+        "device_reason": device_reason,
         "device_name": torch.cuda.get_device_name(device)
         if device.type == "cuda"
         else platform.processor() or platform.machine(),
