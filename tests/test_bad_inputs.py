@@ -623,6 +623,12 @@ def m_flow_workers_huge(t):
     return argv, ["--workers", "[1, 256]"]
 
 
+def m_export_opset_too_high(t):
+    ckpt = _ckpt(t)
+    argv = ["export", "--checkpoint", str(ckpt), "--onnx", str(t / "m.onnx"), "--opset", "99"]
+    return argv + ["--size", "32x32"], ["opset must be <=", "got 99"]
+
+
 # ------------------------------------------------------------------------------ outputs
 # one rule (flowgru.outputs): no output is, lies inside or contains an input; nothing flowgru
 # did not write is replaced
@@ -866,6 +872,7 @@ CASES = [
         m_evaluate_png_scale_zero,
         m_demo_frames_zero,
         m_flow_workers_huge,
+        m_export_opset_too_high,
         o_predict_depth_symlink_to_input,
         o_predict_out_parent_of_input,
         o_predict_out_holds_checkpoint,

@@ -145,6 +145,16 @@ def check_onnx(path: str | os.PathLike, graph: StepGraph, inputs_list) -> dict[s
 CHECK_ATOL, CHECK_RTOL = 1e-3, 1e-3
 
 
+def _max_opset() -> int:
+    """The highest opset this torch's (TorchScript) ONNX exporter writes."""
+    try:
+        from torch.onnx import _constants
+
+        return int(getattr(_constants, "ONNX_TORCHSCRIPT_EXPORTER_MAX_OPSET", 17))
+    except ImportError:
+        return 17
+
+
 def _cpu_copy(model: nn.Module) -> nn.Module:
     """A copy of ``model`` in eval mode, contiguous, on the CPU; ``model`` is untouched."""
     return copy.deepcopy(model).cpu().eval().to(memory_format=torch.contiguous_format)
@@ -166,6 +176,9 @@ def export_onnx(
     """
     if opset < MIN_OPSET:
         raise ConfigError(f"opset must be >= {MIN_OPSET} (grid_sample), got {opset}")
+    top = _max_opset()
+    if opset > top:  # torch would print its whole graph before failing
+        raise ConfigError(f"opset must be <= {top} (this torch's exporter), got {opset}")
     if width < 4 or height < 4:
         raise ConfigError(f"export size must be at least 4x4, got {width}x{height}")
     # traced from a CPU copy: the caller's model keeps its device, memory format, mode and
@@ -198,8 +211,9 @@ def export_onnx(
                     dynamic_axes=axes or None,
                     dynamo=False,
                 )
-            except Exception as exc:  # the exporter raises many types
-                raise ExportError(f"ONNX export failed: {exc}") from None
+            except Exception as exc:  # the exporter raises many types, some with a graph
+                lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+                raise ExportError(f"ONNX export failed: {(lines or ['?'])[0][:200]}") from None
             diffs = None
             if check:  # on the temporary file: a graph that fails replaces nothing
                 checks = [inputs, example_inputs(model, width, height, seed=1)]
