@@ -195,3 +195,19 @@ def test_fuzz_prediction_arrays(tmp_path):
     assert errors > 0
     for _, result in results:
         assert result.ndim == 3 and result.dtype.kind in "iuf"
+
+
+def test_fuzz_output_marker(tmp_path):
+    """A damaged ``.flowgru_outputs.json`` is one clear error or a valid list of entries;
+    it can never name a path outside its folder."""
+    import json
+
+    from flowgru.outputs import MARKER, OutputFolder
+
+    data = json.dumps({"by": "flowgru predict", "created": ["depth", "summary.json"]}).encode()
+
+    def read(path):
+        return OutputFolder(path.parent).created
+
+    for _, created in _fuzz(tmp_path, MARKER, data, read, seed=13)[0]:
+        assert all(not e.startswith("/") and ".." not in e.split("/") for e in created)
