@@ -560,6 +560,11 @@ def s_frames_of_another_aspect(t):
     return _stab(t, t / "o", frames=frames), [f"{t}/frames", "aspect ratios differ"]
 
 
+def s_missing_frames_no_empty_bar(t):
+    argv = _stab(t, t / "o", frames=t / "none")[:-1]  # without --quiet: still one line
+    return argv, [f"{t}/none", "not found"]
+
+
 def s_png_scale_zero(t):
     return _stab(t, t / "o") + ["--png-scale", "0"], ["--png-scale", "> 0", "got 0"]
 
@@ -862,6 +867,7 @@ CASES = [
         s_string_array,
         s_frames_of_another_aspect,
         s_png_scale_zero,
+        s_missing_frames_no_empty_bar,
         f_workers_zero,
         f_root_missing,
         f_tiny_frames,

@@ -53,7 +53,8 @@ def run(args: argparse.Namespace) -> int:
     params = StabilizerParams()
     if args.strength is not None:
         params.w_max = check_number(args.strength, "--strength", low=0, high=1)
-    bar = tqdm(unit="frame", desc="stabilize", disable=args.quiet, file=sys.stderr)
+    # delay: a run refused before its first frame prints its one error line, no empty bar
+    bar = tqdm(unit="frame", desc="stabilize", disable=args.quiet, file=sys.stderr, delay=1.0)
     try:
         summary = stabilize(
             args.pred,
