@@ -73,16 +73,21 @@ def test_the_faster_split_is_kept_and_the_threads_come_back(monkeypatch, two_thr
 def test_only_where_the_outputs_do_not_depend_on_threads(two_threads):
     model = load_model(None)
     bf16 = CoreSplit.for_streamer(DepthStreamer(model, precision="bf16"))
-    assert len(bf16.options) == 2
+    assert bf16.options == [Split(2, 1), Split(1, 1), Split(2, 1, gated=True)]
     bf16.restore()
-    assert CoreSplit.for_streamer(DepthStreamer(model, precision="fp32")).options == []
-    jit = DepthStreamer(model, precision="bf16", backend="jit")
-    assert CoreSplit.for_streamer(jit).options == []
+    fixed = [Split(2, 1), Split(2, 1, gated=True)]  # fp32 and jit: the threads never change
+    fp32 = CoreSplit.for_streamer(DepthStreamer(model, precision="fp32"))
+    assert fp32.options == fixed
+    fp32.restore()
+    jit = CoreSplit.for_streamer(DepthStreamer(model, precision="bf16", backend="jit"))
+    assert jit.options == fixed
+    jit.restore()
 
 
 def test_split_stream_gives_the_sequential_bytes(monkeypatch, tmp_path, two_threads):
     monkeypatch.setattr(cores, "WARM_FRAMES", 1)
     monkeypatch.setattr(cores, "TRIAL_FRAMES", 2)
+    monkeypatch.setattr(cores, "ROUNDS", 1)  # 1 warm, 3 trials of 4 (3 settle): chosen at 13
     applied, cv_calls = [], []
     original_apply, set_cv = Split.apply, cv2.setNumThreads
     monkeypatch.setattr(Split, "apply", lambda self: (applied.append(self), original_apply(self)))
@@ -92,7 +97,7 @@ def test_split_stream_gives_the_sequential_bytes(monkeypatch, tmp_path, two_thre
         set_cv(n)
 
     monkeypatch.setattr(cv2, "setNumThreads", record_cv)
-    frames = list(synthetic_frames(12, 320, 128, seed=1, speed=3.0))  # 1 warm, 4 trials of 2
+    frames = list(synthetic_frames(14, 320, 128, seed=1, speed=3.0))
     job = StreamJob("x", lambda: iter(frames), lambda i: Path("depth", f"{i:010d}.png"))
     files = {}
     for overlap in (False, True):
@@ -102,9 +107,10 @@ def test_split_stream_gives_the_sequential_bytes(monkeypatch, tmp_path, two_thre
         files[overlap] = {p.relative_to(root): p.read_bytes() for p in root.rglob("*.png")}
         assert times.network_threads in (1, 2)
         if overlap:
-            assert streamer.core_split in (Split(2, 1), Split(1, 1))  # for later streams
+            options = (Split(2, 1), Split(1, 1), Split(2, 1, gated=True))
+            assert streamer.core_split in options  # for later streams
     assert Split(1, 1) in applied  # the stream ran frames on one torch thread
-    assert len(files[True]) == 12 and files[True] == files[False]
+    assert len(files[True]) == 14 and files[True] == files[False]
     assert (torch.get_num_threads(), cv2.getNumThreads()) == (2, 2)  # restored
     # OpenCV's threads: set once before the stages started and restored after they joined,
     # never while a stage thread could be inside DIS (that crashed OpenCV)
@@ -126,7 +132,7 @@ def test_a_later_stream_starts_with_the_streamers_choice(monkeypatch, two_thread
     torch.set_num_threads(4)  # the threads changed since the choice: it is tried again
     try:
         again = CoreSplit.for_streamer(streamer)
-        assert again.options == [Split(4, 1), Split(3, 1)]
+        assert again.options == [Split(4, 1), Split(3, 1), Split(4, 1, gated=True)]
         again.restore()
     finally:
         torch.set_num_threads(2)
@@ -163,3 +169,38 @@ def test_the_trials_run_again_later_and_may_change_the_choice(monkeypatch, two_t
     assert seen == [options[0], options[1], options[1], options[0], options[1], options[0]]
     assert split.choice == options[0]
     split.restore()
+
+
+def test_gated_stages_take_turns_and_give_the_same_bytes(monkeypatch, tmp_path, two_threads):
+    """Gated, the overlapped stream reads frame i only after frame i - 1 is written (the
+    sequential stream's order on its threads), and writes the sequential stream's bytes."""
+    events: list[tuple[str, int]] = []
+    gated = Split(2, 1, gated=True)
+    monkeypatch.setattr(
+        CoreSplit,
+        "for_streamer",
+        classmethod(lambda cls, s, **kw: cls([gated], warm=0, cv_threads=1, **kw)),
+    )
+    frames = list(synthetic_frames(6, 96, 64, seed=2, speed=3.0))
+
+    def reading():
+        for i, frame in enumerate(frames):
+            events.append(("read", i))
+            yield frame
+
+    class Log(DepthPngSink):
+        def write(self, result):
+            super().write(result)
+            events.append(("written", result.index))
+
+    job = StreamJob("x", reading, lambda i: Path("depth", f"{i:010d}.png"))
+    files = {}
+    for overlap in (True, False):
+        events.clear()
+        streamer = DepthStreamer(load_model(None), precision="fp32")
+        root = tmp_path / str(overlap)
+        stream(streamer, job, [Log(root)], overlap=overlap)
+        files[overlap] = {p.relative_to(root): p.read_bytes() for p in root.rglob("*.png")}
+        order = {event: k for k, event in enumerate(events)}
+        assert all(order[("read", i)] > order[("written", i - 1)] for i in range(1, 6)), events
+    assert len(files[True]) == 6 and files[True] == files[False]

@@ -18,10 +18,19 @@ CPU model therefore gives OpenCV the cores torch does not use (at least one) bef
 start, keeps that count throughout, and restores it after they have joined
 (:meth:`CoreSplit.start`, :meth:`CoreSplit.restore`); the trials change torch's threads only.
 
-It changes only the speed. It runs where the outputs are the same bytes on any thread count
-(bf16 and int8, eager, on the CPU; ``tests/infer/test_fast_path.py``, which checks it on the
-machine it runs on: 1, 2 and 3 threads), and it puts the thread counts back when the stream
-ends. ``--no-overlap`` (``stream(overlap=False)``) keeps the thread counts fixed throughout.
+The overlapped stream is not always the faster one: on a quiet 2-core AVX2 host the fp32
+network's two OpenMP threads lost more to the flow and writer threads than the overlap won
+(9.6 against 10.2 fps sequential, the bundled model at 640×272). So the trials also run the
+stages *gated*, taking turns as the sequential stream does (frame t+1 is read only once frame
+t is written), and the faster of the two is kept: the overlapped stream is then no slower than
+the sequential one wherever the trials measure right.
+
+It changes only the speed. A different torch thread count is tried only where the outputs are
+the same bytes on any thread count (bf16 and int8, eager, on the CPU;
+``tests/infer/test_fast_path.py``, which checks it on the machine it runs on: 1, 2 and 3
+threads; fp32 differs in the last bits, so it is tried with its threads fixed, free or gated),
+and the thread counts come back when the stream ends. ``--no-overlap``
+(``stream(overlap=False)``) keeps the thread counts fixed throughout.
 """
 
 from __future__ import annotations
@@ -30,13 +39,14 @@ import os
 import statistics
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
 import torch
 
 WARM_FRAMES = 3  # frames before the first trial (start-up: allocations, first flows)
-TRIAL_FRAMES = 6  # frames per trial; the first of each is the switch-over, not timed
+TRIAL_FRAMES = 8  # frames per trial; the first ``settle`` of each are the switch-over, not timed
 ROUNDS = 2  # the splits are tried in turn this many times (A B A B): a change of load
 #             on a shared machine then weighs on each alike
 EVERY_FRAMES = 500  # the trials run again this many frames after a choice: the load changes
@@ -45,10 +55,13 @@ _OWNER = threading.Lock()  # the thread counts are the process's: one CoreSplit 
 
 @dataclass(frozen=True)
 class Split:
-    """Threads of torch (the network) and of OpenCV (DIS flow in the read thread)."""
+    """Threads of torch (the network) and of OpenCV (DIS flow in the read thread), and whether
+    the stages take turns (``gated``: frame t+1 is read only once frame t is written, the
+    sequential stream's order on the overlapped stream's threads)."""
 
     torch_threads: int
     cv_threads: int
+    gated: bool = False
 
     @classmethod
     def current(cls) -> Split:
@@ -89,12 +102,14 @@ class CoreSplit:
         rounds: int | None = None,
         every: int | None = None,
         cv_threads: int | None = None,
+        settle: int = 1,
     ) -> None:
         self.original = Split.current()
         self.owner = bool(options) and _OWNER.acquire(blocking=False)  # else in start()
         self.cv_threads = cv_threads  # OpenCV's, fixed for the whole stream (start())
         self.options = options if self.owner else []
-        self.trial = max(2, TRIAL_FRAMES if trial is None else trial)
+        self.settle = max(1, settle)  # untimed frames at a trial's start: those in flight
+        self.trial = max(self.settle + 1, TRIAL_FRAMES if trial is None else trial)
         self.trials = len(self.options) * max(1, ROUNDS if rounds is None else rounds)
         self.every = max(1, EVERY_FRAMES if every is None else every)
         self.choice = choice if self.owner else None  # kept from the last trials
@@ -102,32 +117,44 @@ class CoreSplit:
         self._start = warm if self.choice is None else self.every  # of the next trials
         self.intervals: list[list[float]] = [[] for _ in self.options]
         self._last: float | None = None
+        self.gate: Callable[[bool], None] | None = None  # the stream's: turns taken or not
 
     @classmethod
     def for_streamer(cls, streamer, **kwargs) -> CoreSplit:
-        """All torch threads or one less, where that changes nothing but the speed; no options
-        (nothing tried) otherwise. On the CPU, OpenCV gets the cores torch does not use (at
-        least one) for the whole stream. The streamer's earlier
+        """On the CPU: the stages overlapped freely or taking turns (gated), and where the
+        outputs do not depend on the thread count also the network on one torch thread less;
+        nothing tried on CUDA. OpenCV gets the cores torch does not use (at least one) for the
+        whole stream. The streamer's earlier
         choice (``streamer.core_split``, set by the overlapped stream) starts the stream, and
         the trials run only ``every`` frames in."""
         now = Split.current()
         cv = None  # a CUDA network leaves the CPU to OpenCV as it is
         if streamer.device.type == "cpu":
             cv = max(1, (os.cpu_count() or 1) - now.torch_threads)
-        if not thread_invariant(streamer) or now.torch_threads < 2:
-            return cls([], cv_threads=cv, **kwargs)
-        cv = 1 if cv is None else cv
+        if cv is None:  # CUDA: nothing tried
+            return cls([], **kwargs)
+        if not thread_invariant(streamer) or now.torch_threads < 2:  # the threads stay fixed
+            options = [Split(now.torch_threads, cv), Split(now.torch_threads, cv, gated=True)]
+            choice = getattr(streamer, "core_split", None)
+            return cls(
+                options, choice=choice if choice in options else None, cv_threads=cv, **kwargs
+            )
         choice = getattr(streamer, "core_split", None)  # made with this many threads?
         if choice is not None and now.torch_threads - choice.torch_threads not in (0, 1):
             choice = None
-        options = [Split(now.torch_threads, cv), Split(now.torch_threads - 1, cv)]
+        n = now.torch_threads
+        options = [Split(n, cv), Split(n - 1, cv), Split(n, cv, gated=True)]
         if choice is not None and choice not in options:
             choice = None
         return cls(options, choice=choice, cv_threads=cv, **kwargs)
 
     def start(self) -> None:
-        """Before the stream's stages start: OpenCV's thread count for the whole stream (by
-        the one CoreSplit that owns the thread counts; call :meth:`restore` after)."""
+        """Before the stream's stages start: the turns of its first frames, and OpenCV's thread
+        count for the whole stream (by the one CoreSplit that owns the thread counts; call
+        :meth:`restore` after)."""
+        first = self.choice or (self.options[0] if self.options and self._start == 0 else None)
+        if self.gate is not None:
+            self.gate(bool(first and first.gated))
         if self.cv_threads is None:
             return
         if not self.owner and not self.options:
@@ -144,7 +171,7 @@ class CoreSplit:
         if not self.options:
             return
         if index == 0 and self.choice is not None:
-            self.choice.apply()
+            self._use(self.choice)
         offset = index - self._start
         if offset < 0 or offset % self.trial:
             return
@@ -152,17 +179,23 @@ class CoreSplit:
         if k == 0:
             self.intervals = [[] for _ in self.options]
         if k < self.trials:
-            self.options[k % len(self.options)].apply()
+            self._use(self.options[k % len(self.options)])
         elif k == self.trials:
             medians = [statistics.median(v) for v in self.intervals]
             self.choice = self.options[medians.index(min(medians))]
-            self.choice.apply()
+            self._use(self.choice)
             self._start = index + self.every
+
+    def _use(self, option: Split) -> None:
+        option.apply()
+        if self.gate is not None:
+            self.gate(option.gated)
 
     def done(self, index: int) -> None:
         now = time.perf_counter()
         k = self._trial(index)
-        if k is not None and self._last is not None and (index - self._start) % self.trial:
+        settled = (index - self._start) % self.trial >= self.settle
+        if k is not None and self._last is not None and settled:
             self.intervals[k % len(self.options)].append(now - self._last)
         self._last = now
 

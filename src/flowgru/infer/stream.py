@@ -13,6 +13,7 @@ network's numbers do not depend on the thread count that ``flowgru.infer.cores``
 from __future__ import annotations
 
 import contextlib
+import itertools
 import os
 import queue
 import threading
@@ -159,9 +160,10 @@ def stream(
     partial files; frames before a failure are written, as on the sequential path. With
     ``overlap`` reading + flow, the network and the sinks run in three threads joined by
     queues of ``queue_size`` frames (constant memory); the outputs are the same as without.
-    An overlapped bf16/int8 stream also tries giving the network one torch thread less (and
-    the flow one OpenCV thread) and keeps the faster split (:mod:`flowgru.infer.cores`); the
-    outputs do not depend on it, and the thread counts are restored at the end.
+    An overlapped CPU stream also tries its stages taking turns (as the sequential stream
+    does, on the same threads) and, in bf16/int8, the network on one torch thread less, and
+    keeps the fastest (:mod:`flowgru.infer.cores`); the outputs do not depend on it, and the
+    thread counts are restored at the end.
     ``overlap=None``: :func:`overlap_by_default`.
     Returns the timings of this sequence (also accumulated in ``streamer.times``).
     """
@@ -240,15 +242,57 @@ def _run_sequential(streamer, job, sinks, times, progress, on_frame, queue_size)
     return index
 
 
+class _Gate:
+    """Whether the overlapped stream's stages take turns (:class:`flowgru.infer.cores.Split`'s
+    ``gated``): while gated, frame ``i`` is read only after frame ``i - 1`` was written, the
+    order of the sequential stream."""
+
+    def __init__(self) -> None:
+        self._changed = threading.Condition()
+        self.gated = False
+        self.written = 0
+        self.open = True
+
+    def set(self, gated: bool) -> None:
+        with self._changed:
+            self.gated = gated
+            self._changed.notify_all()
+
+    def wrote(self) -> None:
+        with self._changed:
+            self.written += 1
+            self._changed.notify_all()
+
+    def close(self) -> None:
+        """Let a waiting reader go (the stream ends)."""
+        with self._changed:
+            self.open = False
+            self._changed.notify_all()
+
+    def wait(self, index: int) -> None:
+        with self._changed:
+            self._changed.wait_for(lambda: not (self.open and self.gated and self.written < index))
+
+
 def _run_overlapped(streamer, job, sinks, times, progress, on_frame, queue_size) -> int:
     stop = threading.Event()
     prepared_q: queue.Queue = queue.Queue(maxsize=queue_size)
     results_q: queue.Queue = queue.Queue(maxsize=queue_size)
+    gate = _Gate()
 
     def read_and_flow(put: Callable[[Any], None]) -> None:
         frames: Iterator[np.ndarray] = iter(job.frames())
         try:
-            for rgb in _timed(frames, times):
+            for index in itertools.count():
+                gate.wait(index)
+                if stop.is_set():
+                    return
+                t0 = time.perf_counter()
+                try:
+                    rgb = next(frames)
+                except StopIteration:
+                    return
+                times.read_s += time.perf_counter() - t0
                 put(streamer.prepare(*_frame_and_flow(rgb)))
                 if stop.is_set():
                     return
@@ -262,14 +306,18 @@ def _run_overlapped(streamer, job, sinks, times, progress, on_frame, queue_size)
             item = _get(results_q, threading.main_thread())
             if isinstance(item, _End):
                 return
-            if writer_stop.is_set():
-                continue
-            _write(item, sinks, times, progress, on_frame)
+            try:
+                if not writer_stop.is_set():
+                    _write(item, sinks, times, progress, on_frame)
+            finally:
+                gate.wrote()
 
     producer = _Stage("flowgru-read-flow", read_and_flow, prepared_q, stop)
     writer_out: queue.Queue = queue.Queue()
     writer = _Stage("flowgru-write", write_all, writer_out, threading.Event())
-    split = CoreSplit.for_streamer(streamer)  # the network's threads: tried, the faster kept
+    # threads and turns: tried, the faster kept; a trial's first frames are those in flight
+    split = CoreSplit.for_streamer(streamer, settle=queue_size + 1)
+    split.gate = gate.set
     split.start()  # OpenCV's threads, fixed before any stage runs OpenCV
     producer.start()
     writer.start()
@@ -309,6 +357,7 @@ def _run_overlapped(streamer, job, sinks, times, progress, on_frame, queue_size)
         if split.choice is not None:  # later streams start with it
             streamer.core_split = split.choice
         stop.set()
+        gate.close()
         while producer.is_alive():  # unblock a producer waiting on a full queue
             with contextlib.suppress(queue.Empty):
                 prepared_q.get(timeout=0.05)
