@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import torch
 
+from flowgru import capability
 from flowgru.cli import main
 from flowgru.depth_io import read_depth_png
 from flowgru.errors import CheckpointError, DataError
@@ -188,6 +189,7 @@ def test_predict_video(checkpoint, tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     auto = resolve_precision("auto", torch.device("cpu"))  # the default: bf16 with AMX
     assert summary["frames"] == 6 and summary["precision"] == auto and summary["overlap"]
+    assert summary["precision_reason"] == capability.choose_precision(torch.device("cpu")).reason
     assert summary["ms_per_frame_network"] > 0 and summary["ms_per_frame_flow"] > 0
     assert summary["model"]["config"]["width"] == 0.125
     import imageio_ffmpeg

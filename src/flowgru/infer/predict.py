@@ -265,6 +265,7 @@ def _summary(o, streamer, settings, checkpoint, run, seconds: float) -> dict[str
         "frames_per_second": round(times.frames / seconds, 3) if times.frames else None,
         **{f"ms_per_frame_{s}": ms(s) for s in ("read", "flow", "network", "write")},
         "precision": streamer.precision,
+        "precision_reason": streamer.precision_reason,
         "channels_last": streamer.channels_last,
         "backend": o.backend,
         "overlap": o.overlap,
