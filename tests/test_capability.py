@@ -179,3 +179,18 @@ def test_no_other_module_asks_the_cpu_or_torch_for_these():
         if probe in path.read_text(encoding="utf-8")
     ]
     assert offenders == []
+
+
+def test_arm_runs_fp32_by_default_and_never_the_fused_copy(monkeypatch):
+    for var in ("FLOWGRU_CPU", "ONEDNN_MAX_CPU_ISA", "DNNL_MAX_CPU_ISA"):
+        monkeypatch.delenv(var, raising=False)
+    flags = frozenset({"fp", "asimd", "sve", "bf16", "i8mm"})
+    monkeypatch.setattr(capability, "_cpuinfo", lambda: ("Neoverse-V1", flags))
+    monkeypatch.setattr(capability, "_mkldnn_bf16", lambda: True)
+    monkeypatch.setattr(capability.platform, "machine", lambda: "aarch64")
+    assert capability.cpu_class() == "arm" and not capability.is_x86()
+    assert not capability.bf16_fusion() and not capability.fast_bf16()
+    assert capability.choose_precision(torch.device("cpu")).precision == "fp32"
+    assert "int8" in capability.precision_refusal("int8", torch.device("cpu"))
+    assert capability.native_march() == "-march=native"
+    assert {"asimd", "sve", "bf16"} <= set(capability.describe()["isa"])

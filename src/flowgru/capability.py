@@ -162,13 +162,12 @@ def _mkldnn_bf16() -> bool:
 
 def bf16_fusion() -> bool:
     """oneDNN's fused bf16 convolutions with prepacked weights (:mod:`flowgru.infer.fuse`)
-    work here: PyTorch's oneDNN build supports bf16 on this CPU, which on x86 means AVX-512
-    BW, VL and DQ or AVX-NE-CONVERT (under the ISA cap too)."""
-    if not _mkldnn_bf16():
+    work here: an x86 CPU with AVX-512 BW, VL and DQ or AVX-NE-CONVERT (under the ISA cap
+    too) and PyTorch's oneDNN build supporting bf16 on it. Elsewhere (ARM included: the
+    fused path was never run there) bf16 runs the unfused copy."""
+    if not is_x86() or not _mkldnn_bf16():
         return False
-    if is_x86() and _cpuinfo()[1]:
-        return _has("avx512bw", "avx512vl", "avx512dq") or _has("avx_ne_convert")
-    return True
+    return _has("avx512bw", "avx512vl", "avx512dq") or _has("avx_ne_convert")
 
 
 def int8_convs() -> bool:
@@ -183,6 +182,8 @@ def int8_inference() -> bool:
 
 
 def _lacks_fusion() -> str:
+    if not is_x86():
+        return f"oneDNN's fused bf16 convolutions it builds on are x86-only (this CPU: {cpu_class()})"
     return (
         f"this CPU ({cpu_class()}{_cap_note()}) lacks AVX-512 BW/VL/DQ and AVX-NE-CONVERT, "
         "which oneDNN's fused bf16 convolutions need"
