@@ -183,7 +183,7 @@ def int8_inference() -> bool:
 
 def _lacks_fusion() -> str:
     if not is_x86():
-        return f"oneDNN's fused bf16 convolutions it builds on are x86-only (this CPU: {cpu_class()})"
+        return f"the fused bf16 convolutions it builds on are x86-only (this CPU: {cpu_class()})"
     return (
         f"this CPU ({cpu_class()}{_cap_note()}) lacks AVX-512 BW/VL/DQ and AVX-NE-CONVERT, "
         "which oneDNN's fused bf16 convolutions need"
