@@ -186,3 +186,19 @@ def test_synth_adds_drives_to_its_own_root_and_cleans_only_there(tmp_path):
     assert main([*argv, "--seed", "1"]) == 0
     assert not orphan.exists() and foreign.read_bytes() == b"theirs"
     assert len(list((out / "2000_01_01").glob("*_sync"))) == 2
+
+
+def test_a_video_of_unknown_length_plans_every_map_already_there(tmp_path):
+    """Its header gives no frame count: every existing map it would write is checked."""
+    from flowgru.infer.jobs import planned_outputs
+    from flowgru.infer.stream import StreamJob
+
+    job = StreamJob(
+        key="clip", frames=lambda: iter(()), rel_path=lambda i: Path("depth", f"{i:010d}.png")
+    )
+    (tmp_path / "depth").mkdir()
+    (tmp_path / "depth" / "0000000007.png").write_bytes(b"theirs")
+    planned = planned_outputs([job], False, [None], tmp_path)
+    assert Path("depth/0000000007.png") in planned
+    with pytest.raises(ConfigError, match="0000000007.png: already exists and was not written"):
+        OutputFolder(tmp_path).claim(planned)

@@ -151,13 +151,18 @@ def check_out_folder(out: Path) -> None:
             break
 
 
-def planned_outputs(jobs: list, npy: bool, video_paths: list[Path | None]) -> list[Path]:
-    """Every path (relative to --out) a prediction run writes: maps, markers, videos."""
+def planned_outputs(
+    jobs: list, npy: bool, video_paths: list[Path | None], out: Path | None = None
+) -> list[Path]:
+    """Every path (relative to --out) a prediction run writes: maps, markers, videos. A
+    video whose length its header does not give plans as many maps as ``out`` holds."""
     from flowgru.infer.resume import PROGRESS_DIR, marker_path
 
     planned: list[Path] = [Path("summary.json"), Path(PROGRESS_DIR)]
     for job, video in zip(jobs, video_paths):
-        count = job.count if job.count is not None else 1  # a video: its first map's folder
+        count = job.count
+        if count is None:
+            count = 1 + _last_map_index(out, job) if out is not None else 1
         for i in range(count):
             rel = Path(job.rel_path(i))
             planned.append(rel)
@@ -167,6 +172,15 @@ def planned_outputs(jobs: list, npy: bool, video_paths: list[Path | None]) -> li
         if video is not None:
             planned.append(video)
     return planned
+
+
+def _last_map_index(out: Path, job) -> int:
+    """The highest frame index of a map ``job`` would write that ``out`` already holds."""
+    folder = out / Path(job.rel_path(0)).parent
+    if not folder.is_dir():
+        return 0
+    found = [int(p.stem) for p in folder.glob("[0-9]" * 10 + ".*")]
+    return max(found, default=0)
 
 
 def check_output_safe(

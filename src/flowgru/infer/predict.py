@@ -164,7 +164,7 @@ def predict(o: PredictOptions) -> dict[str, Any]:
     job_lib.check_out_folder(out)
     kind, jobs = job_lib.discover_jobs(o.input, job_lib.parse_cameras(o.cameras), o.fps)
     videos = [video_path(out, jobs, j).relative_to(out) if o.video else None for j in jobs]
-    planned = job_lib.planned_outputs(jobs, o.npy, videos)
+    planned = job_lib.planned_outputs(jobs, o.npy, videos, out)
     extra = [("checkpoint", resolve_checkpoint(o.checkpoint))]
     if o.cuts not in ("auto", "off"):
         extra.append(("--cuts file", Path(o.cuts)))
