@@ -251,6 +251,17 @@ def p_duplicate_frame_numbers(t):
     return argv, [f"{t}/frames/1.png", "same frame as", "0000000001.png"]
 
 
+def p_jpeg_header_60000_square(t):
+    (t / "jf").mkdir()
+    ok, buf = cv2.imencode(".jpg", np.zeros((32, 48, 3), np.uint8))
+    data = bytearray(buf.tobytes())
+    sof = data.find(b"\xff\xc0")
+    data[sof + 5 : sof + 9] = (60000).to_bytes(2, "big") * 2  # height, width
+    (t / "jf" / "0.jpg").write_bytes(bytes(data))
+    argv = _predict(t, "--out", str(t / "o"), frames=t / "jf")
+    return argv, [f"{t}/jf/0.jpg", "60000x60000", "more than"]
+
+
 def p_min_depth_beyond_png(t):
     return _predict(t, "--out", str(t / "o"), "--min-depth", "1e9"), [
         "--min-depth",
@@ -814,6 +825,7 @@ CASES = [
         p_ckpt_nan_weights,
         p_ckpt_pt_model_is_list,
         p_duplicate_frame_numbers,
+        p_jpeg_header_60000_square,
         p_min_depth_beyond_png,
         p_min_depth_nan,
         p_fps_nan,

@@ -130,8 +130,8 @@ def load_npz_member(path: str | os.PathLike, keys: tuple[str, ...]) -> np.ndarra
 
 
 def check_image_header(path: str | os.PathLike, what: str = "image") -> None:
-    """DataError when a PNG's header claims more than ``MAX_PIXELS`` pixels (before OpenCV
-    would try to allocate it)."""
+    """DataError when a PNG's or JPEG's header claims more than ``MAX_PIXELS`` pixels (before
+    OpenCV would try to allocate it, or call the file corrupt past its own limit)."""
     import struct
 
     path = Path(path)
@@ -140,14 +140,42 @@ def check_image_header(path: str | os.PathLike, what: str = "image") -> None:
             head = f.read(24)
     except OSError:
         return  # the reader names it
-    if len(head) < 24 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+    if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
+        width, height = struct.unpack(">II", head[16:24])
+    elif head[:2] == b"\xff\xd8":
+        size = _jpeg_size(path)
+        if size is None:
+            return
+        width, height = size
+    else:
         return
-    width, height = struct.unpack(">II", head[16:24])
     if width * height > MAX_PIXELS:
         raise DataError(
             f"{path}: {what} header claims {width}x{height} pixels, more than the "
             f"{MAX_PIXELS:,} flowgru reads"
         )
+
+
+def _jpeg_size(path: Path, limit: int = 1 << 20) -> tuple[int, int] | None:
+    """(width, height) from a JPEG's first start-of-frame marker within ``limit`` bytes."""
+    import struct
+
+    with open(path, "rb") as f:
+        data = f.read(limit)
+    pos = 2
+    while pos + 9 <= len(data):
+        if data[pos] != 0xFF:
+            return None
+        marker = data[pos + 1]
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:  # no length field
+            pos += 2
+            continue
+        length = struct.unpack(">H", data[pos + 2 : pos + 4])[0]
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            height, width = struct.unpack(">HH", data[pos + 5 : pos + 9])
+            return width, height
+        pos += 2 + length
+    return None
 
 
 def to_rgb8(image: Any, path: Path) -> np.ndarray:
