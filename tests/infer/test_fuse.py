@@ -35,6 +35,14 @@ def _model(**overrides) -> FlowGRU:
     return model.to(memory_format=torch.channels_last)
 
 
+def _inputs(hw):
+    """Three channels-last frames (a random one, then shifted) and their flows (None first)."""
+    g = torch.Generator().manual_seed(1)
+    frames = [torch.rand(1, 3, *hw, generator=g).contiguous(memory_format=torch.channels_last)]
+    frames += [f.roll(2, dims=-1) for f in frames * 2]
+    return frames, [None] + [torch.randn(1, 2, *hw, generator=g) for _ in range(2)]
+
+
 def _steps(model, frames, flows):
     outputs, state, prev = [], None, None
     with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
@@ -79,11 +87,7 @@ def test_bf16_copy_is_bit_identical_to_autocast_on_the_model(overrides, hw):
     undilated = sum(getattr(m, "undilated", False) for m in fused)
     assert undilated == (4 if onednn_uses_amx() else 0)  # Econv6a, 7a of each stream
     assert isinstance(fast.memory, FusedGates)  # the gates' convs stacked
-    g = torch.Generator().manual_seed(1)
-    size = (1, 3, *hw)  # 46×70: the network pads to 48×72, stride-2 convs pad 'SAME'
-    frames = [torch.rand(size, generator=g).contiguous(memory_format=torch.channels_last)]
-    frames += [f.roll(2, dims=-1) for f in frames * 2]
-    flows = [None] + [torch.randn(1, 2, *hw, generator=g) for _ in range(2)]
+    frames, flows = _inputs(hw)  # 46×70: the network pads to 48×72, stride-2 convs 'SAME'
     expected, got = _steps(model, frames, flows), _steps(fast, frames, flows)
     for a, b in zip(expected, got):
         assert torch.equal(a, b)
@@ -111,11 +115,7 @@ def test_unfused_bf16_copy_is_bit_identical_to_autocast_on_the_model(overrides, 
     assert not [m for m in plain.modules() if isinstance(m, (FusedConv, FusedUpConv))]
     convs = [m for m in plain.modules() if isinstance(m, torch.nn.Conv2d)]
     assert convs and all(m.weight.dtype == torch.bfloat16 for m in convs)
-    g = torch.Generator().manual_seed(1)
-    size = (1, 3, *hw)
-    frames = [torch.rand(size, generator=g).contiguous(memory_format=torch.channels_last)]
-    frames += [f.roll(2, dims=-1) for f in frames * 2]
-    flows = [None] + [torch.randn(1, 2, *hw, generator=g) for _ in range(2)]
+    frames, flows = _inputs(hw)
     expected, got = _steps(model, frames, flows), _steps(plain, frames, flows)
     for a, b in zip(expected, got):
         assert torch.equal(a, b)

@@ -214,9 +214,14 @@ def _write(result: FrameResult, sinks, times: StageTimes, progress, on_frame) ->
         on_frame(result.index + 1)
 
 
-def _timed(frames: Iterator[Any], times: StageTimes) -> Iterator[Any]:
-    """The items of ``frames``, the time spent reading each added to ``times.read_s``."""
-    while True:
+def _timed(
+    frames: Iterator[Any], times: StageTimes, before: Callable[[int], None] | None = None
+) -> Iterator[Any]:
+    """The items of ``frames``, the time spent reading each added to ``times.read_s``;
+    ``before(i)`` (untimed) runs before item ``i`` is read."""
+    for index in itertools.count():
+        if before is not None:
+            before(index)
         t0 = time.perf_counter()
         try:
             item = next(frames)
@@ -283,16 +288,9 @@ def _run_overlapped(streamer, job, sinks, times, progress, on_frame, queue_size)
     def read_and_flow(put: Callable[[Any], None]) -> None:
         frames: Iterator[np.ndarray] = iter(job.frames())
         try:
-            for index in itertools.count():
-                gate.wait(index)
+            for rgb in _timed(frames, times, before=gate.wait):
                 if stop.is_set():
                     return
-                t0 = time.perf_counter()
-                try:
-                    rgb = next(frames)
-                except StopIteration:
-                    return
-                times.read_s += time.perf_counter() - t0
                 put(streamer.prepare(*_frame_and_flow(rgb)))
                 if stop.is_set():
                     return
