@@ -194,3 +194,15 @@ def test_arm_runs_fp32_by_default_and_never_the_fused_copy(monkeypatch):
     assert "int8" in capability.precision_refusal("int8", torch.device("cpu"))
     assert capability.native_march() == "-march=native"
     assert {"asimd", "sve", "bf16"} <= set(capability.describe()["isa"])
+
+
+def test_cores_are_those_this_process_may_run_on(monkeypatch):
+    monkeypatch.setattr(capability.os, "sched_getaffinity", lambda pid: {0, 3}, raising=False)
+    assert capability.cpu_cores() == 2  # taskset / a container's cpuset, not the host's count
+
+    def no_affinity(pid):
+        raise OSError
+
+    monkeypatch.setattr(capability.os, "sched_getaffinity", no_affinity, raising=False)
+    monkeypatch.setattr(capability.os, "cpu_count", lambda: 6)
+    assert capability.cpu_cores() == 6

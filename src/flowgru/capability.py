@@ -114,6 +114,15 @@ def cpu_flags() -> frozenset[str]:
     return flags - above
 
 
+def cpu_cores() -> int:
+    """The CPUs this process may run on (its affinity mask where the OS has one, as a
+    container or ``taskset`` limits it; else the machine's count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
 def cpu_name() -> str:
     return _cpuinfo()[0]
 
@@ -371,7 +380,7 @@ def describe(device: torch.device | None = None) -> dict:
     info = {
         "cpu": cpu_name(),
         "cpu_class": cpu_class(),
-        "cores": os.cpu_count(),
+        "cores": cpu_cores(),
         "isa": sorted(f for f in cpu_flags() if f in REPORTED),
         "isa_cap": f"{source}={cap}" if cap else None,
         "fast_bf16": fast_bf16(),

@@ -22,7 +22,7 @@ from flowgru.model.checkpoint import load_model
 def two_threads(monkeypatch):
     """A 2-core machine: torch on 2 threads and OpenCV on 2 for the test (a split needs 2),
     then as before."""
-    monkeypatch.setattr(cores.os, "cpu_count", lambda: 2)
+    monkeypatch.setattr(cores.capability, "cpu_cores", lambda: 2)
     before = Split.current()
     Split(2, 2).apply()
     yield

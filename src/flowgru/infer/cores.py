@@ -35,7 +35,6 @@ and the thread counts come back when the stream ends. ``--no-overlap``
 
 from __future__ import annotations
 
-import os
 import statistics
 import threading
 import time
@@ -44,6 +43,8 @@ from dataclasses import dataclass
 
 import cv2
 import torch
+
+from flowgru import capability
 
 WARM_FRAMES = 3  # frames before the first trial (start-up: allocations, first flows)
 TRIAL_FRAMES = 8  # frames per trial; the first ``settle`` of each are the switch-over, not timed
@@ -130,7 +131,7 @@ class CoreSplit:
         now = Split.current()
         cv = None  # a CUDA network leaves the CPU to OpenCV as it is
         if streamer.device.type == "cpu":
-            cv = max(1, (os.cpu_count() or 1) - now.torch_threads)
+            cv = max(1, capability.cpu_cores() - now.torch_threads)
         if cv is None:  # CUDA: nothing tried
             return cls([], **kwargs)
         if not thread_invariant(streamer) or now.torch_threads < 2:  # the threads stay fixed

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import contextlib
 import itertools
-import os
 import queue
 import threading
 import time
@@ -27,6 +26,7 @@ import cv2
 import numpy as np
 import torch
 
+from flowgru import capability
 from flowgru.errors import DataError
 from flowgru.infer.cores import CoreSplit
 from flowgru.infer.omp import workers_yield_soon
@@ -140,7 +140,7 @@ def overlap_by_default() -> bool:
     threads for the flow and writer threads."""
     if workers_yield_soon():
         return True
-    return (os.cpu_count() or 1) > torch.get_num_threads() + 1
+    return capability.cpu_cores() > torch.get_num_threads() + 1
 
 
 def stream(
