@@ -642,7 +642,7 @@ def m_flow_workers_huge(t):
 def m_export_opset_too_high(t):
     ckpt = _ckpt(t)
     argv = ["export", "--checkpoint", str(ckpt), "--onnx", str(t / "m.onnx"), "--opset", "99"]
-    return argv + ["--size", "32x32"], ["opset must be <=", "got 99"]
+    return argv + ["--size", "32x32"], ["--opset must be an integer in [16, ", "got 99"]
 
 
 # ------------------------------------------------------------------------------ outputs

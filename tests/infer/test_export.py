@@ -100,7 +100,7 @@ def test_export_command(tmp_path, capsys):
     data = json.loads(report.read_text())
     assert data["size"] == [32, 24] and data["max_abs_diff"]["depth"] < 1e-4
     assert main([*argv, "--opset", "13"]) == 1
-    assert "opset must be >= 16" in capsys.readouterr().err
+    assert "--opset must be an integer in [16, " in capsys.readouterr().err
     with pytest.raises(ConfigError):
         export_onnx(load_model(checkpoint), tmp_path / "x.onnx", width=2, height=2)
 

@@ -43,12 +43,14 @@ def run(args: argparse.Namespace) -> int:
 
     from flowgru.atomic import write_text
     from flowgru.errors import ConfigError
-    from flowgru.infer.export import export_onnx
+    from flowgru.infer.export import MIN_OPSET, export_onnx, max_opset
     from flowgru.model.checkpoint import load_model, resolve_checkpoint
+    from flowgru.numbers import check_number
     from flowgru.outputs import prepare_files
     from flowgru.size import parse_size
 
-    size = parse_size(args.size)
+    check_number(args.opset, "--opset", low=MIN_OPSET, high=max_opset(), integer=True)
+    size = parse_size(args.size, what="--size")
     if size is None:
         raise ConfigError("export needs --size WxH")
     int8_path = Path(args.onnx).with_suffix(".int8.onnx") if args.int8 else None

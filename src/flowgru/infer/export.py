@@ -145,7 +145,7 @@ def check_onnx(path: str | os.PathLike, graph: StepGraph, inputs_list) -> dict[s
 CHECK_ATOL, CHECK_RTOL = 1e-3, 1e-3
 
 
-def _max_opset() -> int:
+def max_opset() -> int:
     """The highest opset this torch's (TorchScript) ONNX exporter writes."""
     try:
         from torch.onnx import _constants
@@ -176,7 +176,7 @@ def export_onnx(
     """
     if opset < MIN_OPSET:
         raise ConfigError(f"opset must be >= {MIN_OPSET} (grid_sample), got {opset}")
-    top = _max_opset()
+    top = max_opset()
     if opset > top:  # torch would print its whole graph before failing
         raise ConfigError(f"opset must be <= {top} (this torch's exporter), got {opset}")
     if width < 4 or height < 4:

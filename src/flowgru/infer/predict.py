@@ -58,7 +58,7 @@ def _streamer(o: PredictOptions):
     from flowgru.model.checkpoint import checkpoint_digest, load_model, resolve_checkpoint
     from flowgru.size import parse_size
 
-    size = parse_size(o.size)
+    size = parse_size(o.size, what="--size")
     device = resolve_device(o.device)
     checkpoint = resolve_checkpoint(o.checkpoint)
     model = load_model(o.checkpoint, map_location=device, recurrence=o.recurrence)
