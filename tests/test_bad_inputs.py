@@ -758,6 +758,12 @@ def o_export_onnx_is_checkpoint(t):
     return argv, [str(ckpt), "--onnx is the input --checkpoint"]
 
 
+def o_bench_json_is_its_checkpoint(t):
+    ckpt = _ckpt(t)
+    argv = ["bench", "--stream", f"{ckpt}@64x32", "--json", str(ckpt)]
+    return argv, [str(ckpt), "--json is the input --stream checkpoint"]
+
+
 def o_train_out_holds_config(t):
     (t / "run").mkdir()
     (t / "run" / "my.yaml").write_text(yaml.safe_dump(TINY_TRAIN))
@@ -906,6 +912,7 @@ CASES = [
         o_evaluate_symlink_to_split,
         o_evaluate_two_outputs_one_file,
         o_export_onnx_is_checkpoint,
+        o_bench_json_is_its_checkpoint,
         o_train_out_holds_config,
         o_train_force_on_foreign_tb,
         o_demo_foreign_metrics,

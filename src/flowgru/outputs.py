@@ -173,11 +173,8 @@ class OutputFolder:
         if self.whole:
             return True
         parts = PurePosixPath(_rel(rel)).parts
-        for entry in self.created:
-            head = PurePosixPath(entry).parts
-            if parts[: len(head)] == head:
-                return True
-        return False
+        # each of its heads looked up: a marker may list thousands of files
+        return any("/".join(parts[:n]) in self.created for n in range(1, len(parts) + 1))
 
     def claim(self, planned: Iterable[PathLike], write: bool = True) -> None:
         """Refuse a planned output that exists and is not flowgru's; record the new ones."""

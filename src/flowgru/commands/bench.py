@@ -90,7 +90,14 @@ def run(args: argparse.Namespace) -> int:
 
     bound_openmp_spinning()  # before torch loads: OpenMP workers spin briefly, then sleep
     keep_freed_memory()  # a step reuses the blocks of the step before: no page faults
-    from flowgru.infer.bench import run_bench
+    from pathlib import Path
 
+    from flowgru.infer.bench import run_bench
+    from flowgru.outputs import prepare_files
+
+    models = (item.rsplit("@", 1)[0] for item in str(args.stream or "").split(","))
+    prepare_files(  # before minutes of timing: --json writable, not a checkpoint timed here
+        [("--json", args.json)], [("--stream checkpoint", m) for m in models if Path(m).is_file()]
+    )
     run_bench(args)
     return 0
