@@ -369,6 +369,11 @@ def t_yaml_nested_too_deeply(t):
     return _train(t, "a: " + "[" * 20000 + "]" * 20000 + "\n"), [f"{t}/cfg.yaml", "too deeply"]
 
 
+def t_set_duplicate_key(t):
+    argv = _train(t, None, "--set", "optim.betas={a: 1, a: 2}")
+    return argv, ["--set optim.betas", "'a' given twice"]
+
+
 def t_workers_negative(t):
     return _train(t, None, "--set", "data.workers=-1"), ["data.workers", "in [0, 256]", "-1"]
 
@@ -853,6 +858,7 @@ CASES = [
         t_duplicate_yaml_key,
         t_yaml_key_not_a_name,
         t_yaml_nested_too_deeply,
+        t_set_duplicate_key,
         t_workers_negative,
         t_val_every_zero,
         t_crop_huge,

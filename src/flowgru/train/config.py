@@ -370,11 +370,13 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     if len(path) != 2:
         raise ConfigError(f"--set key must be section.key (e.g. train.bptt), got {key!r}")
     try:
-        value = yaml.safe_load(raw) if raw.strip() else None
+        value = load_yaml(raw) if raw.strip() else None
     except yaml.YAMLError as exc:
         raise ConfigError(
             f"--set {key}: value {raw!r} is not valid YAML ({yaml_problem(exc)})"
         ) from None
+    except RecursionError:
+        raise ConfigError(f"--set {key}: value nested too deeply") from None
     return path, value
 
 
