@@ -1,5 +1,6 @@
 """A small model overfits one short synthetic sequence and learns to refine its input flow."""
 
+import pytest
 import torch
 import torch.nn.functional as F
 
@@ -42,7 +43,19 @@ def _photometric_error(images, flow):
     )
 
 
-def test_small_model_overfits_and_refines_its_flow():
+@pytest.fixture
+def one_thread():
+    """24×32 maps gain nothing from a second thread, and a team of two loses a time slice at
+    every barrier when another process holds a core: 200 steps took 10 s alone and 254 s (of
+    CPU, spinning) beside a second job on 2 cores. One thread makes the time the same either
+    way."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_small_model_overfits_and_refines_its_flow(one_thread):
     torch.manual_seed(0)
     images, depth, true_flow, noisy = _sequence()
     model = FlowGRU(ModelConfig(width=0.125, init="residual"))
