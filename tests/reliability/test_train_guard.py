@@ -98,3 +98,23 @@ def test_out_that_is_a_file_is_refused(tmp_path, config, capsys):
     assert main(["train", "--config", str(config), "--out", str(out)]) == 1
     err = capsys.readouterr().err
     assert str(out) in err and "not a folder" in err and out.read_text() == "precious"
+
+
+def test_resume_refuses_tampered_weights_before_loading(tmp_path, config, capsys):
+    """A trainer checkpoint whose tensor became bool (or NaN) is named, not cast and trained."""
+    from flowgru.safeload import load_torch_file
+
+    run = tmp_path / "run"
+    assert main(["train", "--config", str(config), "--out", str(run)]) == 0
+    (_, path), *_ = list_checkpoints(run / "checkpoints")[-1:]
+    state = load_torch_file(path)
+    name = next(k for k, v in state["model"].items() if v.is_floating_point())
+    state["model"][name] = state["model"][name] > 0
+    torch.save(state, path)
+    before = _snapshot(run)
+    capsys.readouterr()
+    argv = ["train", "--config", str(config), "--out", str(run), "--resume"]
+    assert main(argv + ["--set", "train.max_steps=2"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(path) in err and name in err and "is bool" in err
+    assert _snapshot(run) == before

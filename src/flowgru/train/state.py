@@ -121,6 +121,9 @@ class TrainState:
         """Continue from the checkpoint ``path`` (its weights, optimiser, position and RNG)."""
         state = ckpt.load_checkpoint(path)
         ckpt.check_resume_config(state, cfg.model.to_dict(), Path(path))
+        from flowgru.model.checkpoint import check_state
+
+        check_state(self.net, state.get("model"), str(path))  # kinds, shapes, finite: no cast
         self.net.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.schedule.load_state_dict(state["schedule"])
