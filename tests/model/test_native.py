@@ -224,3 +224,15 @@ def test_the_fused_copy_takes_the_kernels(monkeypatch):
         fast.step(frame, frame.flip(-1), flow, state)
     # 5 kernels a step; the first step's zero flow and state are NCHW (PyTorch ops there)
     assert len(seen) == 10 and all(s is not None for s in seen[5:])
+
+
+def test_maps_off_the_cpu_never_build_the_library(monkeypatch):
+    """A CUDA (here: meta) run takes the PyTorch ops without compiling anything."""
+
+    def no_build():
+        raise AssertionError("the library was asked for")
+
+    monkeypatch.setattr(native, "library", no_build)
+    a = torch.empty(1, 2, 4, 5, device="meta").contiguous(memory_format=LAST)
+    assert native._fits([(a, F32)]) is None
+    assert native.cat_to([a, a], BF16).device.type == "meta"

@@ -186,7 +186,9 @@ def _traced() -> bool:
 
 def _fits(maps: Sequence[tuple[torch.Tensor, torch.dtype]]) -> list[int] | None:
     """The pixel strides of ``maps`` ((tensor, expected dtype) pairs of one N, H and W) where
-    the kernels apply to all of them, else None."""
+    the kernels apply to all of them, else None. Maps off the CPU never build the library."""
+    if not maps or any(x.device.type != "cpu" for x, _ in maps):
+        return None
     if _traced() or library() is None:
         return None
     first = maps[0][0]
