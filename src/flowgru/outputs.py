@@ -6,10 +6,11 @@
    ancestor of it) is refused with one line naming both. Reports, tables, plots and ONNX files
    are outputs like any other; two outputs may not be one file either.
 2. **Nothing foreign is replaced** (:class:`OutputFolder`): an output folder holds a marker,
-   ``.flowgru_outputs.json``, listing the entries (relative paths) that flowgru created there.
-   A planned output that already exists may be replaced only when it lies under such an
-   entry; a file or folder flowgru did not create is never replaced or deleted: the run is
-   refused before any work. New outputs are written beside unrelated files.
+   ``.flowgru_outputs.json``, mapping the entries (relative paths) flowgru created there to
+   the command that created them. A planned output that already exists may be replaced only
+   when it lies under an entry the same command created; anything else (a user's file,
+   another command's output) is never replaced or deleted: the run is refused before any
+   work. New outputs are written beside unrelated files.
 3. **One orphan pattern**: every temporary file is ``.NAME.XXXXXXXX.part[.EXT]``
    (:mod:`flowgru.atomic`); :meth:`OutputFolder.remove_orphans` and
    :func:`remove_file_orphans` delete those of a killed run, and only under what flowgru owns.
@@ -147,7 +148,7 @@ class OutputFolder:
         self.flag = flag
         self.command = command
         self.existed = self.folder.exists()
-        self.created: set[str] = set()
+        self.entries: dict[str, str] = {}  # every entry flowgru created here -> its command
         self.whole = False
         self._new_marker = False
         self._added: set[str] = set()
@@ -155,7 +156,10 @@ class OutputFolder:
         if marker.is_file():
             try:
                 data = json.loads(marker.read_text(encoding="utf-8"))
-                self.created = {_rel(e) for e in data.get("created", [])}
+                by = str(data.get("by", "")).removeprefix("flowgru").strip()
+                listed = data.get("created", [])
+                pairs = listed.items() if isinstance(listed, dict) else ((e, by) for e in listed)
+                self.entries = {_rel(e): str(c) for e, c in pairs}
             except (OSError, ValueError, TypeError, AttributeError):
                 raise ConfigError(
                     f"{show(marker)}: unreadable record of what flowgru wrote in "
@@ -166,7 +170,10 @@ class OutputFolder:
             if found is True:
                 self.whole = True
             elif found:
-                self.created = {_rel(e) for e in found}
+                self.entries = {_rel(e): command for e in found}
+        # what this command may replace: the entries it created (another command's are not
+        # its own: stabilize never replaces the maps predict wrote into the same folder)
+        self.created = {e for e, c in self.entries.items() if not command or c == command}
 
     def owns(self, rel: PathLike) -> bool:
         """True when the planned path ``rel`` lies under (or is) an entry flowgru created."""
@@ -199,13 +206,24 @@ class OutputFolder:
                 if self.owns(head):
                     break
                 if depth == len(parts) or not os.path.isdir(self.folder / head):
+                    other = self._writer(head)
                     raise ConfigError(
                         f"{show(self.folder / head)}: already exists and was not written by "
-                        f"flowgru{' ' + self.command if self.command else ''}; it is never "
+                        f"flowgru{' ' + self.command if self.command else ''}"
+                        f"{f' (flowgru {other} wrote it)' if other else ''}; it is never "
                         f"replaced: move it or choose another {self.flag}"
                     )
         if write:
             self.record()
+
+    def _writer(self, rel: str) -> str | None:
+        """The command that created ``rel`` (or a folder above it) here, if recorded."""
+        parts = PurePosixPath(rel).parts
+        for n in range(1, len(parts) + 1):
+            found = self.entries.get("/".join(parts[:n]))
+            if found:
+                return found
+        return None
 
     def record(self) -> None:
         """Write the marker with every entry claimed so far (atomically)."""
@@ -215,8 +233,10 @@ class OutputFolder:
             return
         self._new_marker = not (self.folder / MARKER).exists()
         self.created |= self._added
+        self.entries.update(dict.fromkeys(self._added, self.command))
         self._added = set()
-        data = {"by": f"flowgru {self.command}".strip(), "created": sorted(self.created)}
+        created = {entry: self.entries[entry] for entry in sorted(self.entries)}
+        data = {"by": f"flowgru {self.command}".strip(), "created": created}
         write_text(self.folder / MARKER, json.dumps(data, indent=1) + "\n")
 
     def rollback(self) -> None:

@@ -202,3 +202,17 @@ def test_a_video_of_unknown_length_plans_every_map_already_there(tmp_path):
     assert Path("depth/0000000007.png") in planned
     with pytest.raises(ConfigError, match="0000000007.png: already exists and was not written"):
         OutputFolder(tmp_path).claim(planned)
+
+
+def test_stabilize_never_replaces_the_maps_predict_wrote(tmp_path, frames, tiny_checkpoint, capsys):
+    """One folder, two commands: each replaces only what it created itself."""
+    out = tmp_path / "o"
+    argv = ["predict", str(frames), "--out", str(out), "--checkpoint", str(tiny_checkpoint)]
+    assert main([*argv, "--quiet", "--no-video", "--device", "cpu"]) == 0
+    maps = _maps(tmp_path / "p")
+    before = snapshot(out)
+    capsys.readouterr()
+    assert _stabilize(maps, frames, out) == 1
+    err = capsys.readouterr().err
+    assert "depth: already exists and was not written by flowgru stabilize" in err
+    assert "(flowgru predict wrote it)" in err and snapshot(out) == before
