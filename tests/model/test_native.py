@@ -84,7 +84,9 @@ def test_cat_to(mode, n, h, w):
     out = native.cat_to(maps, BF16)
     assert _same_bits(out, torch.cat(maps, 1).to(BF16))
     assert out.is_contiguous(memory_format=LAST)
-    assert torch.equal(native.cat_to(maps, F32), torch.cat(maps, 1))
+    f32 = native.cat_to(maps, F32)  # the copy alone
+    assert _same_bits(f32, torch.cat(maps, 1))
+    assert mode == "torch" or f32.is_contiguous(memory_format=LAST)
     wide = [*maps, _map(6, h, w, n, seed=4)]  # 22 channels: the kernel's path for over 16
     assert _same_bits(native.cat_to(wide, BF16), torch.cat(wide, 1).to(BF16))
 
@@ -100,6 +102,10 @@ def test_cat_to_special_values(mode):
         out = native.cat_to(maps, BF16)
         assert torch.equal(out.isnan(), torch.cat(maps, 1).to(BF16).isnan())
         assert torch.isnan(out[0, 2, 1, 1])
+    words = x.view(torch.int32)  # float32 copies keep every bit: NaN payloads, signs, subnormals
+    words[0, 2, 2, 2] = 0x7FA00001  # a signalling NaN with a payload
+    words[0, 1, 2, 3] = -0x00400001  # 0xFFBFFFFF: a negative one
+    assert _same_bits(native.cat_to([x, _map(2)], F32), torch.cat([x, _map(2)], 1))
 
 
 @pytest.mark.parametrize("k", [0.4321, 0.5, 1 / 3, 0.999, -1.7])

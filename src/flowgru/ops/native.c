@@ -1,4 +1,4 @@
-/* flowgru's element-wise kernels of the bf16 inference step (flowgru/ops/native.py).
+/* flowgru's element-wise kernels of the inference step (flowgru/ops/native.py).
  *
  * Each one does in one pass over channels-last maps what a chain of PyTorch ops does in
  * several, with the same IEEE float32 operations in the same order and PyTorch's float32 ->
@@ -107,6 +107,39 @@ void flowgru_cat_to_bf16(int32_t threads, int64_t pixels, int32_t count, const f
             case 3: copy_columns(src, s, 3, o, out_stride, p0, p1); break;
             case 4: copy_columns(src, s, 4, o, out_stride, p0, p1); break;
             default: copy_columns(src, s, c, o, out_stride, p0, p1);
+            }
+            o += c;
+        }
+    }
+}
+
+/* One float32 map's `channels` into its columns of pixels [p0, p1), as 32-bit words: the
+ * same bits, NaN payloads included. */
+static inline void copy_words(const uint32_t *src, int64_t stride, int64_t channels,
+                              uint32_t *out, int64_t out_stride, int64_t p0, int64_t p1) {
+    for (int64_t p = p0; p < p1; ++p)
+        for (int64_t k = 0; k < channels; ++k) out[p * out_stride + k] = src[p * stride + k];
+}
+
+/* out (float32, out_stride) = [map_0 | map_1 | ...] (float32): torch.cat(maps, dim=1) of
+ * channels-last maps, which PyTorch copies pixel by pixel and map by map. */
+void flowgru_cat_f32(int32_t threads, int64_t pixels, int32_t count, const uint32_t *const *maps,
+                     const int64_t *channels, const int64_t *strides, uint32_t *out,
+                     int64_t out_stride) {
+    int64_t blocks = (pixels + CAT_BLOCK - 1) / CAT_BLOCK;
+#pragma omp parallel for schedule(static) num_threads(threads)
+    for (int64_t b = 0; b < blocks; ++b) {
+        int64_t p0 = b * CAT_BLOCK, p1 = p0 + CAT_BLOCK < pixels ? p0 + CAT_BLOCK : pixels;
+        uint32_t *o = out;
+        for (int32_t m = 0; m < count; ++m) {
+            const uint32_t *src = maps[m];
+            int64_t c = channels[m], s = strides[m];
+            switch (c) { /* the channel counts of small maps as constants: unrolled loops */
+            case 1: copy_words(src, s, 1, o, out_stride, p0, p1); break;
+            case 2: copy_words(src, s, 2, o, out_stride, p0, p1); break;
+            case 3: copy_words(src, s, 3, o, out_stride, p0, p1); break;
+            case 4: copy_words(src, s, 4, o, out_stride, p0, p1); break;
+            default: copy_words(src, s, c, o, out_stride, p0, p1);
             }
             o += c;
         }

@@ -1,4 +1,4 @@
-"""Element-wise kernels of the bf16 inference step, in C: one pass where PyTorch makes several.
+"""Element-wise kernels of the inference step, in C: one pass where PyTorch makes several.
 
 Between its convolutions the step's element-wise work is memory-bound: each PyTorch op reads
 and writes whole maps, and a cast is an op of its own. The kernels of ``native.c`` do a chain
@@ -6,7 +6,8 @@ of them in one pass, with the same float32 operations in the same order and PyTo
 float32 → bfloat16 rounding, so each returns the same bits as the chain it replaces
 (``tests/ops/test_native.py`` checks every one against it):
 
-* :func:`cat_to` — ``torch.cat(maps, 1).to(bf16)``: the refine network's 11-channel input;
+* :func:`cat_to` — ``torch.cat(maps, 1).to(bf16)`` or ``torch.cat(maps, 1)`` of float32 maps:
+  the refine network's 11-channel input;
 * :func:`scaled_cat` — ``torch.cat([k * a, (1 - k) * b], 1)`` of bf16 maps: the encoder's x^t;
 * :func:`mul_to` — ``(a.float() * b).to(bf16)``: r ⊙ h̄ for the conv of eq. 4;
 * :func:`add_widen` — ``(a + b).float()`` of bf16 maps: eq. 4's pre-activation;
@@ -50,6 +51,7 @@ _library: object = _UNSET  # ctypes.CDLL, None where unavailable, _UNSET before 
 _i64, _i32, _ptr = ctypes.c_int64, ctypes.c_int32, ctypes.c_void_p
 _SIGNATURES = {
     "flowgru_cat_to_bf16": [_i32, _i64, _i32, _ptr, _ptr, _ptr, _ptr, _i64],
+    "flowgru_cat_f32": [_i32, _i64, _i32, _ptr, _ptr, _ptr, _ptr, _i64],
     "flowgru_scaled_cat_bf16": [_i32, _i64, _i32, _ptr, _ptr, _ptr, _ptr, _ptr, _i64],
     "flowgru_mul_to_bf16": [_i32, _i64, _i64, _ptr, _i64, _ptr, _i64, _ptr, _i64],
     "flowgru_add_to_float": [_i32, _i64, _i64, _ptr, _i64, _ptr, _i64, _ptr, _i64],
@@ -212,15 +214,18 @@ def _pixels(x: torch.Tensor) -> int:
 
 
 def cat_to(maps: Sequence[torch.Tensor], dtype: torch.dtype) -> torch.Tensor:
-    """``torch.cat(maps, dim=1).to(dtype)``; float32 maps to a bf16 one in one pass."""
-    strides = _fits([(m, torch.float32) for m in maps]) if dtype == torch.bfloat16 else None
-    if strides is None or len(maps) == 0:
+    """``torch.cat(maps, dim=1).to(dtype)`` of float32 maps in one pass, for ``dtype``
+    bfloat16 (cast while copied) or float32 (the copy alone: PyTorch's channels-last cat of
+    few-channel maps copies pixel by pixel)."""
+    kernel = {torch.bfloat16: "flowgru_cat_to_bf16", torch.float32: "flowgru_cat_f32"}.get(dtype)
+    strides = _fits([(m, torch.float32) for m in maps]) if kernel and maps else None
+    if strides is None:
         return torch.cat(list(maps), dim=1).to(dtype)
     channels = [m.shape[1] for m in maps]
     out = _empty(maps[0], sum(channels), dtype)
     count = len(maps)
     pointers = (ctypes.c_void_p * count)(*(m.data_ptr() for m in maps))
-    library().flowgru_cat_to_bf16(
+    getattr(library(), kernel)(
         torch.get_num_threads(),
         _pixels(out),
         count,
