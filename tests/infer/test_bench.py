@@ -8,6 +8,7 @@ import statistics
 import pytest
 import torch
 
+from flowgru import capability
 from flowgru.cli import main
 
 
@@ -18,14 +19,13 @@ def test_bench_json(tmp_path, capsys):
     assert main([*argv, "--flow-size", "48x32", "--device", "cpu", "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     rows = [(r["width"], r["precision"], r["channels_last"]) for r in data["network"]]
-    assert rows == [
-        (0.125, "fp32", True),
-        (0.125, "bf16", True),
-        (0.25, "fp32", True),
-        (0.25, "bf16", True),
-    ]
+    # the default precisions: what auto picks here, then fp32 beside it (once where auto is fp32)
+    auto = capability.choose_precision(torch.device("cpu")).precision
+    precisions = [auto] if auto == "fp32" else [auto, "fp32"]
+    assert rows == [(w, p, True) for w in (0.125, 0.25) for p in precisions]
+    assert set(data["peak"]) == {"fp32", *precisions}  # no emulated bf16 probe where unused
     assert all(r["ms_per_frame"] > 0 and r["size"] == [48, 32] for r in data["network"])
-    assert data["network"][0]["params"] < data["network"][2]["params"]
+    assert data["network"][0]["params"] < data["network"][-1]["params"]
     assert data["flow"][0]["method"] == "dis" and data["flow"][0]["ms_per_frame"] > 0
     assert "width 0.25" in capsys.readouterr().out
     assert main(["bench", "--precision", "fp16"]) == 1

@@ -24,10 +24,10 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     p.add_argument("--warmup", type=int, default=2, help="untimed frames first (2)")
     p.add_argument(
         "--precision",
-        default="fp32,bf16",
+        default="auto,fp32",
         metavar="P[,P...]",
-        help="fp32, bf16, int8 and/or auto (default fp32,bf16; all channels-last; int8 adds "
-        "an int8 conv peak)",
+        help="fp32, bf16, int8 and/or auto (default auto,fp32: what --precision auto picks "
+        "here, and fp32 beside it; all channels-last; bf16 and int8 add their conv peaks)",
     )
     p.add_argument(
         "--backend",

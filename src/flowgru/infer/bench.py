@@ -467,7 +467,9 @@ def _network_rows(args, size, widths, precisions, backends, device, onnx, result
     flops = {w: model_flops(_model(w, args.variant), *size) for w in widths}
     results["largest_conv"] = reference.to_dict()
     results["flops"] = {f"{w:g}": f for w, f in flops.items()}
-    peak_precisions = ["fp32", "bf16"] + (["int8"] if "int8" in precisions else [])
+    # fp32's peak always (the reference of rows without their own), bf16's and int8's where
+    # rows of theirs are timed: an emulated bf16 probe (AVX2) runs ~10x longer than fp32's
+    peak_precisions = ["fp32"] + [p for p in ("bf16", "int8") if p in precisions]
 
     cases = []
     for width in widths:
@@ -522,7 +524,7 @@ def _network_rows(args, size, widths, precisions, backends, device, onnx, result
         }
     print(
         "  conv peak (largest conv of the full model, "
-        f"{results['peak']['bf16']['conv']}): "
+        f"{results['peak']['fp32']['conv']}): "
         + ", ".join(
             f"{p} {results['peak'][p]['tflops']:.3f} TFLOP/s (median "
             f"{results['peak'][p]['tflops_median']:.3f})"
