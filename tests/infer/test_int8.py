@@ -106,9 +106,9 @@ def test_int8_streamer_runs_the_int8_encoder_close_to_fp32():
 def test_int8_is_refused_where_it_cannot_run():
     with pytest.raises(ConfigError, match="int8"):
         resolve_precision("int8", torch.device("cuda"))
+    with pytest.raises(ConfigError, match="eager"):  # on every CPU, before its abilities
+        DepthStreamer(load_model(None), precision="int8", backend="jit")
     if int8.int8_available(CPU):
-        with pytest.raises(ConfigError, match="eager"):
-            DepthStreamer(load_model(None), precision="int8", backend="jit")
         assert resolve_precision("int8", CPU) == "int8"
     else:  # one line: what the CPU lacks and what to use instead (AVX2: no fused bf16 copy)
         with pytest.raises(ConfigError) as refused:

@@ -243,6 +243,8 @@ class DepthStreamer:
             raise ConfigError(f"precision must be one of {PRECISION_CHOICES}, got {precision!r}")
         if backend not in BACKENDS:
             raise ConfigError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        if precision == "int8" and backend != "eager":  # said before what the CPU lacks
+            raise ConfigError(f"precision int8 runs on the eager backend, not {backend!r}")
         self.device, self.device_reason = resolve_device_with_reason(device)
         self.precision, self.precision_reason = resolve_precision_with_reason(
             precision, self.device
@@ -269,8 +271,6 @@ class DepthStreamer:
         # (oneDNN's fused fp32 kernels measured slower than conv + in-place ReLU here)
         self.net = self.model
         if self.precision == "int8":  # the bf16 copy with an int8 encoder, calibrated here
-            if backend != "eager":
-                raise ConfigError(f"precision int8 runs on the eager backend, not {backend!r}")
             self.net = int8_copy(self.model)
         elif self.precision == "bf16" and backend == "eager":
             self.net = inference_copy(
