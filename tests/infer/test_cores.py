@@ -75,7 +75,7 @@ def test_only_where_the_outputs_do_not_depend_on_threads(two_threads):
     bf16 = CoreSplit.for_streamer(DepthStreamer(model, precision="bf16"))
     assert bf16.options == [Split(2, 1), Split(1, 1), Split(2, 1, gated=True)]
     bf16.restore()
-    fixed = [Split(2, 1), Split(2, 1, gated=True)]  # fp32 and jit: the threads never change
+    fixed = [Split(2, 2), Split(2, 2, gated=True)]  # fp32 and jit: no thread count changes
     fp32 = CoreSplit.for_streamer(DepthStreamer(model, precision="fp32"))
     assert fp32.options == fixed
     fp32.restore()
@@ -199,7 +199,8 @@ def test_gated_stages_take_turns_and_give_the_same_bytes(monkeypatch, tmp_path, 
         events.clear()
         streamer = DepthStreamer(load_model(None), precision="fp32")
         root = tmp_path / str(overlap)
-        stream(streamer, job, [Log(root)], overlap=overlap)
+        times = stream(streamer, job, [Log(root)], overlap=overlap)
+        assert times.stages_gated is overlap  # reported (summary.json, bench)
         files[overlap] = {p.relative_to(root): p.read_bytes() for p in root.rglob("*.png")}
         order = {event: k for k, event in enumerate(events)}
         assert all(order[("read", i)] > order[("written", i - 1)] for i in range(1, 6)), events

@@ -321,6 +321,7 @@ def time_stream(
                 "ms_per_frame_wall": round(times.ms_per_frame("wall"), 3),
                 "ms_per_frame_stage": stages,
                 "network_threads": times.network_threads,  # overlapped: the kept core split
+                "stages_gated": times.stages_gated,  # overlapped: the stages took turns
                 "cpu_ms_per_frame": {
                     name: round(1000.0 * seconds / times.frames, 3)
                     for name, seconds in zip(("process", "ffmpeg"), cpu[overlap])

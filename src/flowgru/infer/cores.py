@@ -14,9 +14,11 @@ and tries again every ``EVERY_FRAMES`` frames.
 OpenCV's thread count is never changed while a stage thread runs: ``cv2.setNumThreads`` while
 another thread is inside DIS crashed the process (a segmentation fault in about one of three
 1-second stress runs, AMD EPYC, AVX2, opencv-python-headless 5.1). The overlapped stream of a
-CPU model therefore gives OpenCV the cores torch does not use (at least one) before its stages
-start, keeps that count throughout, and restores it after they have joined
+bf16/int8 model therefore gives OpenCV the cores torch does not use (at least one) before its
+stages start, keeps that count throughout, and restores it after they have joined
 (:meth:`CoreSplit.start`, :meth:`CoreSplit.restore`); the trials change torch's threads only.
+An fp32 stream keeps every thread count as it is (DIS on one thread cost it more than the
+contention it saved: 28 against 16 ms a frame on AVX2).
 
 The overlapped stream is not always the faster one: on a quiet 2-core AVX2 host the fp32
 network's two OpenMP threads lost more to the flow and writer threads than the overlap won
@@ -122,32 +124,22 @@ class CoreSplit:
 
     @classmethod
     def for_streamer(cls, streamer, **kwargs) -> CoreSplit:
-        """On the CPU: the stages overlapped freely or taking turns (gated), and where the
-        outputs do not depend on the thread count also the network on one torch thread less;
-        nothing tried on CUDA. OpenCV gets the cores torch does not use (at least one) for the
-        whole stream. The streamer's earlier
-        choice (``streamer.core_split``, set by the overlapped stream) starts the stream, and
-        the trials run only ``every`` frames in."""
+        """On the CPU: the stages overlapped freely or taking turns (gated); where the outputs
+        do not depend on the thread count also the network on one torch thread less, with
+        OpenCV on the cores torch does not use (at least one) for the whole stream. Where
+        they do (fp32), the thread counts stay as they are, OpenCV's included. Nothing is
+        tried on CUDA. The streamer's earlier choice (``streamer.core_split``, set by the
+        overlapped stream) starts the stream, and the trials run only ``every`` frames in."""
         now = Split.current()
-        cv = None  # a CUDA network leaves the CPU to OpenCV as it is
-        if streamer.device.type == "cpu":
-            cv = max(1, capability.cpu_cores() - now.torch_threads)
-        if cv is None:  # CUDA: nothing tried
+        if streamer.device.type != "cpu":  # a CUDA network leaves the CPU to OpenCV as it is
             return cls([], **kwargs)
-        if not thread_invariant(streamer) or now.torch_threads < 2:  # the threads stay fixed
-            options = [Split(now.torch_threads, cv), Split(now.torch_threads, cv, gated=True)]
-            choice = getattr(streamer, "core_split", None)
-            return cls(
-                options, choice=choice if choice in options else None, cv_threads=cv, **kwargs
-            )
-        choice = getattr(streamer, "core_split", None)  # made with this many threads?
-        if choice is not None and now.torch_threads - choice.torch_threads not in (0, 1):
-            choice = None
-        n = now.torch_threads
+        n, choice = now.torch_threads, getattr(streamer, "core_split", None)
+        if not thread_invariant(streamer) or n < 2:  # the threads stay as they are
+            options = [now, Split(n, now.cv_threads, gated=True)]
+            return cls(options, choice=choice if choice in options else None, **kwargs)
+        cv = max(1, capability.cpu_cores() - n)
         options = [Split(n, cv), Split(n - 1, cv), Split(n, cv, gated=True)]
-        if choice is not None and choice not in options:
-            choice = None
-        return cls(options, choice=choice, cv_threads=cv, **kwargs)
+        return cls(options, choice=choice if choice in options else None, cv_threads=cv, **kwargs)
 
     def start(self) -> None:
         """Before the stream's stages start: the turns of its first frames, and OpenCV's thread

@@ -276,6 +276,7 @@ def _summary(o, streamer, settings, checkpoint, run, seconds: float) -> dict[str
         "tf32": streamer.tf32,  # fp32 convs/matmuls as TF32 (CUDA; off for fp32 by default)
         # the network's at the end: an overlapped stream may keep one less (infer/cores.py)
         "network_threads": times.network_threads or None,
+        "stages_gated": times.stages_gated,  # overlapped, taking turns as sequentially
         "model": {
             "name": o.checkpoint or "flowgru",
             "path": str(checkpoint),

@@ -352,6 +352,7 @@ def _run_overlapped(streamer, job, sinks, times, progress, on_frame, queue_size)
         raise
     finally:
         times.network_threads = torch.get_num_threads()
+        times.stages_gated = gate.gated
         if split.choice is not None:  # later streams start with it
             streamer.core_split = split.choice
         stop.set()

@@ -153,6 +153,7 @@ class StageTimes:
     write_s: float = 0.0
     wall_s: float = 0.0
     network_threads: int = 0  # torch threads of the network at the end (flowgru.infer.cores)
+    stages_gated: bool = False  # the overlapped stages took turns at the end (infer.cores)
 
     def add(self, other: StageTimes) -> None:
         self.frames += other.frames
@@ -162,6 +163,7 @@ class StageTimes:
         self.write_s += other.write_s
         self.wall_s += other.wall_s
         self.network_threads = other.network_threads or self.network_threads
+        self.stages_gated = other.stages_gated
 
     def ms_per_frame(self, stage: str) -> float | None:
         if not self.frames:
