@@ -199,7 +199,7 @@ def conv_pointwise(
 
 # The dilation from which FusedConv runs a conv undilated on sub-grids: from 16 it is faster
 # (the encoder's 128→128 d16: 4.27 → 3.55 ms, 128→256 d16: 6.66 → 5.96 ms); d = 2, 4, 8 run
-# 1.5-1.9× slower that way (docs/performance.md, run K).
+# 1.5-1.9× slower that way (docs/performance_history.md, run K).
 SPACE_TO_BATCH_DILATION = 16
 
 

@@ -7,8 +7,8 @@ the system once more than the trim threshold of it is free. Either way the next 
 is new memory, and each of its 4 KiB pages faults on first touch (the kernel zeroes it). The
 full model's step at 960×320 took 0-3,610 page faults here, depending on the process (0 with
 the setting below); in one process, alternating frames with every large block mmapped (33,000
-faults a step) and with none (docs/performance.md, run L), the step ran 1.26× slower: ~2.4 µs
-a fault, so the default's faults cost up to ~9 ms of a ~140 ms step.
+faults a step) and with none (docs/performance_history.md, run L), the step ran 1.26× slower:
+~2.4 µs a fault, so the default's faults cost up to ~9 ms of a ~140 ms step.
 
 :func:`keep_freed_memory` serves blocks up to 1 GiB from the heap and never trims it, so a
 step reuses the blocks of the step before. The process then keeps its peak heap (a streaming
