@@ -97,7 +97,7 @@ def test_split_stream_gives_the_sequential_bytes(monkeypatch, tmp_path, two_thre
         set_cv(n)
 
     monkeypatch.setattr(cv2, "setNumThreads", record_cv)
-    frames = list(synthetic_frames(14, 320, 128, seed=1, speed=3.0))
+    frames = list(synthetic_frames(14, 160, 64, seed=1, speed=2.0))
     job = StreamJob("x", lambda: iter(frames), lambda i: Path("depth", f"{i:010d}.png"))
     files = {}
     for overlap in (False, True):
