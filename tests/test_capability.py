@@ -55,11 +55,20 @@ def test_the_lowest_cap_wins_and_names_its_variable(fake_cpu, monkeypatch):
     assert capability.isa_cap() == ("avx512_core", "ONEDNN_MAX_CPU_ISA")
 
 
-def test_an_unknown_cap_names_the_variable(fake_cpu, monkeypatch):
+def test_an_unknown_cap(fake_cpu, monkeypatch):
+    """Ours is a one-line error naming the variable; a oneDNN name unknown here caps nothing
+    (oneDNN reads it itself), and oneDNN's AVX10 names count at the level they contain."""
+    from flowgru.errors import ConfigError
+
     fake_cpu(AMX)
-    monkeypatch.setenv("DNNL_MAX_CPU_ISA", "avx3")
-    with pytest.raises(ValueError, match="DNNL_MAX_CPU_ISA='avx3'"):
+    monkeypatch.setenv("FLOWGRU_CPU", "avx3")
+    with pytest.raises(ConfigError, match="FLOWGRU_CPU='avx3'"):
         capability.isa_cap()
+    monkeypatch.delenv("FLOWGRU_CPU")
+    monkeypatch.setenv("DNNL_MAX_CPU_ISA", "avx3")
+    assert capability.isa_cap() == (None, None)
+    monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "AVX10_1_512")
+    assert capability.isa_cap() == ("avx512_core_fp16", "ONEDNN_MAX_CPU_ISA")
 
 
 def test_a_cap_removes_the_features_above_it_only(fake_cpu):

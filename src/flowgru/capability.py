@@ -28,6 +28,8 @@ from dataclasses import dataclass
 
 import torch
 
+from flowgru.errors import ConfigError
+
 # oneDNN's x86 ISA levels, lowest first, with the /proc/cpuinfo flags each one adds
 LEVELS: tuple[tuple[str, frozenset[str]], ...] = (
     ("sse41", frozenset({"sse4_1"})),
@@ -43,7 +45,14 @@ LEVELS: tuple[tuple[str, frozenset[str]], ...] = (
     ("avx512_core_amx_fp16", frozenset({"amx_fp16"})),
 )
 _LEVEL_NAMES = [name for name, _ in LEVELS]
-_ALIASES = {"avx512": "avx512_core", "amx": "avx512_core_amx", "avx512_bf16": "avx512_core_bf16"}
+_ALIASES = {  # FLOWGRU_CPU's short names; oneDNN's AVX10 names at the level they contain
+    "avx512": "avx512_core",
+    "amx": "avx512_core_amx",
+    "avx512_bf16": "avx512_core_bf16",
+    "avx10_1_512": "avx512_core_fp16",
+    "avx10_1_512_amx": "avx512_core_amx",
+    "avx10_1_512_amx_fp16": "avx512_core_amx_fp16",
+}
 _NO_CAP = {"", "all", "native", "default"}
 REPORTED = (  # the features `describe` and `flowgru bench` list
     "avx2",
@@ -89,15 +98,21 @@ def _cpuinfo() -> tuple[str, frozenset[str]]:
 def isa_cap() -> tuple[str | None, str | None]:
     """(the lowest ISA level named by ``FLOWGRU_CPU`` / ``ONEDNN_MAX_CPU_ISA`` /
     ``DNNL_MAX_CPU_ISA``, the variable that set it); (None, None) without a cap. An unknown
-    name raises ``ValueError`` naming the variable."""
+    ``FLOWGRU_CPU`` is a one-line ``ConfigError``; a oneDNN name this module does not know
+    caps nothing here (oneDNN itself reads it)."""
     cap, source = None, None
     for var in ("FLOWGRU_CPU", "ONEDNN_MAX_CPU_ISA", "DNNL_MAX_CPU_ISA"):
         value = os.environ.get(var, "").strip().lower()
         if value in _NO_CAP:
             continue
-        value = _ALIASES.get(value, value) if var == "FLOWGRU_CPU" else value
+        value = _ALIASES.get(value, value)
         if value not in _LEVEL_NAMES:
-            raise ValueError(f"{var}={value!r} is not an ISA level; use one of {_LEVEL_NAMES}")
+            if var == "FLOWGRU_CPU":
+                raise ConfigError(
+                    f"FLOWGRU_CPU={value!r} is not an ISA level; use one of "
+                    f"{', '.join(['native', *_ALIASES, *_LEVEL_NAMES])}"
+                )
+            continue
         if cap is None or _LEVEL_NAMES.index(value) < _LEVEL_NAMES.index(cap):
             cap, source = value, var
     return cap, source
