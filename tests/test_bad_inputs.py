@@ -187,6 +187,25 @@ def p_bad_cameras(t):
     return _predict(t, "--out", str(t / "o"), "--cameras", "two"), ["--cameras", "numbers"]
 
 
+def x_synth_frames_beyond_reason(t):
+    argv = ["synth", "--out", str(t / "s"), "--frames", "100000000000", "--size", "64x32"]
+    return argv, ["--frames", "100000000000"]
+
+
+def x_export_size_beyond_memory(t):
+    argv = ["export", "--size", "16384x16384", "--no-check", "--onnx", str(t / "x.onnx")]
+    return argv, ["--size 16384x16384", "GiB of memory"]
+
+
+def x_bench_size_beyond_memory(t):
+    argv = ["bench", "--size", "16384x16384", "--width", "0.25", "--no-onnx", "--stream", "none"]
+    return argv, ["--size 16384x16384", "GiB of memory"]
+
+
+def x_bench_threads_out_of_range(t):
+    return ["bench", "--size", "64x32", "--threads", "100000"], ["--threads", "100000"]
+
+
 def p_int8_on_jit(t):
     argv = _predict(t, "--out", str(t / "o"), "--precision", "int8", "--backend", "jit")
     return argv, ["int8", "eager"]
@@ -830,6 +849,10 @@ CASES = [
         p_unknown_extension,
         p_bad_cameras,
         p_int8_on_jit,
+        x_synth_frames_beyond_reason,
+        x_export_size_beyond_memory,
+        x_bench_size_beyond_memory,
+        x_bench_threads_out_of_range,
         p_ckpt_bool_weights,
         p_ckpt_shapes_of_another_width,
         p_ckpt_config_kernel_float,

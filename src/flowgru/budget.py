@@ -19,6 +19,14 @@ INFER_BYTES = (200.0, 350.0)
 TRAIN_BYTES = (250.0, 2200.0)
 
 
+# bytes per pixel of DIS flow on a frame pair (OpenCV's pyramids and buffers; ~36 measured)
+FLOW_BYTES = 32.0
+
+
+def flow_bytes(width: int, height: int) -> int:
+    return int(width * height * FLOW_BYTES)
+
+
 def predict_bytes(width: int, height: int, model_width: float) -> int:
     a, b = INFER_BYTES
     return int(width * height * (a + b * model_width))

@@ -53,6 +53,13 @@ def run(args: argparse.Namespace) -> int:
     size = parse_size(args.size, what="--size")
     if size is None:
         raise ConfigError("export needs --size WxH")
+    from flowgru import budget
+
+    budget.check_fits(  # one traced step, and onnxruntime's run of it, at --size
+        budget.predict_bytes(*size, 1.0),
+        f"export at --size {size[0]}x{size[1]}",
+        "give a smaller --size (the graph has dynamic height and width unless --static)",
+    )
     int8_path = Path(args.onnx).with_suffix(".int8.onnx") if args.int8 else None
     prepare_files(
         [("--onnx", args.onnx), ("--int8 copy", int8_path), ("--json", args.json)],

@@ -29,8 +29,8 @@ def run(args: argparse.Namespace) -> int:
     width, height = size
     if args.drives < 1:
         raise ConfigError(f"--drives must be at least 1, got {args.drives}")
-    if args.frames < 1:
-        raise ConfigError(f"--frames must be at least 1, got {args.frames}")
+    if not 1 <= args.frames <= 1_000_000:  # the drive's poses are made at once
+        raise ConfigError(f"--frames must be between 1 and 1000000, got {args.frames}")
     if args.seed < 0:
         raise ConfigError(f"--seed must be non-negative, got {args.seed}")
     from tqdm import tqdm

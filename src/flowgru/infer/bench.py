@@ -234,6 +234,23 @@ def _parse_stream(text: str) -> list[tuple[str, tuple[int, int]]]:
     return specs
 
 
+def _check_memory(size, widths, flow_sizes, streams) -> None:
+    """Every size bench will run, against the memory available now, before any timing
+    (:mod:`flowgru.budget`: lower bounds, so a refusal is right)."""
+    from flowgru import budget
+
+    for w in widths:
+        budget.check_fits(
+            budget.predict_bytes(*size, max(w, 1.0)),  # the full model's peak conv runs too
+            f"bench at --size {size[0]}x{size[1]}",
+            "give a smaller --size",
+        )
+    for fw, fh in [s for s in flow_sizes if s] + [s for _, s in streams]:
+        budget.check_fits(
+            budget.flow_bytes(fw, fh), f"bench's flow at {fw}x{fh}", "give a smaller size"
+        )
+
+
 def _cpu_seconds() -> tuple[float, float]:
     """CPU seconds (user + system) of this process and of its exited children (ffmpeg)."""
     own = resource.getrusage(resource.RUSAGE_SELF)
@@ -374,6 +391,9 @@ def run_bench(args) -> dict[str, Any]:
     streams = _parse_stream(args.stream)
     if args.frames < 1 or args.warmup < 0 or args.rounds < 1 or args.stream_frames < 2:
         raise ConfigError("--frames and --rounds must be >= 1, --warmup >= 0, --stream-frames >= 2")
+    if args.threads is not None and not 1 <= args.threads <= 4096:
+        raise ConfigError(f"--threads must be between 1 and 4096, got {args.threads}")
+    _check_memory(size, widths, flow_sizes, streams)
     if args.threads:
         torch.set_num_threads(args.threads)
     device, device_reason = resolve_device_with_reason(args.device)

@@ -275,6 +275,7 @@ def _check(cfg: Config) -> None:
         ("val.every", v.every, 1, None),
         ("val.frames", v.frames, 1, None),
         ("val.sequences", v.sequences, 1, None),
+        ("train.seed", t.seed, 0, 2**32 - 1),  # NumPy's seeds
     ):
         if value < low or (high is not None and value > high):
             bound = f"in [{low}, {high}]" if high is not None else f">= {low}"
