@@ -139,3 +139,13 @@ def test_plot_writes_png(tmp_path):
     assert plot_tdt(tmp_path / "empty.png", []) == 0
     assert (tmp_path / "empty.png").is_file()
     assert not list(tmp_path.rglob(".*part*"))
+
+
+def test_a_label_with_a_pipe_or_a_newline_stays_one_cell():
+    from flowgru.evaluate.report import accuracy_table
+
+    table = accuracy_table([("a\nb|c", {"abs_rel": 0.1, "settings": {}})])
+    rows = [line for line in table.splitlines() if line.startswith("|")]
+    assert len(rows) == 3  # header, rule, one row: the newline split nothing
+    assert rows[2].startswith("| a b\\|c |")
+    assert rows[2].count(" | ") == rows[0].count(" | ")  # as many cells as the header

@@ -70,11 +70,18 @@ def _fmt(value, digits: int = 3) -> str:
     return f"{float(value):.{digits}f}"
 
 
+def _cell(text: object) -> str:
+    """A table cell's text that stays one cell: ``|`` escaped, line breaks and other control
+    characters as spaces (a ``--label`` may hold any of them)."""
+    clean = "".join(" " if ord(c) < 32 or ord(c) == 127 else c for c in str(text))
+    return clean.replace("|", "\\|")
+
+
 def _table(headers: Sequence[str], rows: Iterable[Sequence[str]]) -> str:
-    lines = ["| " + " | ".join(headers) + " |"]
+    lines = ["| " + " | ".join(_cell(h) for h in headers) + " |"]
     lines.append("| " + " | ".join(["---"] + ["---:"] * (len(headers) - 1)) + " |")
     for row in rows:
-        lines.append("| " + " | ".join(row) + " |")
+        lines.append("| " + " | ".join(_cell(c) for c in row) + " |")
     return "\n".join(lines)
 
 
