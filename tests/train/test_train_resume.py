@@ -64,7 +64,8 @@ def test_sigkill_mid_epoch_then_resume_matches_uninterrupted(tmp_path):
 def test_resume_without_checkpoint_starts_fresh(tmp_path):
     cfg = tiny_config(train={"max_steps": 1, "batch_size": 4})
     config = write_config(tmp_path / "tiny.yaml", cfg)
-    run_train(config, tmp_path / "a", "--resume")
+    result = run_train(config, tmp_path / "a", "--resume")
+    assert "--resume found no checkpoint" in result.stderr  # said, not silent
     run_train(config, tmp_path / "b")
     a, b = weights(tmp_path / "a"), weights(tmp_path / "b")
     assert all(torch.equal(a[k], b[k]) for k in a)

@@ -250,6 +250,12 @@ def _start(
     if latest:
         run.restore(Path(latest), cfg, info, batches_per_epoch)
     else:
+        if resume and info.is_main:  # said, so a mistyped --out is not a silent fresh start
+            print(
+                f"flowgru train: warning: {out_dir}: --resume found no checkpoint in "
+                f"{out_dir / 'checkpoints'}; starting a new run",
+                file=sys.stderr,
+            )
         if t.init_from:
             _init_weights(run.net, t.init_from)
         seed_everything(t.seed + info.rank)
