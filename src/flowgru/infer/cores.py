@@ -108,7 +108,8 @@ class CoreSplit:
         settle: int = 1,
     ) -> None:
         self.original = Split.current()
-        self.owner = bool(options) and _OWNER.acquire(blocking=False)  # else in start()
+        wants = bool(options) or cv_threads is not None
+        self.owner = wants and _OWNER.acquire(blocking=False)
         self.cv_threads = cv_threads  # OpenCV's, fixed for the whole stream (start())
         self.options = options if self.owner else []
         self.settle = max(1, settle)  # untimed frames at a trial's start: those in flight
@@ -150,8 +151,6 @@ class CoreSplit:
             self.gate(bool(first and first.gated))
         if self.cv_threads is None:
             return
-        if not self.owner and not self.options:
-            self.owner = _OWNER.acquire(blocking=False)
         if self.owner and cv2.getNumThreads() != self.cv_threads:
             cv2.setNumThreads(self.cv_threads)
 
