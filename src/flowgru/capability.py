@@ -234,11 +234,16 @@ def native_march() -> str:
     return "-march=x86-64-v2"
 
 
+def c_compiler() -> str:
+    """The C compiler the kernels are built with: ``$CC``, else ``cc``."""
+    return os.environ.get("CC") or "cc"
+
+
 def native_kernels() -> tuple[bool, str]:
     """(whether :mod:`flowgru.ops.native` may build and load its C kernels, why not)."""
     if os.environ.get("FLOWGRU_NATIVE", "1").strip() == "0":
         return False, "disabled by FLOWGRU_NATIVE=0"
-    compiler = os.environ.get("CC") or "cc"
+    compiler = c_compiler()
     if shutil.which(compiler) is None:
         return False, f"no C compiler {compiler!r} on PATH"
     return True, ""

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import shutil
 
 import pytest
@@ -51,7 +50,7 @@ def _unavailable() -> str:
 
 
 needs_compiler = pytest.mark.skipif(
-    not capability.native_kernels()[0] or shutil.which(os.environ.get("CC") or "cc") is None,
+    not capability.native_kernels()[0] or shutil.which(capability.c_compiler()) is None,
     reason=_unavailable(),
 )
 

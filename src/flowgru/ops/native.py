@@ -74,7 +74,7 @@ def _cache_dir() -> Path:
 
 def _key() -> str:
     """What the library is built from: the C source, compiler and flags, and the CPU."""
-    compiler = os.environ.get("CC") or "cc"
+    compiler = capability.c_compiler()
     flags = " ".join(sorted(capability.cpu_flags())) or platform.processor()
     parts = [_SOURCE.read_bytes(), " ".join([compiler, *_flags()]).encode(), flags.encode()]
     return hashlib.sha256(b"\0".join(parts)).hexdigest()
@@ -108,7 +108,7 @@ def _build() -> Path:
     (atomically: a concurrent build by another process leaves one whole file) with its digest
     recorded; into a private temporary folder where the cache folder is not this user's
     alone or cannot be written."""
-    compiler = os.environ.get("CC") or "cc"
+    compiler = capability.c_compiler()
     key = _key()
     target = _cache_dir() / key[:16] / "flowgru_native.so"
     if target.exists() and _trusted(target, key):
@@ -218,7 +218,7 @@ def cat_to(maps: Sequence[torch.Tensor], dtype: torch.dtype) -> torch.Tensor:
     bfloat16 (cast while copied) or float32 (the copy alone: PyTorch's channels-last cat of
     few-channel maps copies pixel by pixel)."""
     kernel = {torch.bfloat16: "flowgru_cat_to_bf16", torch.float32: "flowgru_cat_f32"}.get(dtype)
-    strides = _fits([(m, torch.float32) for m in maps]) if kernel and maps else None
+    strides = _fits([(m, torch.float32) for m in maps]) if kernel else None
     if strides is None:
         return torch.cat(list(maps), dim=1).to(dtype)
     channels = [m.shape[1] for m in maps]
