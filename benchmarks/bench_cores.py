@@ -1,4 +1,4 @@
-"""How the overlapped stream should share the cores (flowgru.infer.cores): end to end fps of
+"""How the overlapped stream should share the cores (flowgru.fast.cores): end to end fps of
 one streamer on one H.264 video, sequential, overlapped with the network on all torch threads,
 overlapped with one thread less (and DIS on one OpenCV thread), and overlapped choosing
 itself (``CoreSplit``: its trials run in the first segment, whose choice the later ones keep,
@@ -31,17 +31,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", default=None, help="write the figures here")
     args = parser.parse_args(argv)
 
-    from flowgru.infer.heap import keep_freed_memory
-    from flowgru.infer.omp import bound_openmp_spinning
+    from flowgru.fast.heap import keep_freed_memory
+    from flowgru.fast.omp import bound_openmp_spinning
 
     bound_openmp_spinning()
     keep_freed_memory()
 
-    from flowgru.infer.bench import bench_model, synthetic_video_job
-    from flowgru.infer.cores import Split
-    from flowgru.infer.sinks import DepthPngSink, VideoSink
-    from flowgru.infer.stream import stream
-    from flowgru.infer.streamer import DepthStreamer
+    from flowgru.apps.bench import bench_model, synthetic_video_job
+    from flowgru.engine.sinks import DepthPngSink, VideoSink
+    from flowgru.engine.stream import stream
+    from flowgru.engine.streamer import DepthStreamer
+    from flowgru.fast.cores import Split
     from flowgru.size import parse_size
 
     width, height = parse_size(args.size)

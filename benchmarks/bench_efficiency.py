@@ -30,15 +30,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.frames < 1 or args.calls < 1:
         parser.error("--frames and --calls must be at least 1")
 
-    from flowgru.infer.heap import keep_freed_memory
-    from flowgru.infer.omp import bound_openmp_spinning
+    from flowgru.fast.heap import keep_freed_memory
+    from flowgru.fast.omp import bound_openmp_spinning
 
     bound_openmp_spinning()
     keep_freed_memory()
 
+    from flowgru.apps.bench import _model, _NetworkCase, paired_efficiency
+    from flowgru.apps.perf import ConvProbe, largest_conv, model_flops
     from flowgru.atomic import write_text
-    from flowgru.infer.bench import _model, _NetworkCase, paired_efficiency
-    from flowgru.infer.perf import ConvProbe, largest_conv, model_flops
     from flowgru.size import parse_size
 
     try:

@@ -1,4 +1,4 @@
-"""What the bf16 inference copy (flowgru.infer.fuse) buys: the network stage of a streamer
+"""What the bf16 inference copy (flowgru.fast.fuse) buys: the network stage of a streamer
 with the fused copy against the same streamer running autocast on the model itself (and fp32),
 interleaved in one process, on the same prepared frames.
 
@@ -27,8 +27,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", default=None, help="write the figures here")
     args = parser.parse_args(argv)
 
-    from flowgru.infer.heap import keep_freed_memory
-    from flowgru.infer.omp import bound_openmp_spinning
+    from flowgru.fast.heap import keep_freed_memory
+    from flowgru.fast.omp import bound_openmp_spinning
 
     bound_openmp_spinning()
 
@@ -36,9 +36,9 @@ def main(argv: list[str] | None = None) -> int:
     import numpy as np
     import torch
 
-    from flowgru.infer.bench import bench_model
-    from flowgru.infer.stream import synthetic_frames
-    from flowgru.infer.streamer import DepthStreamer
+    from flowgru.apps.bench import bench_model
+    from flowgru.data.synthetic.frames import synthetic_frames
+    from flowgru.engine.streamer import DepthStreamer
     from flowgru.size import parse_size
 
     width, height = parse_size(args.size)

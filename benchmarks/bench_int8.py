@@ -1,6 +1,6 @@
 """Accuracy of the fast paths on synthetic eval drives: Abs Rel of bf16 (PyTorch autocast),
-PyTorch int8 (the AMX-INT8 encoder, ``flowgru.infer.int8``), onnxruntime fp32 and onnxruntime
-int8 (static QDQ, ``flowgru.infer.export.quantize_int8``) against PyTorch fp32, for the
+PyTorch int8 (the AMX-INT8 encoder, ``flowgru.fast.int8``), onnxruntime fp32 and onnxruntime
+int8 (static QDQ, ``flowgru.apps.export.quantize_int8``) against PyTorch fp32, for the
 bundled model, with each path's network ms per frame.
 
 Drives are rendered in memory (the ``flowgru synth`` renderer, seeds ``--seed``…); every path
@@ -37,17 +37,17 @@ def drives(count: int, frames: int, width: int, height: int, seed: int):
 
 
 def main() -> int:
-    from flowgru.infer.heap import keep_freed_memory
-    from flowgru.infer.omp import bound_openmp_spinning
+    from flowgru.fast.heap import keep_freed_memory
+    from flowgru.fast.omp import bound_openmp_spinning
 
     bound_openmp_spinning()
 
     keep_freed_memory()
+    from flowgru.apps.export import OUTPUT_NAMES, export_onnx, onnx_session, quantize_int8
+    from flowgru.data.synthetic.frames import synthetic_frames
+    from flowgru.engine.streamer import DepthStreamer
     from flowgru.evaluate.accuracy import frame_accuracy
-    from flowgru.infer.export import OUTPUT_NAMES, export_onnx, onnx_session, quantize_int8
-    from flowgru.infer.int8 import calibration_sequence, int8_copy
-    from flowgru.infer.stream import synthetic_frames
-    from flowgru.infer.streamer import DepthStreamer
+    from flowgru.fast.int8 import calibration_sequence, int8_copy
     from flowgru.model.checkpoint import load_model
     from flowgru.size import parse_size
 

@@ -53,12 +53,13 @@ def write_video(path: Path, frames, size: tuple[int, int], fps: float = 10.0) ->
 def main(argv: list[str] | None = None) -> int:
     import torch
 
-    from flowgru.infer.heap import keep_freed_memory
-    from flowgru.infer.jobs import discover_jobs
-    from flowgru.infer.sinks import DepthPngSink, VideoSink
-    from flowgru.infer.stream import StreamJob, synthetic_frames
-    from flowgru.infer.stream import stream as run_stream
-    from flowgru.infer.streamer import DepthStreamer
+    from flowgru.data.synthetic.frames import synthetic_frames
+    from flowgru.engine.jobs import discover_jobs
+    from flowgru.engine.sinks import DepthPngSink, VideoSink
+    from flowgru.engine.stream import StreamJob
+    from flowgru.engine.stream import stream as run_stream
+    from flowgru.engine.streamer import DepthStreamer
+    from flowgru.fast.heap import keep_freed_memory
     from flowgru.model import FlowGRU, ModelConfig
     from flowgru.size import parse_size
 

@@ -1,6 +1,6 @@
 """Stabiliser speed per frame at 640×272 (the issue's target: ≥ 30 frames/s), not a test.
 
-Frames: a camera panning over a random texture (``flowgru.infer.stream.synthetic_frames``);
+Frames: a camera panning over a random texture (``flowgru.data.synthetic.frames.synthetic_frames``);
 depth: a smooth random map with per-frame noise. Timed per frame, in one run: the DIS flow
 (the preset ``flowgru stabilize`` uses, ``fast``, and ``medium`` as a same-run reference), the
 filter alone, and the full step (flow + cut check + filter). Frames and maps are made before
@@ -18,9 +18,9 @@ import time
 import cv2
 import numpy as np
 
+from flowgru.data.synthetic.frames import synthetic_frames
+from flowgru.engine.cuts import CutDetector
 from flowgru.flow.backends import get_backend
-from flowgru.infer.cuts import CutDetector
-from flowgru.infer.stream import synthetic_frames
 from flowgru.stabilize import DepthStabilizer
 
 W, H = 640, 272

@@ -72,8 +72,8 @@ def one(precision: str, bptt: int, steps: int, data: str, clip: int | None) -> d
 
 
 def main() -> int:
-    from flowgru.infer.heap import keep_freed_memory
-    from flowgru.infer.omp import bound_openmp_spinning
+    from flowgru.fast.heap import keep_freed_memory
+    from flowgru.fast.omp import bound_openmp_spinning
 
     bound_openmp_spinning()  # the subprocesses inherit it: workers spin briefly, then sleep
     keep_freed_memory()  # in each process (main() runs in the subprocesses too)

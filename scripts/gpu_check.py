@@ -49,7 +49,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from flowgru import capability
+from flowgru.fast import capability
 
 SIZE = (416, 128)  # predict and agreement checks: small and fast
 DEV = "cuda"  # --dry-run-on-cpu: "cpu", to run this script's own logic where there is no GPU
@@ -223,7 +223,7 @@ def _flows(rgbs):
 
 
 def _depths(device, precision, rgbs, flows, tf32=False):
-    from flowgru.infer.streamer import DepthStreamer
+    from flowgru.engine.streamer import DepthStreamer
     from flowgru.model.checkpoint import load_model
 
     streamer = DepthStreamer(
@@ -599,7 +599,7 @@ def check_onnx_export(tmp: Path):
     except ImportError:
         yield "SKIP", "onnx/onnxruntime not installed (pip install 'flowgru[onnx]')"
         return
-    from flowgru.infer.export import export_onnx
+    from flowgru.apps.export import export_onnx
     from flowgru.model.checkpoint import load_model
 
     model = load_model(None).to(DEV).to(memory_format=torch.channels_last).eval()

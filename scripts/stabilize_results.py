@@ -94,8 +94,8 @@ def evaluated(pred: Path, data: Path, label: str, results: Path) -> dict:
 
 def cut_check(data: Path) -> dict:
     from flowgru.data.groundtruth import list_sequences
+    from flowgru.engine.cuts import Cuts
     from flowgru.flow.backends import get_backend
-    from flowgru.infer.cuts import Cuts
 
     flow = get_backend("dis", preset="medium")
     frames, truth = [], []
@@ -154,7 +154,7 @@ def table(rows: list[tuple[str, dict, dict]], cuts: dict) -> str:
     lines.append("")
     lines.append(
         f"Cut detector on the five drives played back to back (DIS medium, thresholds of "
-        f"`flowgru.infer.cuts`): {len(cuts['cuts'])} true cuts at {cuts['cuts']}, found "
+        f"`flowgru.engine.cuts`): {len(cuts['cuts'])} true cuts at {cuts['cuts']}, found "
         f"{cuts['found']}; missed {len(cuts['missed'])}, false cuts {len(cuts['false'])} in "
         f"{cuts['pairs_inside']} pairs inside drives."
     )

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from flowgru import capability
+from flowgru.fast import capability
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "gpu_check.py"
 

@@ -7,12 +7,12 @@ from __future__ import annotations
 
 PRECISIONS = ("fp32", "bf16")  # what a run uses
 # what a user may ask for when streaming (auto: bf16 on AMX CPUs; int8: an AMX-INT8 encoder,
-# CPU inference only, flowgru.infer.int8)
+# CPU inference only, flowgru.fast.int8)
 PRECISION_CHOICES = ("auto", *PRECISIONS, "int8")
 BACKENDS = ("eager", "jit", "compile")  # how the network runs when streaming
 FLOW_METHODS = ("dis", "farneback")  # flow computed from the frames
 DIS_PRESETS = ("ultrafast", "fast", "medium")
-# x264 presets of the side-by-side video, fastest first (infer.sinks: what each costs)
+# x264 presets of the side-by-side video, fastest first (engine.sinks: what each costs)
 X264_PRESETS = ("ultrafast", "superfast", "veryfast", "faster", "fast", "medium", "slow")
 # the preview video is a side output: ultrafast costs ~1/3 of the CPU of medium (per frame,
 # ffmpeg 9.5 against 30 ms with decoding at 640x272 in the end-to-end bench), files ~30 % larger

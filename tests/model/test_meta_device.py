@@ -52,7 +52,7 @@ def test_inference_steps_on_meta(recurrence):
 
 
 def test_streamer_graph_step_is_unchecked():
-    from flowgru.infer.streamer import _StepGraph
+    from flowgru.engine.streamer import _StepGraph
 
     model = _meta_model().eval()
     assert model.check_inputs  # the caller's model keeps its checks
@@ -158,7 +158,7 @@ def test_meter_means_equal_float_sums():
 
 
 def test_a_bf16_step_off_the_cpu_never_builds_the_c_kernels(monkeypatch):
-    from flowgru.ops import native
+    from flowgru.fast import native
 
     def build():
         raise AssertionError("the C kernels were asked for on a non-CPU step")

@@ -190,8 +190,8 @@ def test_synth_adds_drives_to_its_own_root_and_cleans_only_there(tmp_path):
 
 def test_a_video_of_unknown_length_plans_every_map_already_there(tmp_path):
     """Its header gives no frame count: every existing map it would write is checked."""
-    from flowgru.infer.jobs import planned_outputs
-    from flowgru.infer.stream import StreamJob
+    from flowgru.engine.jobs import planned_outputs
+    from flowgru.engine.stream import StreamJob
 
     job = StreamJob(
         key="clip", frames=lambda: iter(()), rel_path=lambda i: Path("depth", f"{i:010d}.png")

@@ -114,7 +114,7 @@ def test_image_folder_order_reaches_the_outputs(tmp_path, tiny_checkpoint):
 
 
 def _mkv(path, frames: int = 40):
-    from flowgru.infer.sinks import h264_writer
+    from flowgru.engine.sinks import h264_writer
 
     rng = np.random.default_rng(0)
     writer = h264_writer(path, 48, 32, 10.0, 8)

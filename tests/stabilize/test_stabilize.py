@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from flowgru.cli import main
+from flowgru.data.synthetic.frames import synthetic_frames
 from flowgru.depth_io import read_depth_png
+from flowgru.engine.sinks import h264_writer
 from flowgru.errors import DataError
-from flowgru.infer.sinks import h264_writer
-from flowgru.infer.stream import synthetic_frames
 from flowgru.stabilize import DepthStabilizer, StabilizerParams, stabilize
 
 W, H, N = 96, 64, 8

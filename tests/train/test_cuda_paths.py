@@ -6,8 +6,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from flowgru import capability
 from flowgru.errors import ConfigError
+from flowgru.fast import capability
 from flowgru.train import checkpoint as ckpt
 from flowgru.train import distributed as dist_utils
 

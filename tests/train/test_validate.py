@@ -11,11 +11,11 @@ import torch
 from flowgru.cli import main
 from flowgru.data.groundtruth import list_sequences
 from flowgru.data.synthetic import render, writer
+from flowgru.engine.sinks import DepthPngSink
+from flowgru.engine.stream import StreamJob, stream
+from flowgru.engine.streamer import DepthStreamer
 from flowgru.evaluate.runner import evaluate
 from flowgru.flow.backends import get_backend
-from flowgru.infer.sinks import DepthPngSink
-from flowgru.infer.stream import StreamJob, stream
-from flowgru.infer.streamer import DepthStreamer
 from flowgru.model import FlowGRU, ModelConfig
 from flowgru.model.checkpoint import save_weights
 from flowgru.train.config import config_from_dict

@@ -1,5 +1,5 @@
 """``flowgru bench``: speed of the streaming pipeline against a conv peak measured in the same
-run, all in one process and interleaved; what each figure is: ``flowgru.infer.bench``."""
+run, all in one process and interleaved; what each figure is: ``flowgru.apps.bench``."""
 
 from __future__ import annotations
 
@@ -85,14 +85,14 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowgru.infer.heap import keep_freed_memory
-    from flowgru.infer.omp import bound_openmp_spinning
+    from flowgru.fast.heap import keep_freed_memory
+    from flowgru.fast.omp import bound_openmp_spinning
 
     bound_openmp_spinning()  # before torch loads: OpenMP workers spin briefly, then sleep
     keep_freed_memory()  # a step reuses the blocks of the step before: no page faults
     from pathlib import Path
 
-    from flowgru.infer.bench import run_bench
+    from flowgru.apps.bench import run_bench
     from flowgru.outputs import prepare_files
 
     models = (item.rsplit("@", 1)[0] for item in str(args.stream or "").split(","))

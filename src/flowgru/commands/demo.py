@@ -34,10 +34,10 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowgru.infer.heap import keep_freed_memory
+    from flowgru.fast.heap import keep_freed_memory
 
     keep_freed_memory()  # a step reuses the blocks of the step before: no page faults
-    from flowgru.infer.streamer import resolve_device
+    from flowgru.engine.streamer import resolve_device
     from flowgru.numbers import check_number
     from flowgru.outputs import demo_folder
 
@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, out: Path, start: float) -> int:
-    from flowgru.infer import demo
+    from flowgru.apps import demo
 
     models = {label: demo.bundled(name) for label, name in demo.MODELS}
     roots = {label: out / "pred" / name for label, name in demo.MODELS}

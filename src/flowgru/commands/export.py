@@ -41,9 +41,9 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from flowgru.apps.export import MIN_OPSET, export_onnx, max_opset
     from flowgru.atomic import write_text
     from flowgru.errors import ConfigError
-    from flowgru.infer.export import MIN_OPSET, export_onnx, max_opset
     from flowgru.model.checkpoint import load_model, resolve_checkpoint
     from flowgru.numbers import check_number
     from flowgru.outputs import prepare_files
@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
         dynamic=not args.static,
     )
     if args.int8:
-        from flowgru.infer.export import quantize_int8
+        from flowgru.apps.export import quantize_int8
 
         int8 = quantize_int8(args.onnx, int8_path)
         report["int8"] = str(int8)

@@ -1,7 +1,7 @@
 """``flowgru predict``: stream depth for a video, an image folder, a KITTI/synthetic root or drive.
 
 Frames are read, flowed, run through the model and written one at a time, so memory does not
-grow with the number of frames (``flowgru.infer.stream``).
+grow with the number of frames (``flowgru.engine.stream``).
 """
 
 from __future__ import annotations
@@ -132,12 +132,12 @@ def _video_options(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowgru.infer.heap import keep_freed_memory
-    from flowgru.infer.omp import bound_openmp_spinning
+    from flowgru.fast.heap import keep_freed_memory
+    from flowgru.fast.omp import bound_openmp_spinning
 
     bound_openmp_spinning()  # before torch loads: OpenMP workers spin briefly, then sleep
     keep_freed_memory()  # a step reuses the blocks of the step before: no page faults
-    from flowgru.infer.predict import PredictOptions, predict
+    from flowgru.apps.predict import PredictOptions, predict
 
     options = PredictOptions(
         input=args.input,

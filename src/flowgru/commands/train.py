@@ -46,8 +46,8 @@ def register(subparsers, name: str = "train", help_text: str | None = None) -> N
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowgru.infer.heap import keep_freed_memory
-    from flowgru.infer.omp import bound_openmp_spinning
+    from flowgru.fast.heap import keep_freed_memory
+    from flowgru.fast.omp import bound_openmp_spinning
 
     bound_openmp_spinning()  # before torch loads: OpenMP workers spin briefly, then sleep
     keep_freed_memory()  # a step reuses the blocks of the step before: no page faults

@@ -2,7 +2,7 @@
 scores its file, with the same functions (``score_frame``, ``pair_tdt``, ``aggregate``) and
 the paper protocol's defaults.
 
-Training validation streams a model through ``flowgru.infer.stream`` into this sink, so its
+Training validation streams a model through ``flowgru.engine.stream`` into this sink, so its
 numbers are those of ``flowgru predict`` followed by ``flowgru evaluate`` on the same frames
 (up to the 1/256 m steps of the depth PNGs; a test checks it).
 """
@@ -17,7 +17,7 @@ from flowgru.evaluate.runner import aggregate, pair_tdt, score_frame
 
 
 class ScoreSink:
-    """Per-frame accuracy and TDT records of one sequence (``flowgru.infer.stream`` sink).
+    """Per-frame accuracy and TDT records of one sequence (``flowgru.engine.stream`` sink).
 
     Args:
         sequence: the ``flowgru.data.groundtruth.Sequence`` being streamed; frame ``i`` of the

@@ -12,11 +12,11 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
+from flowgru.fast.native import scaled_cat
 from flowgru.model.layers import Conv, channels
-from flowgru.ops.native import scaled_cat
 
 # (name, base in, base out, stride, dilation) for every layer after Econv1a (Table I;
-# flowgru.infer.int8 picks the layers it quantises from it).
+# flowgru.fast.int8 picks the layers it quantises from it).
 LAYERS = [
     ("conv1b", 32, 32, 1, 1),
     ("conv2a", 32, 64, 2, 1),

@@ -36,7 +36,7 @@ def standardise(frame: torch.Tensor, value_range: float = 255.0, eps: float = 1e
     and the rows' sum is small enough to stay on one, so the result does not depend on the
     number of threads (one reduction over the whole frame is split between them, and its
     rounding with it). bf16 and int8 inference rely on this: their outputs are the same bytes
-    whatever the thread count (``tests/infer/test_fast_path.py``; in fp32 oneDNN's output
+    whatever the thread count (``tests/fast/test_fast_path.py``; in fp32 oneDNN's output
     conv still rounds differently on 1 and 2 threads, by ~1e-5 m).
     """
     frame = frame * value_range if value_range != 1 else frame

@@ -11,15 +11,15 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
+from flowgru.fast.cat import cat_channels
+from flowgru.fast.native import cat_to
 from flowgru.model.layers import Conv, channels
-from flowgru.ops.cat import cat_channels
-from flowgru.ops.native import cat_to
 from flowgru.ops.pyramid import halve
 
 
 def _conv_input_dtype(x: torch.Tensor) -> torch.dtype:
     """The dtype a conv's autocast would cast ``x`` to (float32 under autocast), else its own:
-    the refine input is cast while it is concatenated (flowgru.ops.native.cat_to), the same
+    the refine input is cast while it is concatenated (flowgru.fast.native.cat_to), the same
     values in one pass."""
     kind = x.device.type
     if kind == "meta":  # no autocast there (the host-sync tests run on it)
@@ -114,7 +114,7 @@ class FlowRefineNet(nn.Module):
         def head(residual: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
             # the flow in the residual's dtype before the cat: under bf16 autocast the same
             # values as casting the float32 cat for the conv, one float32 copy less; two
-            # 2-channel maps: a cat word by word (flowgru.ops.cat)
+            # 2-channel maps: a cat word by word (flowgru.fast.cat)
             return cat_channels([residual, flow.to(residual.dtype)])
 
         last_only = self.last_only and self.downsample_mode == "subsample"

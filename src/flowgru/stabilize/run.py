@@ -124,7 +124,7 @@ def _open_inputs(pred, frames, out: Path, png_scale: float):
 
 
 def _sinks(staging: Path, npy: bool, video: bool, fps: float | None) -> list[Any]:
-    from flowgru.infer.sinks import DepthPngSink, NpySink, VideoSink
+    from flowgru.engine.sinks import DepthPngSink, NpySink, VideoSink
 
     sinks: list[Any] = [DepthPngSink(staging)]
     if npy:
@@ -170,7 +170,7 @@ class _Run:
 
     def run(self) -> None:
         """Every frame; DataError when frames and maps do not match one to one."""
-        from flowgru.infer.stream import FrameResult
+        from flowgru.engine.stream import FrameResult
 
         count, prev_small, index = len(self.preds), None, -1
         t0 = time.perf_counter()
@@ -245,10 +245,10 @@ def stabilize(
 def _stabilize(
     preds, source, out, owned, pred_kind, dis_preset, cuts, npy, video, params, progress
 ) -> dict:
+    from flowgru.engine.cuts import Cuts
+    from flowgru.engine.sinks import write_summary
+    from flowgru.engine.stream import StreamJob
     from flowgru.flow.backends import get_backend
-    from flowgru.infer.cuts import Cuts
-    from flowgru.infer.sinks import write_summary
-    from flowgru.infer.stream import StreamJob
 
     count = len(preds)
     owned.remove_orphans()

@@ -90,7 +90,7 @@ def init_distributed(device: str = "auto") -> DistInfo:
 
 
 def _auto_reason(device: torch.device) -> str:
-    from flowgru import capability
+    from flowgru.fast import capability
 
     if device.type == "cuda":
         return f"auto: {capability.describe_cuda(capability.cuda_device(device))}"

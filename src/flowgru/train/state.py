@@ -63,7 +63,7 @@ def apply_determinism(setting: bool | str, device: torch.device) -> dict[str, An
 def apply_tf32(setting: bool | str, precision: str, device: torch.device) -> bool | None:
     """``train.tf32`` on a CUDA ``device`` (``auto``: off for fp32, on for bf16); whether fp32
     work runs as TF32 there (None on the CPU, where nothing is set)."""
-    from flowgru import capability
+    from flowgru.fast import capability
 
     if device.type != "cuda":
         return None

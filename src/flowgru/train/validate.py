@@ -1,7 +1,7 @@
 """Validation during training: Eigen metrics and TDT of the model on a few sequences.
 
 The model streams frame by frame with its state carried, through the same engine as
-``flowgru predict`` (``flowgru.infer.stream``: test-time resize to ``val.size`` [h, w] with
+``flowgru predict`` (``flowgru.engine.stream``: test-time resize to ``val.size`` [h, w] with
 INTER_AREA and rescaled flow, the prediction resized back, depth ≥ 1e-3 m), over the first
 ``val.frames`` frames of up to ``val.sequences`` sequences of ``val.root`` (those of
 ``val.split`` when set), with the flow ``val.flow`` (default: the training data's) for the
@@ -22,10 +22,10 @@ from flowgru.train.data import flow_provider
 
 def validate(model, cfg: Config, device: torch.device, precision: str = "fp32") -> dict:
     from flowgru.data.groundtruth import list_sequences
+    from flowgru.engine.stream import StreamJob, stream
+    from flowgru.engine.streamer import DepthStreamer
     from flowgru.evaluate.runner import aggregate
     from flowgru.evaluate.sink import ScoreSink
-    from flowgru.infer.stream import StreamJob, stream
-    from flowgru.infer.streamer import DepthStreamer
 
     v = cfg.val
     sequences = list_sequences(v.root)

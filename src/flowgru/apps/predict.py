@@ -1,0 +1,291 @@
+"""The ``flowgru predict`` pipeline: discover the input's sequences, stream each through one
+``DepthStreamer`` into the PNG / ``.npy`` / video sinks, skip what a previous run completed,
+and write ``summary.json``. Constant memory: frames are read, flowed, run and written one at a
+time (``flowgru.engine.stream``)."""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from flowgru.choices import DEFAULT_X264_PRESET
+from flowgru.depth_io import NonFiniteDepth
+from flowgru.engine import jobs as job_lib
+from flowgru.engine import resume
+from flowgru.errors import DataError
+
+
+@dataclass
+class PredictOptions:
+    """Every option of a prediction run (the ``flowgru predict`` flags)."""
+
+    input: str
+    out: str
+    checkpoint: str | None = None
+    recurrence: str | None = None
+    size: str | None = None  # "WxH"
+    precision: str = "auto"
+    channels_last: str = "auto"  # auto | on | off
+    backend: str = "eager"
+    overlap: bool = True
+    flow: str = "dis"
+    dis_preset: str = "medium"
+    cameras: str = "2,3"
+    npy: bool = False
+    video: bool = True
+    video_preset: str = DEFAULT_X264_PRESET  # x264 preset of the side-by-side video
+    fps: float | None = None
+    device: str = "auto"
+    min_depth: float = 1e-3
+    force: bool = False
+    quiet: bool = False
+    cuts: str = "auto"  # auto | off | FILE (flowgru.engine.cuts)
+    strict: bool = False  # a video that decodes to fewer frames than it announces: exit 1
+
+
+def video_path(out: Path, jobs: list, job) -> Path:
+    if len(jobs) == 1:
+        return out / "depth.mp4"
+    return out / "videos" / (job.key.replace("/", "_") + ".mp4")
+
+
+def _streamer(o: PredictOptions):
+    """The model, the streamer and the settings a resumed run must match."""
+    from flowgru.engine.streamer import DepthStreamer, resolve_device
+    from flowgru.model.checkpoint import checkpoint_digest, load_model, resolve_checkpoint
+    from flowgru.size import parse_size
+
+    size = parse_size(o.size, what="--size")
+    device = resolve_device(o.device)
+    checkpoint = resolve_checkpoint(o.checkpoint)
+    model = load_model(o.checkpoint, map_location=device, recurrence=o.recurrence)
+    flow_params = {"preset": o.dis_preset} if o.flow == "dis" else {}
+    streamer = DepthStreamer(
+        model,
+        flow=o.flow,
+        flow_params=flow_params,
+        size=size,
+        precision=o.precision,
+        device=o.device,  # resolved again, with what auto chose: streamer.device_reason
+        channels_last={"auto": None, "on": True, "off": False}[o.channels_last],
+        min_depth=o.min_depth,
+        backend=o.backend,
+    )
+    settings = {
+        "checkpoint": checkpoint_digest(checkpoint),
+        "config": model.config.to_dict(),
+        "size": list(size) if size else None,
+        "precision": streamer.precision,
+        "channels_last": streamer.channels_last,
+        "flow": o.flow,
+        "flow_params": flow_params,
+        "min_depth": o.min_depth,
+        "cuts": o.cuts,
+    }
+    from flowgru.engine.cuts import Cuts
+
+    streamer.cuts = Cuts.from_option(o.cuts)  # shot cuts reset the memory
+    return streamer, settings, checkpoint
+
+
+def check_options(o: PredictOptions) -> None:
+    """ConfigError naming the flag when a number is not finite or out of its range."""
+    from flowgru.numbers import PNG_MAX_DEPTH, check_number
+
+    check_number(o.fps, "--fps", low=0, high=1000, low_open=True, optional=True)
+    # depth is clamped to >= --min-depth and written as metres x 256 in 16 bits
+    check_number(o.min_depth, "--min-depth", low=0, high=PNG_MAX_DEPTH, high_open=True)
+
+
+def _check_memory(o: PredictOptions, jobs: list, settings: dict, device) -> None:
+    """Refuse, before the first frame, a run size whose step cannot fit in memory."""
+    from flowgru.budget import check_fits, device_memory, predict_bytes
+    from flowgru.outputs import show
+
+    free = device_memory(device)
+    for job in jobs:
+        h, w = job.info["size"]
+        if settings["size"] is not None:
+            w, h = settings["size"]
+        what = (
+            f"--size {w}x{h}"
+            if settings["size"] is not None
+            else f"{show(job.info['files'][0])}: a frame of {w}x{h}"
+        )
+        need = predict_bytes(w, h, settings["config"]["width"])
+        check_fits(
+            need,
+            f"{what} (model width {settings['config']['width']:g})",
+            "choose a smaller --size",
+            available=free,
+        )
+
+
+# a video's frame count is its container's duration x fps, which can be off by a frame or two
+VIDEO_COUNT_SLACK = 2
+
+
+def short_video(job, decoded: int) -> str | None:
+    """The warning for a video that decoded to fewer frames than its header announces
+    (truncated or damaged), else None."""
+    expected = job.count
+    if job.info.get("kind") != "video" or expected is None:
+        return None
+    if decoded >= expected - VIDEO_COUNT_SLACK:
+        return None
+    from flowgru.outputs import show
+
+    return (
+        f"{show(job.info['files'][0])}: decoded {decoded} of the {expected} frames its header "
+        "announces (truncated or damaged file); depth was written for those decoded"
+    )
+
+
+def _legacy_predict_folder(folder: Path) -> bool:
+    """An --out written by a flowgru predict from before ``.flowgru_outputs.json``."""
+    return (folder / resume.PROGRESS_DIR).is_dir() and (folder / "summary.json").is_file()
+
+
+def predict(o: PredictOptions) -> dict[str, Any]:
+    """Run a prediction; returns the summary (also written to ``OUT/summary.json``)."""
+    from tqdm import tqdm
+
+    from flowgru.engine.sinks import DepthPngSink, NpySink, VideoSink, write_summary
+    from flowgru.engine.stream import stream
+    from flowgru.engine.streamer import StageTimes
+    from flowgru.model.checkpoint import resolve_checkpoint
+    from flowgru.outputs import OutputFolder
+
+    check_options(o)
+    out = Path(o.out)
+    job_lib.check_out_folder(out)
+    kind, jobs = job_lib.discover_jobs(o.input, job_lib.parse_cameras(o.cameras), o.fps)
+    videos = [video_path(out, jobs, j).relative_to(out) if o.video else None for j in jobs]
+    planned = job_lib.planned_outputs(jobs, o.npy, videos, out)
+    extra = [("checkpoint", resolve_checkpoint(o.checkpoint))]
+    if o.cuts not in ("auto", "off"):
+        extra.append(("--cuts file", Path(o.cuts)))
+    job_lib.check_output_safe(out, Path(o.input), jobs, planned, extra)
+    folder = OutputFolder(out, "--out", "predict", legacy=_legacy_predict_folder)
+    folder.claim(planned, write=False)  # nothing there that flowgru did not write is replaced
+    if o.flow == "dis":
+        job_lib.check_dis_sizes(jobs, Path(o.input))
+    streamer, settings, checkpoint = _streamer(o)
+    _check_memory(o, jobs, settings, streamer.device)
+    # a resumed sequence must match every setting that changes an output, the video's too
+    settings["video"] = {"fps": o.fps, "preset": o.video_preset} if o.video else None
+    settings["backend"] = o.backend  # jit and compile fuse ops: other roundings
+    settings["device"] = streamer.device.type
+    if o.cuts not in ("auto", "off"):  # a cuts file edited since: its content counts
+        import hashlib
+
+        settings["cuts"] = {
+            "file": o.cuts,
+            "sha256": hashlib.sha256(Path(o.cuts).read_bytes()).hexdigest()[:16],
+        }
+    folder.record()
+    folder.remove_orphans()  # temporary files (.NAME.XXXXXXXX.part) of a killed run
+    sinks: list[Any] = [DepthPngSink(out)] + ([NpySink(out)] if o.npy else [])
+    if o.video:
+        sinks.append(
+            VideoSink(
+                lambda job: video_path(out, jobs, job), fps=o.fps or 10.0, preset=o.video_preset
+            )
+        )
+    total = None if any(j.count is None for j in jobs) else sum(j.count for j in jobs)
+    bar = tqdm(total=total, unit="frame", desc="predict", disable=o.quiet, file=sys.stderr)
+    times, records, start = StageTimes(), [], time.perf_counter()
+    warnings: list[str] = []
+    try:
+        for job in jobs:
+            video = video_path(out, jobs, job) if o.video else None
+            done = None if o.force else resume.completed_frames(out, job, settings, o.npy, video)
+            if done is not None:
+                bar.update(done)
+                records.append({"key": job.key, "frames": done, "skipped": True})
+                continue
+            resume.marker_path(out, job.key).unlink(missing_ok=True)
+            bar.set_postfix_str(job.key, refresh=False)
+            if streamer.cuts is not None:
+                streamer.cuts.begin(job.key)
+            try:
+                seq_times = stream(streamer, job, sinks, progress=bar, overlap=o.overlap)
+            except NonFiniteDepth as exc:  # name what made it: the weights and the precision
+                raise NonFiniteDepth(
+                    f"{exc}: the network's output for {job.key} is not finite; made by "
+                    f"--checkpoint {o.checkpoint or 'flowgru'} at --precision "
+                    f"{streamer.precision} (try --precision fp32; weights trained to diverge "
+                    "give this too)"
+                ) from None
+            found = streamer.cuts.end() if streamer.cuts is not None else []
+            times.add(seq_times)
+            short = short_video(job, seq_times.frames)
+            if short is not None:
+                if o.strict:
+                    raise DataError(f"{short} (--strict)")
+                print(f"flowgru predict: warning: {short}", file=sys.stderr)
+                warnings.append(short)
+            resume.write_marker(out, job, seq_times.frames, settings)
+            records.append(
+                {"key": job.key, "frames": seq_times.frames, "skipped": False, "cuts": found}
+            )
+    except BaseException:
+        folder.rollback()  # a run that wrote nothing leaves no marker (nor a new --out)
+        raise
+    finally:
+        bar.close()
+    run = {"kind": kind, "jobs": jobs, "records": records, "times": times}
+    summary = _summary(o, streamer, settings, checkpoint, run, time.perf_counter() - start)
+    summary["warnings"] = warnings
+    write_summary(out / "summary.json", summary)
+    return summary
+
+
+def _summary(o, streamer, settings, checkpoint, run, seconds: float) -> dict[str, Any]:
+    import torch
+
+    times, records, out = run["times"], run["records"], Path(o.out)
+
+    def ms(stage: str) -> float | None:
+        value = times.ms_per_frame(stage)
+        return None if value is None else round(value, 3)
+
+    device = streamer.device
+    videos = [str(video_path(out, run["jobs"], j).relative_to(out)) for j in run["jobs"]]
+    return {
+        "input": str(o.input),
+        "input_kind": run["kind"],
+        "sequences": records,
+        "frames": times.frames,
+        "frames_skipped": sum(r["frames"] for r in records if r["skipped"]),
+        "seconds": round(seconds, 3),
+        "frames_per_second": round(times.frames / seconds, 3) if times.frames else None,
+        **{f"ms_per_frame_{s}": ms(s) for s in ("read", "flow", "network", "write")},
+        "precision": streamer.precision,
+        "precision_reason": streamer.precision_reason,
+        "channels_last": streamer.channels_last,
+        "backend": o.backend,
+        "overlap": o.overlap,
+        "device": str(device),
+        "device_name": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
+        "device_reason": streamer.device_reason,
+        "torch_threads": torch.get_num_threads(),
+        "tf32": streamer.tf32,  # fp32 convs/matmuls as TF32 (CUDA; off for fp32 by default)
+        # the network's at the end: an overlapped stream may keep one less (fast/cores.py)
+        "network_threads": times.network_threads or None,
+        "stages_gated": times.stages_gated,  # overlapped, taking turns as sequentially
+        "model": {
+            "name": o.checkpoint or "flowgru",
+            "path": str(checkpoint),
+            "sha256_16": settings["checkpoint"],
+            "config": settings["config"],
+        },
+        "size": settings["size"] or "input",
+        "flow": {"method": o.flow, **settings["flow_params"]},
+        "min_depth": o.min_depth,
+        "cuts": {"mode": o.cuts, "found": {r["key"]: r.get("cuts") for r in run["records"]}},
+        "outputs": {"depth_png": True, "npy": bool(o.npy), "video": videos if o.video else None},
+    }
