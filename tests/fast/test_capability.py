@@ -183,7 +183,7 @@ def test_no_other_module_asks_the_cpu_or_torch_for_these():
     offenders = [
         (str(path.relative_to(root)), probe)
         for path in root.rglob("*.py")
-        if path.name != "fast/capability.py"
+        if path.name != "capability.py"
         for probe in probes
         if probe in path.read_text(encoding="utf-8")
     ]
