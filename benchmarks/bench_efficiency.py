@@ -30,11 +30,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.frames < 1 or args.calls < 1:
         parser.error("--frames and --calls must be at least 1")
 
-    from flowgru.fast.heap import keep_freed_memory
-    from flowgru.fast.omp import bound_openmp_spinning
+    from flowgru.process import setup_process
 
-    bound_openmp_spinning()
-    keep_freed_memory()
+    setup_process()
 
     from flowgru.apps.bench import _model, _NetworkCase, paired_efficiency
     from flowgru.apps.perf import ConvProbe, largest_conv, model_flops

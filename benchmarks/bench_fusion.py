@@ -27,12 +27,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", default=None, help="write the figures here")
     args = parser.parse_args(argv)
 
-    from flowgru.fast.heap import keep_freed_memory
-    from flowgru.fast.omp import bound_openmp_spinning
+    from flowgru.process import setup_process
 
-    bound_openmp_spinning()
-
-    keep_freed_memory()
+    setup_process()
     import numpy as np
     import torch
 

@@ -37,12 +37,9 @@ def drives(count: int, frames: int, width: int, height: int, seed: int):
 
 
 def main() -> int:
-    from flowgru.fast.heap import keep_freed_memory
-    from flowgru.fast.omp import bound_openmp_spinning
+    from flowgru.process import setup_process
 
-    bound_openmp_spinning()
-
-    keep_freed_memory()
+    setup_process()
     from flowgru.apps.export import OUTPUT_NAMES, export_onnx, onnx_session, quantize_int8
     from flowgru.data.synthetic.frames import synthetic_frames
     from flowgru.engine.streamer import DepthStreamer

@@ -59,11 +59,11 @@ def main(argv: list[str] | None = None) -> int:
     from flowgru.engine.stream import StreamJob
     from flowgru.engine.stream import stream as run_stream
     from flowgru.engine.streamer import DepthStreamer
-    from flowgru.fast.heap import keep_freed_memory
     from flowgru.model import FlowGRU, ModelConfig
+    from flowgru.process import setup_process
     from flowgru.size import parse_size
 
-    keep_freed_memory()  # as flowgru predict: the process keeps its peak heap for reuse
+    setup_process(openmp=False)  # as flowgru predict: the process keeps its peak heap for reuse
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=10000)
     parser.add_argument("--size", default="128x64", help="frame size WxH (128x64)")

@@ -72,11 +72,9 @@ def one(precision: str, bptt: int, steps: int, data: str, clip: int | None) -> d
 
 
 def main() -> int:
-    from flowgru.fast.heap import keep_freed_memory
-    from flowgru.fast.omp import bound_openmp_spinning
+    from flowgru.process import setup_process
 
-    bound_openmp_spinning()  # the subprocesses inherit it: workers spin briefly, then sleep
-    keep_freed_memory()  # in each process (main() runs in the subprocesses too)
+    setup_process()  # in each process (main() runs in the subprocesses, which inherit the spin)
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=4, help="timed steps per measurement")

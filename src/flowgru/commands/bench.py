@@ -85,11 +85,9 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowgru.fast.heap import keep_freed_memory
-    from flowgru.fast.omp import bound_openmp_spinning
+    from flowgru.process import setup_process
 
-    bound_openmp_spinning()  # before torch loads: OpenMP workers spin briefly, then sleep
-    keep_freed_memory()  # a step reuses the blocks of the step before: no page faults
+    setup_process()  # before torch loads: OpenMP spin bound, freed memory kept for reuse
     from pathlib import Path
 
     from flowgru.apps.bench import run_bench

@@ -34,9 +34,9 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowgru.fast.heap import keep_freed_memory
+    from flowgru.process import setup_process
 
-    keep_freed_memory()  # a step reuses the blocks of the step before: no page faults
+    setup_process(openmp=False)  # freed memory kept: a step reuses the step before's blocks
     from flowgru.engine.streamer import resolve_device
     from flowgru.numbers import check_number
     from flowgru.outputs import demo_folder

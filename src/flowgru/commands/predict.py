@@ -132,11 +132,9 @@ def _video_options(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowgru.fast.heap import keep_freed_memory
-    from flowgru.fast.omp import bound_openmp_spinning
+    from flowgru.process import setup_process
 
-    bound_openmp_spinning()  # before torch loads: OpenMP workers spin briefly, then sleep
-    keep_freed_memory()  # a step reuses the blocks of the step before: no page faults
+    setup_process()  # before torch loads: OpenMP spin bound, freed memory kept for reuse
     from flowgru.apps.predict import PredictOptions, predict
 
     options = PredictOptions(
