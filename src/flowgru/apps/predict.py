@@ -153,14 +153,40 @@ def predict(o: PredictOptions) -> dict[str, Any]:
     """Run a prediction; returns the summary (also written to ``OUT/summary.json``)."""
     from tqdm import tqdm
 
-    from flowgru.engine.sinks import DepthPngSink, NpySink, VideoSink, write_summary
-    from flowgru.engine.stream import stream
-    from flowgru.engine.streamer import StageTimes
-    from flowgru.model.checkpoint import resolve_checkpoint
-    from flowgru.outputs import OutputFolder
+    from flowgru.engine.sinks import write_summary
 
     check_options(o)
     out = Path(o.out)
+    kind, jobs, folder = _claim(o, out)
+    streamer, settings, checkpoint = _streamer(o)
+    _check_memory(o, jobs, settings, streamer.device)
+    _resume_settings(o, settings, streamer)
+    folder.record()
+    folder.remove_orphans()  # temporary files (.NAME.XXXXXXXX.part) of a killed run
+    sinks = _sinks(o, out, jobs)
+    total = None if any(j.count is None for j in jobs) else sum(j.count for j in jobs)
+    bar = tqdm(total=total, unit="frame", desc="predict", disable=o.quiet, file=sys.stderr)
+    start = time.perf_counter()
+    try:
+        times, records, warnings = _run_jobs(o, out, jobs, (streamer, sinks, settings), bar)
+    except BaseException:
+        folder.rollback()  # a run that wrote nothing leaves no marker (nor a new --out)
+        raise
+    finally:
+        bar.close()
+    run = {"kind": kind, "jobs": jobs, "records": records, "times": times}
+    summary = _summary(o, streamer, settings, checkpoint, run, time.perf_counter() - start)
+    summary["warnings"] = warnings
+    write_summary(out / "summary.json", summary)
+    return summary
+
+
+def _claim(o: PredictOptions, out: Path):
+    """The input's kind and sequences, and ``--out`` claimed for the planned outputs: refused
+    before any work where an output would replace what flowgru did not write."""
+    from flowgru.model.checkpoint import resolve_checkpoint
+    from flowgru.outputs import OutputFolder
+
     job_lib.check_out_folder(out)
     kind, jobs = job_lib.discover_jobs(o.input, job_lib.parse_cameras(o.cameras), o.fps)
     videos = [video_path(out, jobs, j).relative_to(out) if o.video else None for j in jobs]
@@ -173,9 +199,12 @@ def predict(o: PredictOptions) -> dict[str, Any]:
     folder.claim(planned, write=False)  # nothing there that flowgru did not write is replaced
     if o.flow == "dis":
         job_lib.check_dis_sizes(jobs, Path(o.input))
-    streamer, settings, checkpoint = _streamer(o)
-    _check_memory(o, jobs, settings, streamer.device)
-    # a resumed sequence must match every setting that changes an output, the video's too
+    return kind, jobs, folder
+
+
+def _resume_settings(o: PredictOptions, settings: dict, streamer) -> None:
+    """A resumed sequence must match every setting that changes an output, the video's too:
+    those ``_streamer`` does not know, added to ``settings``."""
     settings["video"] = {"fps": o.fps, "preset": o.video_preset} if o.video else None
     settings["backend"] = o.backend  # jit and compile fuse ops: other roundings
     settings["device"] = streamer.device.type
@@ -186,8 +215,11 @@ def predict(o: PredictOptions) -> dict[str, Any]:
             "file": o.cuts,
             "sha256": hashlib.sha256(Path(o.cuts).read_bytes()).hexdigest()[:16],
         }
-    folder.record()
-    folder.remove_orphans()  # temporary files (.NAME.XXXXXXXX.part) of a killed run
+
+
+def _sinks(o: PredictOptions, out: Path, jobs: list) -> list[Any]:
+    from flowgru.engine.sinks import DepthPngSink, NpySink, VideoSink
+
     sinks: list[Any] = [DepthPngSink(out)] + ([NpySink(out)] if o.npy else [])
     if o.video:
         sinks.append(
@@ -195,53 +227,58 @@ def predict(o: PredictOptions) -> dict[str, Any]:
                 lambda job: video_path(out, jobs, job), fps=o.fps or 10.0, preset=o.video_preset
             )
         )
-    total = None if any(j.count is None for j in jobs) else sum(j.count for j in jobs)
-    bar = tqdm(total=total, unit="frame", desc="predict", disable=o.quiet, file=sys.stderr)
-    times, records, start = StageTimes(), [], time.perf_counter()
-    warnings: list[str] = []
+    return sinks
+
+
+def _run_jobs(o: PredictOptions, out: Path, jobs: list, pipeline: tuple, bar):
+    """Every sequence streamed, or skipped where a previous run completed it: the stage times,
+    a record per sequence and the warnings."""
+    from flowgru.engine.streamer import StageTimes
+
+    streamer, sinks, settings = pipeline
+    times, records, warnings = StageTimes(), [], []
+    for job in jobs:
+        video = video_path(out, jobs, job) if o.video else None
+        done = None if o.force else resume.completed_frames(out, job, settings, o.npy, video)
+        if done is not None:
+            bar.update(done)
+            records.append({"key": job.key, "frames": done, "skipped": True})
+            continue
+        resume.marker_path(out, job.key).unlink(missing_ok=True)
+        bar.set_postfix_str(job.key, refresh=False)
+        seq_times, found = _stream_job(o, job, streamer, sinks, bar)
+        times.add(seq_times)
+        short = short_video(job, seq_times.frames)
+        if short is not None:
+            if o.strict:
+                raise DataError(f"{short} (--strict)")
+            print(f"flowgru predict: warning: {short}", file=sys.stderr)
+            warnings.append(short)
+        resume.write_marker(out, job, seq_times.frames, settings)
+        records.append(
+            {"key": job.key, "frames": seq_times.frames, "skipped": False, "cuts": found}
+        )
+    return times, records, warnings
+
+
+def _stream_job(o: PredictOptions, job, streamer, sinks: list, bar):
+    """One sequence through the streamer into the sinks: its stage times and the shot cuts
+    found in it."""
+    from flowgru.engine.stream import stream
+
+    if streamer.cuts is not None:
+        streamer.cuts.begin(job.key)
     try:
-        for job in jobs:
-            video = video_path(out, jobs, job) if o.video else None
-            done = None if o.force else resume.completed_frames(out, job, settings, o.npy, video)
-            if done is not None:
-                bar.update(done)
-                records.append({"key": job.key, "frames": done, "skipped": True})
-                continue
-            resume.marker_path(out, job.key).unlink(missing_ok=True)
-            bar.set_postfix_str(job.key, refresh=False)
-            if streamer.cuts is not None:
-                streamer.cuts.begin(job.key)
-            try:
-                seq_times = stream(streamer, job, sinks, progress=bar, overlap=o.overlap)
-            except NonFiniteDepth as exc:  # name what made it: the weights and the precision
-                raise NonFiniteDepth(
-                    f"{exc}: the network's output for {job.key} is not finite; made by "
-                    f"--checkpoint {o.checkpoint or 'flowgru'} at --precision "
-                    f"{streamer.precision} (try --precision fp32; weights trained to diverge "
-                    "give this too)"
-                ) from None
-            found = streamer.cuts.end() if streamer.cuts is not None else []
-            times.add(seq_times)
-            short = short_video(job, seq_times.frames)
-            if short is not None:
-                if o.strict:
-                    raise DataError(f"{short} (--strict)")
-                print(f"flowgru predict: warning: {short}", file=sys.stderr)
-                warnings.append(short)
-            resume.write_marker(out, job, seq_times.frames, settings)
-            records.append(
-                {"key": job.key, "frames": seq_times.frames, "skipped": False, "cuts": found}
-            )
-    except BaseException:
-        folder.rollback()  # a run that wrote nothing leaves no marker (nor a new --out)
-        raise
-    finally:
-        bar.close()
-    run = {"kind": kind, "jobs": jobs, "records": records, "times": times}
-    summary = _summary(o, streamer, settings, checkpoint, run, time.perf_counter() - start)
-    summary["warnings"] = warnings
-    write_summary(out / "summary.json", summary)
-    return summary
+        seq_times = stream(streamer, job, sinks, progress=bar, overlap=o.overlap)
+    except NonFiniteDepth as exc:  # name what made it: the weights and the precision
+        raise NonFiniteDepth(
+            f"{exc}: the network's output for {job.key} is not finite; made by "
+            f"--checkpoint {o.checkpoint or 'flowgru'} at --precision "
+            f"{streamer.precision} (try --precision fp32; weights trained to diverge "
+            "give this too)"
+        ) from None
+    found = streamer.cuts.end() if streamer.cuts is not None else []
+    return seq_times, found
 
 
 def _summary(o, streamer, settings, checkpoint, run, seconds: float) -> dict[str, Any]:
