@@ -645,6 +645,18 @@ def m_pickle_of_protocol_zero_code(t):
     return argv, [f"{t}/p0.pt", "refused to load: the file asks to run code"]
 
 
+def m_pickle_protocol_4_is_one_line(t):
+    import os
+
+    class Call:
+        def __reduce__(self):
+            return (os.system, ("touch " + str(t / "PWNED"),))
+
+    (t / "p4.pt").write_bytes(pickle.dumps({"model": Call()}, protocol=4))
+    argv = _predict(t, "--out", str(t / "o"), ckpt=t / "p4.pt")
+    return argv, [f"{t}/p4.pt", "refused to load: the file asks to run code"]
+
+
 def m_cap_inf(t):
     return _evaluate(t, "--cap", "inf"), ["--cap", "finite", "inf"]
 
@@ -921,6 +933,7 @@ CASES = [
         m_newline_in_folder_name,
         m_pickle_of_a_blocked_module,
         m_pickle_of_protocol_zero_code,
+        m_pickle_protocol_4_is_one_line,
         m_cap_inf,
         m_evaluate_png_scale_zero,
         m_demo_frames_zero,

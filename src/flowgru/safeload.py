@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import pickle
 import re
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -71,7 +72,10 @@ def load_torch_file(path: str | os.PathLike) -> Any:
             f"{path.with_suffix('.safetensors').name}"
         )
     try:
-        with torch.serialization.safe_globals(_numpy_globals()):
+        with torch.serialization.safe_globals(_numpy_globals()), warnings.catch_warnings():
+            # torch warns of a pickle protocol above 2 before refusing or loading the file:
+            # a line of its own ahead of the one-line outcome (the file is checked anyway)
+            warnings.filterwarnings("ignore", "Detected pickle protocol", UserWarning)
             return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         detail = _unpickler_detail(str(exc))

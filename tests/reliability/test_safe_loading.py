@@ -123,3 +123,24 @@ def test_corrupt_pt_is_a_checkpoint_error(tmp_path, content):
     with pytest.raises(CheckpointError) as err:
         load_checkpoint(path)
     assert str(path) in str(err.value)
+
+
+@pytest.mark.parametrize("protocol", [3, 4, 5])
+def test_blocked_pickle_of_a_newer_protocol_gives_no_torch_warning(tmp_path, protocol):
+    """torch warns of a pickle protocol above 2 (a UserWarning line on stderr) before its
+    refusal: the refusal is the only thing said."""
+    import os
+    import warnings
+
+    class Call:
+        def __reduce__(self):
+            return (os.system, ("true",))
+
+    path = tmp_path / f"p{protocol}.pt"
+    path.write_bytes(pickle.dumps({"model": Call()}, protocol=protocol))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with pytest.raises(CheckpointError, match="refused to load"):
+            load_model(path)
+    assert [str(w.message) for w in caught] == []
+
