@@ -657,6 +657,12 @@ def m_pickle_protocol_4_is_one_line(t):
     return argv, [f"{t}/p4.pt", "refused to load: the file asks to run code"]
 
 
+def m_checkpoint_is_a_folder(t):
+    (t / "weights").mkdir()
+    argv = _predict(t, "--out", str(t / "o"), ckpt=t / "weights")
+    return argv, [f"{t}/weights", "is a folder", "no TensorFlow checkpoint"]
+
+
 def m_cap_inf(t):
     return _evaluate(t, "--cap", "inf"), ["--cap", "finite", "inf"]
 
@@ -934,6 +940,7 @@ CASES = [
         m_pickle_of_a_blocked_module,
         m_pickle_of_protocol_zero_code,
         m_pickle_protocol_4_is_one_line,
+        m_checkpoint_is_a_folder,
         m_cap_inf,
         m_evaluate_png_scale_zero,
         m_demo_frames_zero,

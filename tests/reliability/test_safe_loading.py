@@ -144,3 +144,12 @@ def test_blocked_pickle_of_a_newer_protocol_gives_no_torch_warning(tmp_path, pro
             load_model(path)
     assert [str(w.message) for w in caught] == []
 
+
+def test_a_folder_without_a_checkpoint_is_named_as_a_folder(tmp_path):
+    (tmp_path / "weights").mkdir()
+    (tmp_path / "weights" / "notes.txt").write_text("no checkpoint here")
+    with pytest.raises(CheckpointError) as err:
+        load_model(tmp_path / "weights")
+    message = str(err.value)
+    assert str(tmp_path / "weights") in message and "is a folder" in message
+    assert "TensorFlow checkpoint" in message and "no such checkpoint file" not in message

@@ -56,6 +56,12 @@ def resolve_checkpoint(name_or_path: str | os.PathLike | None) -> Path:
             "no bundled default model is installed in this build "
             f"(looked in {ASSETS}); pass --checkpoint FILE"
         )
+    if path.is_dir():
+        raise CheckpointError(
+            f"{name}: is a folder, and holds no TensorFlow checkpoint (no *.index or "
+            "'checkpoint' file); give a weights file (.safetensors, .pt), a TensorFlow "
+            "checkpoint prefix or a folder holding one"
+        )
     known = ", ".join(bundled) or "none"
     raise CheckpointError(f"{name}: no such checkpoint file or bundled model (bundled: {known})")
 
