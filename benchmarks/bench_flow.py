@@ -1,8 +1,10 @@
 """Flow time per frame at 1242×375: DIS (each preset) and Farnebäck.
 
-Uses consecutive frames of the KITTI snippet (``../shared/data/kitti_raw_snippet`` beside the
-repository, or ``$FLOWGRU_SHARED/data/kitti_raw_snippet``); a random texture shifted by a few
-pixels where it is absent. Single-threaded OpenCV by default (``--threads`` to change).
+Uses consecutive frames of the KITTI snippet, ``$FLOWGRU_SHARED/data/kitti_raw_snippet``
+(default: the folder ``shared`` beside the repository; the snippet cannot ship with the
+repository: docs/data.md, "Test data", says what it is and how to make one from the KITTI raw
+download); a random texture shifted by a few pixels where it is absent. Single-threaded OpenCV
+by default (``--threads`` to change).
 
     python benchmarks/bench_flow.py [--frames 10] [--threads 1] [--json FILE]
 """

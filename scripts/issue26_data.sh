@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The drives of the issue-26 retraining (docs/results.md, "Retraining in progress (issue 26)").
-#   bash scripts/issue26_data.sh [DATA]        (DATA default /work/data_issue26; never inside the repo)
+#   bash scripts/issue26_data.sh [DATA]        (DATA default ../data_issue26: beside the repository,
+#                                              never inside it; a relative DATA is taken from the repo root)
 # Deterministic: every drive is a function of its seed, so this regenerates the data bit for bit
 # on any machine (DIS flow with the same OpenCV build). Finished drives and cached flows are skipped.
 #   train: 48 drives, seeds 3000-3047   (training only)
@@ -13,7 +14,7 @@
 # and procedural textures. The lighting (one sun, light haze) is fixed in the generator.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-DATA=${1:-/work/data_issue26}
+DATA=${1:-../data_issue26}
 mkdir -p "$DATA"
 run() { nice -n 19 "$@"; }
 # val and test in the background (other roots: no shared files with train), train meanwhile

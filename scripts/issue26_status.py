@@ -3,11 +3,12 @@ progress (issue 26)").
 
     python scripts/issue26_status.py [RUNS] [--markdown]
 
-RUNS (default /work/data_issue26/runs) holds ``flowgru/`` and ``per_frame/``. For each run:
-the latest checkpoint's step and epoch, the wall time of every stretch (from its ``start``
-event to its last event; a stretch paused with SIGSTOP counts its pause), the latest training
-loss, and the validation curve (means over the validation drives' frames: Abs Rel, RMSE,
-δ<1.25, TDT with the DIS flow the model saw). ``--markdown`` prints the tables for docs.
+RUNS (default ``data_issue26/runs`` beside the repository) holds ``flowgru/`` and
+``per_frame/``. For each run: the latest checkpoint's step and epoch, the wall time of every
+stretch (from its ``start`` event to its last event; a stretch paused with SIGSTOP counts its
+pause), the latest training loss, and the validation curve (means over the validation
+drives' frames: Abs Rel, RMSE, δ<1.25, TDT with the DIS flow the model saw). ``--markdown``
+prints the tables for docs.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ import json
 from pathlib import Path
 
 NAMES = ("flowgru", "per_frame")
+# the drives and runs of scripts/issue26_data.sh and issue26_train.sh: beside the repository
+DEFAULT_RUNS = Path(__file__).resolve().parents[2] / "data_issue26" / "runs"
 
 
 def read_events(path: Path) -> list[dict]:
@@ -64,7 +67,7 @@ def summarise(run: Path) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("runs", nargs="?", default="/work/data_issue26/runs", type=Path)
+    p.add_argument("runs", nargs="?", default=DEFAULT_RUNS, type=Path)
     p.add_argument("--markdown", action="store_true")
     args = p.parse_args(argv)
     for name in NAMES:

@@ -1,14 +1,14 @@
 #!/usr/bin/env bash
 # Stop the issue-26 runs at their next checkpoint (nothing recomputed on resume):
 #   bash scripts/issue26_stop.sh [RUNS] [DEADLINE]
-# RUNS: default /work/data_issue26/runs; PIDs from ${PIDS:-/tmp/flowgru_train.pids} (the order
-# of scripts/issue26_train.sh: flowgru, per_frame). Each run is killed as soon as its log gets a
-# new checkpoint (at the end of an even epoch: after that epoch's validation, which the resume
-# would skip), or at DEADLINE (date -d syntax; relative is safest, default '20 minutes'),
-# whichever comes first; a run past its deadline loses only the steps since its last
-# checkpoint (the resume recomputes them exactly). Works on runs paused with SIGSTOP (SIGTERM ends a stopped process too).
+# RUNS: default data_issue26/runs beside the repository; PIDs from
+# ${PIDS:-/tmp/flowgru_train.pids} (the order of scripts/issue26_train.sh: flowgru, per_frame).
+# Each run is killed as soon as its log gets a new checkpoint (at the end of an even epoch:
+# after that epoch's validation, which the resume would skip), or at DEADLINE (date -d syntax;
+# relative is safest, default '20 minutes'), whichever comes first; a run past its deadline
+# loses only the steps since its last checkpoint (the resume recomputes them exactly). Works on runs paused with SIGSTOP (SIGTERM ends a stopped process too).
 set -euo pipefail
-RUNS=${1:-/work/data_issue26/runs}
+RUNS=${1:-$(dirname "$0")/../../data_issue26/runs}
 DEADLINE=$(date -d "${2:-20 minutes}" +%s)
 if [ "$DEADLINE" -le "$(date +%s)" ]; then  # "00:05" before midnight is today's, long past
   echo "deadline $(date -u -d "@$DEADLINE") is not in the future; give e.g. '15 minutes'" >&2

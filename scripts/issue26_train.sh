@@ -2,7 +2,8 @@
 # Start or resume both issue-26 runs (docs/results.md, "Retraining in progress (issue 26)"):
 # FlowGRU and the per-frame model (memory: none), identical otherwise, config synthetic_cpu_long.
 #   bash scripts/issue26_train.sh [DATA] [RUNS]
-# DATA: the drives of scripts/issue26_data.sh (default /work/data_issue26);
+# DATA: the drives of scripts/issue26_data.sh (default ../data_issue26, beside the repository;
+#       a relative DATA is taken from the repository root);
 # RUNS: the run folders (default DATA/runs): RUNS/flowgru, RUNS/per_frame, logs RUNS/NAME.log.
 # Each run: one torch thread, nice 19, in the background; their PIDs go one per line to
 # ${PIDS:-/tmp/flowgru_train.pids}. A folder with checkpoints is resumed exactly from the
@@ -15,7 +16,7 @@
 # the steps since the last checkpoint are recomputed, bit for bit, on resume).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-DATA=$(realpath "${1:-/work/data_issue26}")
+DATA=$(realpath "${1:-../data_issue26}")
 RUNS=$(realpath -m "${2:-$DATA/runs}")
 PIDS=${PIDS:-/tmp/flowgru_train.pids}
 for d in synth_train synth_val; do

@@ -1,11 +1,14 @@
 #!/usr/bin/env bash
 # Reproduce docs/results.md: train the small models on synthetic drives, predict on unseen
 # drives and on the KITTI snippet, evaluate, and write the tables and the plot.
-#   bash scripts/reproduce.sh [SHARED]        (SHARED: the folder holding data/kitti_raw_snippet)
+#   bash scripts/reproduce.sh [SHARED]
+# SHARED: the test-data folder holding data/kitti_raw_snippet (a KITTI raw excerpt that cannot
+# ship with the repository: what it is and how to make one from the KITTI download is in
+# docs/data.md, "Test data"); default $FLOWGRU_SHARED, else the folder `shared` beside the repo.
 # Steps that are already done (drives, flows, finished runs, predictions) are skipped.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-SHARED=${1:-../shared}
+SHARED=${1:-${FLOWGRU_SHARED:-../shared}}
 KITTI="$SHARED/data/kitti_raw_snippet"
 MODELS=${MODELS:-"flowgru per_frame convgru flowgru_noconf"}
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}

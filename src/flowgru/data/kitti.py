@@ -1,6 +1,7 @@
 """KITTI raw roots: every camera (image_02, image_03) of every drive is a monocular sequence.
 
-Layout (DESIGN.md): ``ROOT/DATE/calib_*.txt``, ``ROOT/DATE/DRIVE/image_0X/data/NNNNNNNNNN.png``,
+Layout (docs/contracts.md, "Files"): ``ROOT/DATE/calib_*.txt``,
+``ROOT/DATE/DRIVE/image_0X/data/NNNNNNNNNN.png``,
 ``ROOT/DATE/DRIVE/velodyne_points/data/NNNNNNNNNN.bin``, and optionally the depth-annotation
 maps ``ROOT/DATE/DRIVE/proj_depth/groundtruth/image_0X/NNNNNNNNNN.png``. The official depth
 annotations can also live in their own tree, ``GT_ROOT/{train,val}/DRIVE/proj_depth/

@@ -1,4 +1,7 @@
-"""Split files of ``shared/splits``, in every format they come in, auto-detected.
+"""Split files in every format they come in, auto-detected.
+
+The authors' lists and the common Eigen test list ship in ``split_files/`` and are selected by
+name (``SPLIT_NAMES``; what each one is: docs/release.md, "Split files").
 
 Formats (one entry per line, blank lines ignored):
 

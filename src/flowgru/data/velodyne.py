@@ -1,5 +1,5 @@
 """Velodyne sweeps (``.bin``: float32 x, y, z, reflectance per point) and their projection to a
-sparse depth map by the Eigen-split convention of DESIGN.md:
+sparse depth map by the Eigen-split convention (docs/contracts.md, "Files"):
 
 * keep points with forward coordinate x ≥ 0 (Velodyne frame),
 * project with P_rect_0X · R_rect_00 · [R|T]velo→cam,

@@ -1,6 +1,6 @@
 """The authors' TensorFlow release → the ``official`` FlowGRU, variable by variable.
 
-The release names its variables as ``paper/NOTES.md`` ("Release numerics") lists; filters are
+The release names its variables as docs/release.md ("Variable names") lists; filters are
 NHWC ``[kh, kw, in, out]`` and transposed-conv filters ``[kh, kw, out, in]``, both of which
 become PyTorch's layouts by the same permutation (3, 2, 0, 1). Optimizer slots (``…/Adam``,
 ``…/Adam_1``, ``beta1_power``, ``beta2_power``) and the step counter are skipped; any other

@@ -1,4 +1,4 @@
-"""Write synthetic drives in the KITTI raw layout (see DESIGN.md, "File contracts").
+"""Write synthetic drives in the KITTI raw layout (docs/contracts.md, "Files").
 
 Per run: ``OUT/2000_01_01/calib_cam_to_cam.txt`` and ``calib_velo_to_cam.txt`` (one image size
 per run). Per drive ``2000_01_01_drive_{seed:04d}_sync``: ``image_02/data/*.png``,
