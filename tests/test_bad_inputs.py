@@ -301,6 +301,12 @@ def p_fps_negative(t):
     return _predict(t, "--out", str(t / "o"), "--fps", "-5"), ["--fps", "(0, 1000]", "-5"]
 
 
+def p_cuts_file_missing_inside_out(t):
+    (t / "o").mkdir()
+    argv = _predict(t, "--out", str(t / "o"), "--cuts", str(t / "o" / "cuts.txt"))
+    return argv, [f"{t}/o/cuts.txt", "--cuts file not found"]
+
+
 # ------------------------------------------------------------------------------ train
 def t_existing_run(t):
     (t / "run").mkdir()
@@ -600,6 +606,12 @@ def s_missing_frames_no_empty_bar(t):
     return argv, [f"{t}/none", "not found"]
 
 
+def s_cuts_file_missing_inside_out(t):
+    (t / "o").mkdir()
+    argv = _stab(t, t / "o") + ["--cuts", str(t / "o" / "cuts.txt")]
+    return argv, [f"{t}/o/cuts.txt", "--cuts file not found"]
+
+
 def s_png_scale_zero(t):
     return _stab(t, t / "o") + ["--png-scale", "0"], ["--png-scale", "> 0", "got 0"]
 
@@ -882,6 +894,7 @@ CASES = [
         p_min_depth_nan,
         p_fps_nan,
         p_fps_negative,
+        p_cuts_file_missing_inside_out,
         t_existing_run,
         t_out_is_file,
         t_config_missing,
@@ -932,6 +945,7 @@ CASES = [
         s_string_array,
         s_frames_of_another_aspect,
         s_png_scale_zero,
+        s_cuts_file_missing_inside_out,
         s_missing_frames_no_empty_bar,
         f_workers_zero,
         f_root_missing,

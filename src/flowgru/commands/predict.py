@@ -136,6 +136,9 @@ def run(args: argparse.Namespace) -> int:
 
     setup_process()  # before torch loads: OpenMP spin bound, freed memory kept for reuse
     from flowgru.apps.predict import PredictOptions, predict
+    from flowgru.engine.cuts import check_cut_option
+
+    check_cut_option(args.cuts)  # a missing --cuts file is named, before --out is checked
 
     options = PredictOptions(
         input=args.input,

@@ -50,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
     from flowgru.stabilize import StabilizerParams, stabilize
 
     check_number(args.png_scale, "--png-scale", low=0, low_open=True)
+    _check_cuts(args.cuts, args.frames)
     params = StabilizerParams()
     if args.strength is not None:
         params.w_max = check_number(args.strength, "--strength", low=0, high=1)
@@ -74,3 +75,10 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(json.dumps({k: summary[k] for k in ("frames", "cuts", "ms_per_frame")}))
     return 0
+
+
+def _check_cuts(option: str, frames: str) -> None:
+    """Before any work: a --cuts file is named when missing (not blamed on --out)."""
+    from flowgru.engine.cuts import check_cut_option
+
+    check_cut_option(option)

@@ -91,16 +91,16 @@ class CutDetector:
         return fail >= self.fail_threshold and dist >= self.hist_low
 
 
-def read_cut_file(path: str | os.PathLike) -> dict[str | None, set[int]]:
-    """Cuts listed in a text file: one per line, ``INDEX`` (for every sequence) or
-    ``KEY INDEX``; INDEX is the 0-based position of the first frame of the new shot. ``#``
-    starts a comment."""
+def read_cut_entries(path: str | os.PathLike) -> list[tuple[int, str | None, int]]:
+    """The entries of a cut file as ``(line number, KEY or None, INDEX)``: one per line,
+    ``INDEX`` (for every sequence) or ``KEY INDEX``; INDEX is the 0-based position of the
+    first frame of the new shot. ``#`` starts a comment."""
     path = Path(path)
     try:
         lines = path.read_text(encoding="utf-8").splitlines()
     except (OSError, UnicodeDecodeError) as exc:
         raise DataError(f"{path}: cut file unreadable ({exc})") from None
-    cuts: dict[str | None, set[int]] = {}
+    entries: list[tuple[int, str | None, int]] = []
     for number, line in enumerate(lines, 1):
         text = line.split("#", 1)[0].strip()
         if not text:
@@ -115,8 +115,33 @@ def read_cut_file(path: str | os.PathLike) -> dict[str | None, set[int]]:
                 f"{path}: line {number} is not 'INDEX' or 'KEY INDEX' with INDEX >= 1: "
                 f"{text[:60]!r}"
             )
-        cuts.setdefault(parts[0] if len(parts) == 2 else None, set()).add(index)
+        entries.append((number, parts[0] if len(parts) == 2 else None, index))
+    return entries
+
+
+def read_cut_file(path: str | os.PathLike) -> dict[str | None, set[int]]:
+    """Cuts listed in a text file (:func:`read_cut_entries`) by sequence key (None: every
+    sequence)."""
+    cuts: dict[str | None, set[int]] = {}
+    for _, key, index in read_cut_entries(path):
+        cuts.setdefault(key, set()).add(index)
     return cuts
+
+
+def check_cut_option(option: str | None, flag: str = "--cuts") -> None:
+    """Before any work: ``auto``, ``off`` or a readable cut file (its lines parsed), else an
+    error naming the file (a missing file is named as such, not blamed on an output)."""
+    option = "auto" if option is None else str(option)
+    if option in ("auto", "off"):
+        return
+    path = Path(option)
+    if not path.exists():
+        raise ConfigError(
+            f"{path}: {flag} file not found ({flag} takes auto, off or a file of frame indices)"
+        )
+    if not path.is_file():
+        raise ConfigError(f"{path}: {flag} is a folder, expected a file of frame indices")
+    read_cut_entries(path)
 
 
 @dataclass
@@ -142,10 +167,7 @@ class Cuts:
             return None
         if option == "auto":
             return cls()
-        if not Path(option).is_file():
-            raise ConfigError(
-                f"--cuts must be auto, off or a file of frame indices; {option!r} is none"
-            )
+        check_cut_option(option)
         return cls(mode="file", listed=read_cut_file(option), source=str(option))
 
     def begin(self, key: str | None) -> None:
