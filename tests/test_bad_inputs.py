@@ -307,6 +307,18 @@ def p_cuts_file_missing_inside_out(t):
     return argv, [f"{t}/o/cuts.txt", "--cuts file not found"]
 
 
+def p_cuts_key_of_no_sequence_strict(t):
+    (t / "cuts.txt").write_text("1\nframez 2\n")
+    argv = _predict(t, "--out", str(t / "o"), "--cuts", str(t / "cuts.txt"), "--strict")
+    return argv, [f"{t}/cuts.txt", "line 2 (framez 2) names no sequence", "(--strict)"]
+
+
+def p_cuts_past_the_last_frame_strict(t):
+    (t / "cuts.txt").write_text("frames 7\n")
+    argv = _predict(t, "--out", str(t / "o"), "--cuts", str(t / "cuts.txt"), "--strict")
+    return argv, [f"{t}/cuts.txt", "line 1 (frames 7) lies past frames's last frame (2)"]
+
+
 # ------------------------------------------------------------------------------ train
 def t_existing_run(t):
     (t / "run").mkdir()
@@ -895,6 +907,8 @@ CASES = [
         p_fps_nan,
         p_fps_negative,
         p_cuts_file_missing_inside_out,
+        p_cuts_key_of_no_sequence_strict,
+        p_cuts_past_the_last_frame_strict,
         t_existing_run,
         t_out_is_file,
         t_config_missing,

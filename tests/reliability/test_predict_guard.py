@@ -201,3 +201,38 @@ def test_resume_recomputes_for_another_backend_or_cuts_file(tmp_path, frames, ti
     cuts.write_text("2\n")  # same file name, other cuts: other maps
     assert skipped("--cuts", str(cuts)) == 0
     assert skipped("--cuts", str(cuts), "--backend", "jit") == 0
+
+
+def test_cut_entries_that_apply_nowhere_are_named_in_a_warning(
+    tmp_path, frames, tiny_checkpoint, capsys
+):
+    """A --cuts entry of an unknown sequence or past the last frame is not silently dropped:
+    one warning line names each (also in summary.json); a cut that applies still does."""
+    cuts = tmp_path / "cuts.txt"
+    cuts.write_text("# shots\n1\nframez 2\nframes 9\n40\n")
+    out = tmp_path / "out"
+    capsys.readouterr()
+    assert _predict(frames, "--out", out, "--checkpoint", tiny_checkpoint, "--cuts", cuts) == 0
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("flowgru predict: warning: "), lines
+    for text in ("line 3 (framez 2) names no sequence", "line 4 (frames 9) lies past", "line 5"):
+        assert text in lines[0], (text, lines[0])
+    assert "line 2" not in lines[0]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["warnings"] == [lines[0].removeprefix("flowgru predict: warning: ")]
+    assert summary["sequences"][0]["cuts"] == [1]
+
+
+def test_stabilize_names_cut_entries_that_apply_nowhere(tmp_path, frames, capsys):
+    maps = tmp_path / "maps"
+    maps.mkdir()
+    for i in range(3):
+        np.save(maps / f"{i:04d}.npy", np.full((32, 48), 5.0 + i, np.float32))
+    cuts = tmp_path / "cuts.txt"
+    cuts.write_text("other 1\n5\n")
+    argv = ["stabilize", "--pred", maps, "--frames", frames, "--out", tmp_path / "o"]
+    capsys.readouterr()
+    assert main([*map(str, argv), "--cuts", str(cuts), "--quiet"]) == 0
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 1 and "flowgru stabilize: warning: " in lines[0], lines
+    assert "line 1 (other 1) names no sequence" in lines[0] and "line 2 (5) lies past" in lines[0]

@@ -144,6 +144,28 @@ def short_video(job, decoded: int) -> str | None:
     )
 
 
+def input_warnings(o: PredictOptions, jobs: list) -> list[str]:
+    """What of the input will not be used as asked, found before any work: ``--cuts``
+    entries that apply to no frame. Each is a warning line (and in ``summary.json``), an
+    error under ``--strict``."""
+    found = []
+    if o.cuts not in ("auto", "off"):
+        from flowgru.engine.cuts import unused_cuts
+
+        slack = {"video": VIDEO_COUNT_SLACK}  # a video's count is an estimate
+        counts = {
+            j.key: None if j.count is None else j.count + slack.get(j.info.get("kind"), 0)
+            for j in jobs
+        }
+        found.append(unused_cuts(o.cuts, counts))
+    found = [text for text in found if text]
+    for text in found:
+        if o.strict:
+            raise DataError(f"{text} (--strict)")
+        print(f"flowgru predict: warning: {text}", file=sys.stderr)
+    return found
+
+
 def _legacy_predict_folder(folder: Path) -> bool:
     """An --out written by a flowgru predict from before ``.flowgru_outputs.json``."""
     return (folder / resume.PROGRESS_DIR).is_dir() and (folder / "summary.json").is_file()
@@ -158,6 +180,7 @@ def predict(o: PredictOptions) -> dict[str, Any]:
     check_options(o)
     out = Path(o.out)
     kind, jobs, folder = _claim(o, out)
+    said = input_warnings(o, jobs)  # before any work: a warning line each, --strict: error
     streamer, settings, checkpoint = _streamer(o)
     _check_memory(o, jobs, settings, streamer.device)
     _resume_settings(o, settings, streamer)
@@ -176,7 +199,7 @@ def predict(o: PredictOptions) -> dict[str, Any]:
         bar.close()
     run = {"kind": kind, "jobs": jobs, "records": records, "times": times}
     summary = _summary(o, streamer, settings, checkpoint, run, time.perf_counter() - start)
-    summary["warnings"] = warnings
+    summary["warnings"] = said + warnings
     write_summary(out / "summary.json", summary)
     return summary
 

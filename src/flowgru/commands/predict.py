@@ -103,7 +103,8 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     p.add_argument(
         "--strict",
         action="store_true",
-        help="exit 1 when a video decodes to fewer frames than it announces (default: warn)",
+        help="exit 1 where the default warns: a video that decodes to fewer frames than it "
+        "announces, --cuts entries that apply to no frame",
     )
     p.add_argument(
         "--cuts",

@@ -78,7 +78,22 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _check_cuts(option: str, frames: str) -> None:
-    """Before any work: a --cuts file is named when missing (not blamed on --out)."""
-    from flowgru.engine.cuts import check_cut_option
+    """Before any work: a --cuts file is named when missing (not blamed on --out), and its
+    entries that apply to no frame of FRAMES are said in a warning line."""
+    from flowgru.data.video import open_frames
+    from flowgru.engine.cuts import check_cut_option, unused_cuts
+    from flowgru.errors import FlowGRUError
 
     check_cut_option(option)
+    if option in ("auto", "off", None):
+        return
+    try:
+        source = open_frames(frames)
+    except FlowGRUError:  # stabilize names what is wrong with FRAMES
+        return
+    count = source.frame_count
+    if count is not None and source.path.is_file():
+        count += 2  # a video's count is its duration x fps, off by a frame or two
+    text = unused_cuts(option, {source.name: count})
+    if text:
+        print(f"flowgru stabilize: warning: {text}", file=sys.stderr)

@@ -144,6 +144,35 @@ def check_cut_option(option: str | None, flag: str = "--cuts") -> None:
     read_cut_entries(path)
 
 
+def unused_cuts(path: str | os.PathLike, sequences: dict[str, int | None]) -> str | None:
+    """One line naming the entries of the cut file ``path`` that apply to no frame of
+    ``sequences`` (key -> frame count, None where unknown): a KEY that names no sequence, an
+    INDEX at or past the last frame of its sequence (of every sequence, for an entry without
+    KEY). None when every entry applies somewhere."""
+    from flowgru.outputs import show
+
+    known = [n for n in sequences.values() if n is not None]
+    longest = None if len(known) < len(sequences) or not known else max(known)
+    problems = []
+    for number, key, index in read_cut_entries(path):
+        entry = f"line {number} ({key + ' ' if key else ''}{index})"
+        if key is not None and key not in sequences:
+            problems.append(f"{entry} names no sequence of this input")
+            continue
+        count = sequences[key] if key is not None else longest
+        if count is not None and index >= count:
+            what = f"{key}'s" if key is not None else "every sequence's"
+            problems.append(f"{entry} lies past {what} last frame ({count - 1})")
+    if not problems:
+        return None
+    keys = ", ".join(sorted(sequences)[:4]) + (", ..." if len(sequences) > 4 else "")
+    return (
+        f"{show(path)}: {'; '.join(problems[:5])}{'; ...' if len(problems) > 5 else ''}: "
+        f"{'this cut is' if len(problems) == 1 else f'these {len(problems)} cuts are'} not "
+        f"applied (the input's sequences: {keys})"
+    )
+
+
 @dataclass
 class Cuts:
     """A cut policy for one run: ``auto`` (the detector), ``off``, or a file of indices.
