@@ -106,12 +106,59 @@ def test_bench_int8_rows_and_peak_or_its_refusal(tmp_path, capsys):
         assert f"int8: skipped, {reason}" in capsys.readouterr().out
 
 
+def test_bench_options_are_the_flags_with_the_same_defaults():
+    """BenchOptions has a field per ``flowgru bench`` flag, defaulting as the flag does."""
+    import argparse
+    import dataclasses
+
+    from flowgru.apps.bench import BenchOptions
+    from flowgru.commands import bench as command
+
+    parser = command.register(argparse.ArgumentParser().add_subparsers(), "bench", "")
+    flags = {k: v for k, v in vars(parser.parse_args([])).items() if k != "func"}
+    assert flags == dataclasses.asdict(BenchOptions())
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"size": "big"}, "--size must be WIDTHxHEIGHT (e.g. 960x320), got 'big'"),
+        ({"size": "none"}, "bench needs --size WxH"),
+        ({"flow_size": "64x32,2x2"}, "--flow-size 2x2: width and height must be 4..16384"),
+        ({"width": "1,x"}, "--width: bad list '1,x'"),
+        ({"width": ","}, "--width is empty"),
+        ({"precision": "fp16"}, "--precision: 'fp16' is not one of "),
+        ({"backend": "tvm"}, "--backend: 'tvm' is not one of "),
+        ({"stream": "bundled"}, "--stream: 'bundled' is not MODEL@WxH (e.g. bundled@640x272)"),
+        ({"stream": "bundled@big"}, "--stream must be WIDTHxHEIGHT (e.g. 960x320), got 'big'"),
+        ({"frames": 0}, "--frames and --rounds must be >= 1, --warmup >= 0, --stream-frames >= 2"),
+        ({"stream_frames": 1}, "--frames and --rounds must be >= 1"),
+        ({"threads": 0}, "--threads must be between 1 and 4096, got 0"),
+    ],
+)
+def test_bench_options_are_checked_in_one_place(change, message):
+    """check_options parses the lists and sizes, and refuses a bad value in one line naming
+    its flag, before any work."""
+    import dataclasses
+
+    from flowgru.apps.bench import BenchOptions, BenchPlan, check_options
+    from flowgru.errors import ConfigError
+
+    options = BenchOptions(width="1, 0.25", flow_size="64x32", stream="0.5@48x32")
+    assert check_options(options) == BenchPlan(
+        (960, 320), [1.0, 0.25], ["auto", "fp32"], ["eager", "jit"], [(64, 32)], [("0.5", (48, 32))]
+    )
+    with pytest.raises(ConfigError) as error:
+        check_options(dataclasses.replace(options, **change))
+    assert str(error.value).startswith(message) and "\n" not in str(error.value)
+
+
 def test_paired_efficiency_is_the_median_of_per_frame_ratios():
     """efficiency_paired: frame i's FLOP rate over the probe rate measured just before it,
     median over frames; the other two figures use the median frame against the peak."""
     from types import SimpleNamespace
 
-    from flowgru.apps.bench import _report_network
+    from flowgru.apps.bench_report import report_network
 
     flops = 6e9
     case = SimpleNamespace(
@@ -127,7 +174,7 @@ def test_paired_efficiency_is_the_median_of_per_frame_ratios():
     )
     peak = {"bf16": {"tflops": 0.1, "tflops_median": 0.05}, "fp32": {}}
     results = {"peak": peak, "network": []}
-    _report_network([case], {1.0: flops}, (8, 8), results)
+    report_network([case], {1.0: flops}, (8, 8), results)
     (row,) = results["network"]
     assert row["efficiency_paired"] == pytest.approx(statistics.median([1.0, 0.5, 1.0]))
     assert row["efficiency"] == pytest.approx(30e9 / 0.1e12)  # the median frame, 200 ms

@@ -90,12 +90,36 @@ def run(args: argparse.Namespace) -> int:
     setup_process()  # before torch loads: OpenMP spin bound, freed memory kept for reuse
     from pathlib import Path
 
-    from flowgru.apps.bench import run_bench
+    from flowgru.apps.bench import BenchOptions, run_bench
     from flowgru.outputs import prepare_files
 
     models = (item.rsplit("@", 1)[0] for item in str(args.stream or "").split(","))
     prepare_files(  # before minutes of timing: --json writable, not a checkpoint timed here
         [("--json", args.json)], [("--stream checkpoint", m) for m in models if Path(m).is_file()]
     )
-    run_bench(args)
+    options = BenchOptions(
+        size=args.size,
+        width=args.width,
+        variant=args.variant,
+        frames=args.frames,
+        rounds=args.rounds,
+        warmup=args.warmup,
+        precision=args.precision,
+        backend=args.backend,
+        onnx=args.onnx,
+        int8=args.int8,
+        flow=args.flow,
+        dis_preset=args.dis_preset,
+        flow_size=args.flow_size,
+        stream=args.stream,
+        stream_frames=args.stream_frames,
+        stream_segments=args.stream_segments,
+        stream_precision=args.stream_precision,
+        stream_video_preset=args.stream_video_preset,
+        stream_backend=args.stream_backend,
+        device=args.device,
+        threads=args.threads,
+        json=args.json,
+    )
+    run_bench(options)
     return 0
