@@ -322,7 +322,7 @@ def test_cityscapes_root(tmp_path):
 
 
 def test_pair_ratios():
-    from flowgru.evaluate.runner import pair_ratios, tdt_depth
+    from flowgru.evaluate.scoring import pair_ratios, tdt_depth
 
     assert pair_ratios(2.0, 3.0) == (2.0, 3.0)
     assert pair_ratios(None, 3.0) == (3.0, 3.0)

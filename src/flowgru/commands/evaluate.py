@@ -188,7 +188,7 @@ def run(args: argparse.Namespace) -> int:
         return _compare(args, methods)
     ((label, pred),) = methods
     args.label = label
-    result = evaluate_detailed(pred, args.data, **_settings(args))
+    result = evaluate_detailed(pred, args.data, _settings(args), progress=_progress(args))
     summary = result.summary
     _report_skipped(summary)
     if args.out:
@@ -234,7 +234,8 @@ def _compare(args: argparse.Namespace, methods: list[tuple[str, str]]) -> int:
     results = []
     for name, pred in methods:
         args.label = name
-        summary = evaluate_detailed(pred, args.data, **_settings(args)).summary
+        result = evaluate_detailed(pred, args.data, _settings(args), progress=_progress(args))
+        summary = result.summary
         _report_skipped(summary)
         results.append((name, summary))
     if args.out:
@@ -248,8 +249,15 @@ def _compare(args: argparse.Namespace, methods: list[tuple[str, str]]) -> int:
     return 0
 
 
-def _settings(args: argparse.Namespace) -> dict:
-    """``evaluate`` keyword arguments of the command line (a benchmark's fixed ones merged)."""
+def _progress(args: argparse.Namespace) -> bool:
+    return not args.quiet and sys.stderr.isatty()
+
+
+def _settings(args: argparse.Namespace):
+    """The ``EvalSettings`` of the command line (a benchmark's fixed ones merged); an option
+    left unset takes the ``EvalSettings`` default."""
+    from flowgru.evaluate.settings import EvalSettings
+
     fixed = dict(
         split=args.split,
         cap=args.cap,
@@ -271,22 +279,15 @@ def _settings(args: argparse.Namespace) -> dict:
         opw=not args.no_opw,
         tae_protocol=args.tae_protocol,
         opw_protocol=args.opw_protocol,
-        progress=not args.quiet and sys.stderr.isatty(),
     )
     if args.benchmark is not None:
         from flowgru.evaluate.benchmarks import benchmark_settings
 
-        if args.no_median_scaling:
-            fixed["align"] = "none"
         user = {**fixed, **rest, "sintel_pass": args.sintel_pass}
         user["tdt"] = False if args.no_tdt else None
         user["opw"] = False if args.no_opw else None
         user["tae_protocol"] = None if args.tae_protocol == "flowgru" else args.tae_protocol
         user["opw_protocol"] = None if args.opw_protocol == "flowgru" else args.opw_protocol
-        return benchmark_settings(args.benchmark, **user)
-    defaults = dict(cap=80.0, min_depth=1e-3, crop="garg", align="median-frame")
+        return EvalSettings(**benchmark_settings(args.benchmark, **user))
     out = {**rest, **fixed}
-    for key, value in defaults.items():
-        if out.get(key) is None:
-            out[key] = value
-    return out
+    return EvalSettings(**{k: v for k, v in out.items() if v is not None})

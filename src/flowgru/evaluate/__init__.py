@@ -2,6 +2,11 @@
 
 - ``accuracy``: crops, median scaling, Eigen metrics on arrays (``frame_accuracy``).
 - ``temporal``: TDT and TDT<k of one frame on arrays (``frame_tdt``), both protocols.
+- ``settings``: every option of an evaluation in one frozen ``EvalSettings``.
+- ``scoring``: a frame's accuracy and ratio, a pair's TDT, a sequence's records, the means
+  (``score_frame``, ``pair_tdt``, ``SequenceScorer``, ``aggregate``); shared by the file walk
+  and by ``sink.ScoreSink`` (training validation).
+- ``formats``: reading other methods' prediction files (per frame or one array per video).
 - ``report``: metrics JSON, paper-style Markdown tables, per-frame CSV, TDT-over-time plot.
 - ``runner``: walks a data root and a prediction folder (``evaluate``, ``evaluate_detailed``).
 """
@@ -19,14 +24,9 @@ from flowgru.evaluate.accuracy import (
     valid_mask,
 )
 from flowgru.evaluate.report import RESULT_KEYS, markdown_report, result_dict
-from flowgru.evaluate.runner import (
-    EvalSettings,
-    Evaluation,
-    aggregate,
-    evaluate,
-    evaluate_detailed,
-    score_frame,
-)
+from flowgru.evaluate.runner import Evaluation, evaluate, evaluate_detailed
+from flowgru.evaluate.scoring import aggregate, score_frame
+from flowgru.evaluate.settings import EvalSettings
 from flowgru.evaluate.temporal import (
     PROTOCOLS,
     TDT_KEYS,

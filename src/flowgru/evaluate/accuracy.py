@@ -32,6 +32,7 @@ import numpy as np
 
 from flowgru.choices import CROPS
 from flowgru.errors import DataError
+from flowgru.evaluate.settings import EvalSettings, as_settings
 
 ACCURACY_KEYS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 OFFICIAL_CLAMP = (1e-3, 80.0)  # the authors' script clamps the scaled prediction to this
@@ -158,36 +159,36 @@ def compute_errors(gt: np.ndarray, pred: np.ndarray) -> dict[str, float]:
 def scale_prediction(
     pred: np.ndarray,
     gt: np.ndarray,
+    settings: EvalSettings | None = None,
     *,
-    min_depth: float = 1e-3,
-    cap: float = 80.0,
-    crop: str = "garg",
-    median_scaling: bool = True,
     name: str = "prediction",
-    protocol: str = "paper",
+    **options,
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """Steps 1-4 of the protocol: ``(pred at GT size, scaled and clamped; valid mask; ratio)``.
 
-    ``ratio`` is 1.0 when median scaling is off. Raises DataError for a NaN or all-zero
-    prediction; returns an all-False mask when the frame has no valid ground truth.
+    ``settings`` (or the ``EvalSettings`` fields as keywords: ``min_depth``, ``cap``,
+    ``crop``, ``median_scaling``, ``protocol``, ...); ``name`` names the prediction in errors.
+    ``ratio`` is 1.0 unless each frame is median-scaled (``align`` ``median-frame``, the
+    default). Raises DataError for a NaN or all-zero prediction; returns an all-False mask
+    when the frame has no valid ground truth.
     ``protocol="official"``: the ratio over all GT pixels of the frame, the clamp [1e-3, 80].
     """
+    s = as_settings(settings, options)
     pred = check_prediction(pred, name)
     gt = np.asarray(gt, dtype=np.float32)
     if gt.ndim != 2:
         raise DataError(f"{name}: ground truth must be H×W, got shape {gt.shape}")
     pred = resize_depth(pred, gt.shape[0], gt.shape[1])
-    mask = valid_mask(gt, min_depth=min_depth, cap=cap, crop=crop)
-    official = protocol == "official"
+    mask = valid_mask(gt, min_depth=s.min_depth, cap=s.cap, crop=s.crop)
     with np.errstate(invalid="ignore"):
-        scale_mask = (gt > 0) & np.isfinite(gt) if official else mask
+        scale_mask = (gt > 0) & np.isfinite(gt) if s.official else mask
     ratio = 1.0
-    if median_scaling and mask.any():
+    if s.frame_median and mask.any():
         try:
             ratio = median_scale_ratio(pred, gt, scale_mask)
         except DataError as exc:
             raise DataError(f"{name}: {exc}") from None
-    low, high = OFFICIAL_CLAMP if official else (min_depth, cap)
+    low, high = OFFICIAL_CLAMP if s.official else (s.min_depth, s.cap)
     scaled = np.clip(pred * np.float32(ratio), low, high).astype(np.float32)
     return scaled, mask, ratio
 
@@ -195,30 +196,18 @@ def scale_prediction(
 def frame_accuracy(
     pred: np.ndarray,
     gt: np.ndarray,
+    settings: EvalSettings | None = None,
     *,
-    min_depth: float = 1e-3,
-    cap: float = 80.0,
-    crop: str = "garg",
-    median_scaling: bool = True,
     name: str = "prediction",
-    protocol: str = "paper",
+    **options,
 ) -> dict[str, float] | None:
     """Eigen metrics of one frame, plus ``scale`` (the median ratio) and ``pixels``.
 
     ``pred`` is an H'×W' depth map in metres at any size, ``gt`` H×W metres with 0 (or any value
     outside ``(min_depth, cap)``) for missing depth. Returns None when no pixel is valid.
-    ``protocol`` as in ``scale_prediction``.
+    ``settings``, ``name`` and the keyword options as in ``scale_prediction``.
     """
-    scaled, mask, ratio = scale_prediction(
-        pred,
-        gt,
-        min_depth=min_depth,
-        cap=cap,
-        crop=crop,
-        median_scaling=median_scaling,
-        name=name,
-        protocol=protocol,
-    )
+    scaled, mask, ratio = scale_prediction(pred, gt, as_settings(settings, options), name=name)
     if not mask.any():
         return None
     metrics = compute_errors(np.asarray(gt, dtype=np.float32)[mask], scaled[mask])

@@ -23,18 +23,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flowgru.errors import ConfigError, DataError
+from flowgru.errors import DataError
 from flowgru.evaluate.accuracy import resize_depth, valid_mask
 from flowgru.evaluate.formats import to_disparity
-
-ALIGNMENTS = ("median-frame", "scale-video", "scale-shift-video", "vda-clip", "none")
-VIDEO_ALIGNMENTS = ("scale-video", "scale-shift-video", "vda-clip")
-
-
-def check_alignment(align: str) -> str:
-    if align not in ALIGNMENTS:
-        raise ConfigError(f"align must be one of {', '.join(ALIGNMENTS)}, got {align!r}")
-    return align
 
 
 @dataclass

@@ -22,16 +22,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from flowgru.errors import ConfigError, DataError
+from flowgru.errors import DataError
 from flowgru.evaluate.accuracy import check_prediction, crop_mask, resize_depth, valid_mask
-from flowgru.evaluate.align import (
-    VIDEO_ALIGNMENTS,
-    DisparityFit,
-    apply_disparity_fit,
-    check_alignment,
-)
-from flowgru.evaluate.formats import check_kind, to_depth, to_disparity
+from flowgru.evaluate.align import DisparityFit, apply_disparity_fit
+from flowgru.evaluate.formats import to_depth, to_disparity
 from flowgru.evaluate.opw import frame_opw, nvds_pair_opw, nvds_video_opw
+from flowgru.evaluate.settings import VIDEO_ALIGNMENTS, EvalSettings
 from flowgru.evaluate.tae import (
     VDA_CROP,
     VdaClipFit,
@@ -43,33 +39,11 @@ from flowgru.evaluate.tae import (
     vda_prediction,
 )
 
-TAE_MODES = ("auto", "on", "off")
-TAE_PROTOCOLS = ("flowgru", "vda")
-OPW_PROTOCOLS = ("flowgru", "nvds")
 EXTRA_KEYS = ("tae", "tae_frames", "opw", "opw_frames")
 
 
-def check_settings(s) -> None:
-    check_kind(s.pred_kind)
-    check_alignment(s.align)
-    if s.tae not in TAE_MODES:
-        raise ConfigError(f"tae must be one of {', '.join(TAE_MODES)}, got {s.tae!r}")
-    if not s.png_scale > 0:
-        raise ConfigError(f"png scale must be positive, got {s.png_scale}")
-    if s.tae_protocol not in TAE_PROTOCOLS:
-        raise ConfigError(
-            f"tae protocol must be one of {', '.join(TAE_PROTOCOLS)}, got {s.tae_protocol!r}"
-        )
-    if s.opw_protocol not in OPW_PROTOCOLS:
-        raise ConfigError(
-            f"opw protocol must be one of {', '.join(OPW_PROTOCOLS)}, got {s.opw_protocol!r}"
-        )
-    if s.protocol == "official" and s.align in VIDEO_ALIGNMENTS:
-        raise ConfigError("--protocol official scales per frame: use --align median-frame")
-
-
 class Extras:
-    def __init__(self, s, plan) -> None:
+    def __init__(self, s: EvalSettings, plan) -> None:
         self.s = s
         self.fits: dict[str, tuple[float, float]] = {}
         self.fit_sizes: dict[str, tuple[int, int]] = {}  # vda-clip: the GT size fitted at

@@ -1,9 +1,11 @@
 """Evaluate a folder of predictions against a data root: accuracy (Table II) and TDT (Table III).
 
-``evaluate(pred_dir, data_root, **settings)`` returns the metrics JSON object;
-``evaluate_detailed`` also returns one record per frame. Per-frame array functions
-(``score_frame``, ``frame_accuracy``, ``frame_tdt``) serve training validation, which holds
-its maps in memory.
+The file walk: which sequences, frames and prediction files there are, and in which order
+they are scored. ``evaluate(pred_dir, data_root, settings)`` returns the metrics JSON object;
+``evaluate_detailed`` also returns one record per frame. The options are one
+``settings.EvalSettings`` (or its fields as keyword arguments). The scoring itself (per
+frame, per pair, per sequence) is ``flowgru.evaluate.scoring``, shared with the streaming
+``sink.ScoreSink`` of training validation; its names are importable from here too.
 
 Which frames count:
 
@@ -33,38 +35,31 @@ from __future__ import annotations
 import logging
 import os
 import sys
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import numpy as np
-
-from flowgru.choices import TDT_FLOWS
-from flowgru.errors import ConfigError, DataError
+from flowgru.errors import DataError
 from flowgru.evaluate import consistency
-from flowgru.evaluate.accuracy import (
-    ACCURACY_KEYS,
-    CROPS,
-    check_prediction,
-    frame_accuracy,
-    mean_metrics,
-)
+from flowgru.evaluate.accuracy import ACCURACY_KEYS, frame_accuracy
 from flowgru.evaluate.report import result_dict
-from flowgru.evaluate.temporal import (
-    PROTOCOLS,
-    TDT_EPS,
-    TDT_KEYS,
-    TDT_THRESHOLD,
-    frame_tdt,
-    official_tdt_ratio,
-    tdt_from_error_map,
+from flowgru.evaluate.scoring import (
+    SequenceScorer,
+    aggregate,
+    pair_ratios,
+    pair_tdt,
+    score_frame,
+    tdt_depth,
 )
+from flowgru.evaluate.settings import FLOW_METHODS, EvalSettings, as_settings
+from flowgru.evaluate.temporal import frame_tdt, tdt_from_error_map
 
 __all__ = [
     "EvalSettings",
     "Evaluation",
     "evaluate",
     "evaluate_detailed",
+    # the scoring functions, importable from here as before (``flowgru.evaluate.scoring``)
     "score_frame",
     "tdt_depth",
     "pair_ratios",
@@ -77,189 +72,13 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-FLOW_METHODS = TDT_FLOWS
 _MISSING_SHOWN = 5
-
-
-@dataclass
-class EvalSettings:
-    """Every option of an evaluation (the ``settings`` object of the metrics JSON)."""
-
-    cap: float = 80.0
-    min_depth: float = 1e-3
-    crop: str = "garg"
-    median_scaling: bool = True
-    protocol: str = "paper"
-    tdt_flow: str = "farneback"
-    tdt: bool = True
-    split: str | None = None
-    allow_missing: bool = False
-    tdt_eps: float = TDT_EPS
-    tdt_threshold: float = TDT_THRESHOLD
-    tdt_borrow_scale: bool = True
-    label: str = "Ours"
-    pred_kind: str = "depth"
-    png_scale: float = 256.0
-    align: str = "median-frame"
-    tae: str = "auto"
-    opw: bool = True
-    tae_protocol: str = "flowgru"
-    opw_protocol: str = "flowgru"
-    pairs_in_selection: bool = False
-    layout: str = "auto"
-    layout_options: dict = field(default_factory=dict)
-    benchmark: str | None = None
-    clip_start: int = 0
-    clip_frames: int | None = None
-    accuracy_mean: str = "frames"  # or "clips": the mean of each video's mean (VDA's eval.py)
-
-    def validate(self) -> EvalSettings:
-        if not self.median_scaling:
-            self.align = "none"
-        consistency.check_settings(self)
-        if self.accuracy_mean not in ("frames", "clips"):
-            raise ConfigError(f"accuracy_mean must be frames or clips, got {self.accuracy_mean!r}")
-        if self.clip_start < 0 or (self.clip_frames is not None and self.clip_frames < 1):
-            raise ConfigError(
-                f"need clip_start >= 0 and clip_frames >= 1, got {self.clip_start}, "
-                f"{self.clip_frames}"
-            )
-        if self.crop not in CROPS:
-            raise ConfigError(f"crop must be one of {', '.join(CROPS)}, got {self.crop!r}")
-        if self.protocol not in PROTOCOLS:
-            raise ConfigError(
-                f"protocol must be one of {', '.join(PROTOCOLS)}, got {self.protocol!r}"
-            )
-        if not (self.cap > self.min_depth >= 0):
-            raise ConfigError(
-                f"need cap > min_depth >= 0, got min_depth={self.min_depth}, cap={self.cap}"
-            )
-        if self.tdt and self.tdt_flow not in FLOW_METHODS and not Path(self.tdt_flow).is_dir():
-            raise ConfigError(
-                f"tdt_flow must be one of {', '.join(FLOW_METHODS)} or a folder of .flo files; "
-                f"{self.tdt_flow!r} is neither"
-            )
-        return self
 
 
 @dataclass
 class Evaluation:
     summary: dict
     records: list[dict] = field(default_factory=list)
-
-
-def score_frame(
-    pred: np.ndarray,
-    gt: np.ndarray | None,
-    *,
-    min_depth: float = 1e-3,
-    cap: float = 80.0,
-    crop: str = "garg",
-    median_scaling: bool = True,
-    name: str = "prediction",
-    protocol: str = "paper",
-) -> tuple[dict[str, float] | None, float | None]:
-    """Accuracy of one frame and the scale to apply to it for TDT.
-
-    Returns ``(metrics, ratio)``: ``metrics`` as ``frame_accuracy`` and ``ratio`` the median
-    ratio (1.0 with median scaling off), both None without ground truth or without a valid
-    pixel. Raises DataError for a NaN or all-zero prediction. With ``protocol="official"``
-    the TDT ratio is the script's (``official_tdt_ratio``), not the accuracy's.
-    """
-    pred = check_prediction(pred, name)
-    if gt is None:
-        return None, None
-    metrics = frame_accuracy(
-        pred,
-        gt,
-        min_depth=min_depth,
-        cap=cap,
-        crop=crop,
-        median_scaling=median_scaling,
-        name=name,
-        protocol=protocol,
-    )
-    if protocol == "official" and median_scaling:
-        return metrics, official_tdt_ratio(pred, gt)
-    return (None, None) if metrics is None else (metrics, metrics["scale"])
-
-
-def tdt_depth(
-    pred: np.ndarray,
-    ratio: float | None,
-    *,
-    min_depth: float = 1e-3,
-    cap: float = 80.0,
-    clamp: bool = True,
-) -> np.ndarray:
-    """The prediction as TDT sees it: ``clip(pred · ratio, min_depth, cap)``, raw if no ratio;
-    ``clamp=False`` (the official protocol) scales without the clip."""
-    if ratio is None:
-        return np.asarray(pred, dtype=np.float32)
-    scaled = np.asarray(pred, dtype=np.float32) * np.float32(ratio)
-    return np.clip(scaled, min_depth, cap).astype(np.float32) if clamp else scaled
-
-
-def pair_tdt(
-    pred: np.ndarray,
-    ratio: float | None,
-    prev_pred: np.ndarray,
-    prev_ratio: float | None,
-    image: np.ndarray,
-    prev_image: np.ndarray,
-    flow: np.ndarray,
-    *,
-    min_depth: float = 1e-3,
-    cap: float = 80.0,
-    clamp: bool = True,
-    borrow: bool = True,
-    protocol: str = "paper",
-    eps: float = TDT_EPS,
-    th: float = TDT_THRESHOLD,
-) -> tuple[dict[str, float], np.ndarray, np.ndarray]:
-    """TDT of frame t against t-1 as ``flowgru evaluate`` scores it: both predictions on one
-    scale (``pair_ratios``), scaled (``tdt_depth``), then ``frame_tdt``. Returns the metrics
-    and the two depth maps compared."""
-    r_t, r_prev = pair_ratios(ratio, prev_ratio, borrow)
-    limits = dict(min_depth=min_depth, cap=cap, clamp=clamp)
-    d_t, d_prev = tdt_depth(pred, r_t, **limits), tdt_depth(prev_pred, r_prev, **limits)
-    metrics = frame_tdt(d_t, d_prev, image, prev_image, flow, protocol=protocol, eps=eps, th=th)
-    return metrics, d_t, d_prev
-
-
-def official_tdt_frames(frames: list[int]) -> set[int]:
-    """Frames the authors' TDT script scores: positions 2..N-2 of a sequence's frame list."""
-    return set(frames[2 : len(frames) - 1])
-
-
-def pair_ratios(
-    ratio: float | None, prev_ratio: float | None, borrow: bool = True
-) -> tuple[float | None, float | None]:
-    """Scales for the frames t and t-1 of a TDT pair.
-
-    With ``borrow``, a frame without ground truth takes the ratio of the other frame, so that
-    both maps of a pair are on one scale (e.g. Cityscapes, where one frame in 30 has depth);
-    without it (or when neither frame has ground truth) such a frame stays raw.
-    """
-    if not borrow:
-        return ratio, prev_ratio
-    return (
-        ratio if ratio is not None else prev_ratio,
-        prev_ratio if prev_ratio is not None else ratio,
-    )
-
-
-def aggregate(records: Iterable[Mapping[str, object]]) -> dict[str, float | int | None]:
-    """Mean of each metric over the frames that have it, plus ``frames`` and ``tdt_frames``."""
-    records = list(records)
-    acc = [r for r in records if r.get("abs_rel") is not None]
-    tdt = [r for r in records if r.get("tdt") is not None and np.isfinite(float(r["tdt"]))]
-    out: dict[str, float | int | None] = {}
-    out.update(mean_metrics(acc, ACCURACY_KEYS))
-    out.update(mean_metrics(tdt, TDT_KEYS))
-    out["frames"] = len(acc)
-    out["tdt_frames"] = len(tdt)
-    return out
 
 
 # --------------------------------------------------------------------------- data access
@@ -277,6 +96,13 @@ def _list_sequences(data_root: Path, s: EvalSettings | None = None):
     return list_sequences(data_root)
 
 
+def _key_parts(seq) -> tuple[str, str, str] | None:
+    """``(date, drive, camera)``: the last three parts of a sequence's key, as a split file
+    names them; None for a key of fewer parts."""
+    parts = str(seq.key).strip("/").split("/")
+    return None if len(parts) < 3 else (parts[-3], parts[-2], parts[-1])
+
+
 def _split_selector(split: str | os.PathLike | None) -> Callable[[object, int], bool]:
     """Predicate ``(sequence, frame) -> bool`` for the frames a split file selects."""
     if split is None:
@@ -291,10 +117,10 @@ def _split_selector(split: str | os.PathLike | None) -> Callable[[object, int], 
         index.setdefault((e.date, e.drive), []).append((e.camera, e.frame))
 
     def selected(seq, frame: int) -> bool:
-        parts = str(seq.key).strip("/").split("/")
-        if len(parts) < 3:
+        parts = _key_parts(seq)
+        if parts is None:
             return False
-        date, drive, camera = parts[-3:]
+        date, drive, camera = parts
         return any(
             c in (None, camera) and f in (None, frame) for c, f in index.get((date, drive), ())
         )
@@ -379,9 +205,9 @@ def _absent_split_entries(split: str | os.PathLike | None, sequences) -> list[st
 
     frames: dict[tuple[str, str], dict[str, set[int]]] = {}
     for seq in sequences:
-        parts = str(seq.key).strip("/").split("/")
-        if len(parts) >= 3:
-            frames.setdefault((parts[-3], parts[-2]), {})[parts[-1]] = set(seq.frames)
+        parts = _key_parts(seq)
+        if parts is not None:
+            frames.setdefault(parts[:2], {})[parts[2]] = set(seq.frames)
     absent = []
     for e in read_split(split).entries:
         cams = frames.get((e.date, e.drive), {})
@@ -390,18 +216,6 @@ def _absent_split_entries(split: str | os.PathLike | None, sequences) -> list[st
             where = "/".join(str(v) for v in (e.date, e.drive, e.camera, e.frame) if v is not None)
             absent.append(where)
     return absent
-
-
-def check_aspect(pred: np.ndarray, gt: np.ndarray, path: Path, tolerance: float = 0.01) -> None:
-    """DataError when a prediction's aspect ratio differs from the ground truth's by more
-    than ``tolerance`` (resizing it would then distort it, not just rescale it)."""
-    (ph, pw), (gh, gw) = pred.shape[:2], gt.shape[:2]
-    ratio, expected = pw / ph, gw / gh
-    if abs(ratio - expected) > tolerance * expected:
-        raise DataError(
-            f"{path}: prediction is {pw}x{ph} (aspect {ratio:.3f}), the ground truth is "
-            f"{gw}x{gh} (aspect {expected:.3f}); predict at the frames' aspect ratio"
-        )
 
 
 def _check_scored(records: list[dict], with_gt: int, pred_dir: Path, data_root: Path) -> None:
@@ -449,101 +263,9 @@ def _check_plan(s: EvalSettings, plan, missing, found, absent, pred_dir, data_ro
         )
 
 
-class _SequenceScorer:
-    """The records of one sequence's prediction files: accuracy per frame, TDT (and the
-    other consistency metrics) per pair of consecutive predicted frames."""
-
-    def __init__(self, s: EvalSettings, seq, preds, backend, extra, frames=()) -> None:
-        self.s, self.seq, self.preds, self.backend, self.extra = s, seq, preds, backend, extra
-        self.selected = set(frames)
-        self.official = s.protocol == "official"
-        self.tdt_frames = official_tdt_frames(seq.frames) if self.official else None
-        # frame -> (depth as the metrics see it, its ratio or None, RGB image, raw prediction)
-        self.cache: dict[int, tuple] = {}
-        self.no_valid: list[str] = []
-
-    def load(self, frame: int):
-        """(prediction, metrics or None, ratio or None, has ground truth, raw prediction)."""
-        s, seq, preds = self.s, self.seq, self.preds
-        name = preds.name(frame)
-        raw = check_prediction(preds.read(frame), name)
-        gt = seq.ground_truth(frame) if seq.has_ground_truth(frame) else None
-        if gt is not None:
-            check_aspect(raw, gt, preds.path(frame))
-        pred = self.extra.depth(seq, raw)  # kind converted; video alignment applied
-        metrics, ratio = score_frame(
-            pred,
-            gt,
-            min_depth=s.min_depth,
-            cap=s.cap,
-            crop=s.crop,
-            median_scaling=s.align == "median-frame",
-            name=name,
-            protocol=s.protocol,
-        )
-        return pred, metrics, ratio, gt is not None, raw
-
-    def frame(self, frame: int) -> dict:
-        pred, metrics, ratio, has_gt, raw = self.load(frame)
-        record: dict = {"sequence": self.seq.key, "frame": frame}
-        if metrics is not None:
-            record.update(metrics)
-        elif has_gt:
-            self.no_valid.append(f"{self.seq.key}:{frame}")
-        if self.s.tdt:
-            image = self.seq.read_image(frame)
-            record.update(self.pair(frame, pred, ratio, image, raw))
-            self.cache.clear()
-            self.cache[frame] = (pred, ratio, image, raw)
-        return record
-
-    def pair(self, frame: int, pred, ratio, image, raw=None) -> dict:
-        """TDT and the other consistency metrics of ``frame`` against the frame before it."""
-        s, seq = self.s, self.seq
-        prev = seq.previous(frame)  # frame - 1, or None for the first frame
-        if s.pairs_in_selection and prev not in self.selected:
-            return {}  # a benchmark's clip: its first frame has no pair
-        if prev is not None and prev not in self.cache and self.preds.exists(prev):
-            p_pred, _, p_ratio, _, p_raw = self.load(prev)
-            self.cache[prev] = (p_pred, p_ratio, seq.read_image(prev), p_raw)
-        scored = self.tdt_frames is None or frame in self.tdt_frames
-        if prev is None or prev not in self.cache or not scored:
-            return {}
-        prev_pred, prev_ratio, prev_image, prev_raw = self.cache[prev]
-        flow = self.backend.frame_flow(seq, frame, prev_image, image)
-        out, d_t, d_prev = pair_tdt(
-            pred,
-            ratio,
-            prev_pred,
-            prev_ratio,
-            image,
-            prev_image,
-            flow,
-            min_depth=s.min_depth,
-            cap=s.cap,
-            clamp=not self.official,
-            borrow=s.tdt_borrow_scale,
-            protocol=s.protocol,
-            eps=s.tdt_eps,
-            th=s.tdt_threshold,
-        )
-        out.update(
-            self.extra.pair(seq, frame, prev, d_t, d_prev, image, prev_image, flow, raw, prev_raw)
-        )
-        return out
-
-
-def evaluate_detailed(
-    pred_dir: str | os.PathLike,
-    data_root: str | os.PathLike,
-    *,
-    progress: bool = False,
-    **settings,
-) -> Evaluation:
-    """Evaluate ``pred_dir`` against ``data_root``; keyword options as ``EvalSettings``."""
-    s = EvalSettings(**settings).validate()
-    pred_dir = Path(pred_dir)
-    data_root = Path(data_root)
+def _prepare(s: EvalSettings, pred_dir: Path, data_root: Path):
+    """The plan of the walk (``_plan``), checked, with its missing predictions and absent
+    split entries."""
     if not pred_dir.is_dir():
         raise DataError(f"{pred_dir}: prediction folder not found")
     sequences = _list_sequences(data_root, s)
@@ -555,15 +277,18 @@ def evaluate_detailed(
     plan, missing, found = _plan(sequences, pred_dir, _split_selector(s.split), s.png_scale, clip)
     absent = _absent_split_entries(s.split, sequences) if plan else []
     _check_plan(s, plan, missing, found, absent, pred_dir, data_root)
-    backend = _flow_backend(s.tdt_flow) if s.tdt else None
-    extra = consistency.Extras(s, plan)  # alignment fits, TAE geometry: checked before scoring
+    return plan, missing, absent
 
+
+def _score(s: EvalSettings, plan, backend, extra, progress: bool) -> tuple[list, list[str]]:
+    """Every planned frame's record (``scoring.SequenceScorer``), one sequence at a time;
+    and the frames with ground truth but no valid pixel."""
     bar = _progress(sum(sum(ex.values()) for _, _, ex, _ in plan), progress)
     records: list[dict] = []
     no_valid: list[str] = []
     try:
         for seq, frames, exists, preds in plan:
-            scorer = _SequenceScorer(s, seq, preds, backend, extra, frames)
+            scorer = SequenceScorer(s, seq, preds, backend, extra, frames)
             for frame in frames:
                 if not exists[frame]:
                     scorer.cache.clear()
@@ -574,6 +299,25 @@ def evaluate_detailed(
             preds.release()
     finally:
         bar.close()
+    return records, no_valid
+
+
+def evaluate_detailed(
+    pred_dir: str | os.PathLike,
+    data_root: str | os.PathLike,
+    settings: EvalSettings | None = None,
+    *,
+    progress: bool = False,
+    **options,
+) -> Evaluation:
+    """Evaluate ``pred_dir`` against ``data_root`` with ``settings`` (an ``EvalSettings``,
+    or its fields as keyword options: ``evaluate_detailed(pred, data, cap=50.0)``)."""
+    s = as_settings(settings, options)
+    pred_dir, data_root = Path(pred_dir), Path(data_root)
+    plan, missing, absent = _prepare(s, pred_dir, data_root)
+    backend = _flow_backend(s.tdt_flow) if s.tdt else None
+    extra = consistency.Extras(s, plan)  # alignment fits, TAE geometry: checked before scoring
+    records, no_valid = _score(s, plan, backend, extra, progress)
     with_gt = sum(
         1 for seq, frames, ex, _ in plan for f in frames if ex[f] and seq.has_ground_truth(f)
     )
@@ -598,9 +342,15 @@ def evaluate_detailed(
     return Evaluation(summary=summary, records=records)
 
 
-def evaluate(pred_dir: str | os.PathLike, data_root: str | os.PathLike, **settings) -> dict:
-    """The metrics JSON object (keys ``report.RESULT_KEYS`` plus ``settings``)."""
-    return evaluate_detailed(pred_dir, data_root, **settings).summary
+def evaluate(
+    pred_dir: str | os.PathLike,
+    data_root: str | os.PathLike,
+    settings: EvalSettings | None = None,
+    **options,
+) -> dict:
+    """The metrics JSON object (keys ``report.RESULT_KEYS`` plus ``settings``); arguments as
+    ``evaluate_detailed``."""
+    return evaluate_detailed(pred_dir, data_root, settings, **options).summary
 
 
 class _NoBar:

@@ -1,6 +1,6 @@
 """Scoring a model while it streams: a sink that scores each frame as ``flowgru evaluate``
-scores its file, with the same functions (``score_frame``, ``pair_tdt``, ``aggregate``) and
-the paper protocol's defaults.
+scores its file, with the same functions (``scoring.score_frame``, ``scoring.pair_tdt``,
+``scoring.aggregate``) and the same ``EvalSettings`` (the paper protocol's by default).
 
 Training validation streams a model through ``flowgru.engine.stream`` into this sink, so its
 numbers are those of ``flowgru predict`` followed by ``flowgru evaluate`` on the same frames
@@ -13,7 +13,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from flowgru.evaluate.runner import aggregate, pair_tdt, score_frame
+from flowgru.evaluate.scoring import aggregate, pair_tdt, score_frame
+from flowgru.evaluate.settings import EvalSettings, as_settings
 
 
 class ScoreSink:
@@ -23,21 +24,19 @@ class ScoreSink:
         sequence: the ``flowgru.data.groundtruth.Sequence`` being streamed; frame ``i`` of the
             job is ``sequence.frames[i]``.
         flow_for: ``flow_for(frame, prev_rgb, rgb)``, the backward flow TDT warps with.
-        cap, min_depth, crop, median_scaling: as ``flowgru evaluate``.
+        settings: the ``EvalSettings`` to score with, or its fields as keywords (``cap``,
+            ``min_depth``, ``crop``, ``median_scaling``, ...), as ``flowgru evaluate``.
     """
 
     def __init__(
         self,
         sequence,
         flow_for: Callable[[int, np.ndarray, np.ndarray], np.ndarray],
-        *,
-        cap: float = 80.0,
-        min_depth: float = 1e-3,
-        crop: str = "garg",
-        median_scaling: bool = True,
+        settings: EvalSettings | None = None,
+        **options,
     ) -> None:
         self.sequence, self.flow_for = sequence, flow_for
-        self.options = dict(cap=cap, min_depth=min_depth, crop=crop, median_scaling=median_scaling)
+        self.settings = as_settings(settings, options)
         self.records: list[dict] = []
         self._prev: tuple[int, np.ndarray, float | None, np.ndarray] | None = None
 
@@ -45,24 +44,16 @@ class ScoreSink:
         self._prev = None
 
     def write(self, result) -> None:
-        seq, o = self.sequence, self.options
+        seq, s = self.sequence, self.settings
         frame = seq.frames[result.index]
         gt = seq.ground_truth(frame) if seq.has_ground_truth(frame) else None
-        metrics, ratio = score_frame(result.depth, gt, name=f"{seq.key}:{frame}", **o)
+        metrics, ratio = score_frame(result.depth, gt, s, name=f"{seq.key}:{frame}")
         record: dict = {"sequence": seq.key, "frame": frame, **(metrics or {})}
         if self._prev is not None and seq.previous(frame) == self._prev[0]:
             _, prev_depth, prev_ratio, prev_rgb = self._prev
             flow = self.flow_for(frame, prev_rgb, result.rgb)
             metrics, _, _ = pair_tdt(
-                result.depth,
-                ratio,
-                prev_depth,
-                prev_ratio,
-                result.rgb,
-                prev_rgb,
-                flow,
-                min_depth=o["min_depth"],
-                cap=o["cap"],
+                result.depth, ratio, prev_depth, prev_ratio, result.rgb, prev_rgb, flow, s
             )
             record.update(metrics)
         self.records.append(record)
@@ -72,5 +63,5 @@ class ScoreSink:
         self._prev = None
 
     def summary(self) -> dict:
-        """The frame means under the metric JSON keys (``runner.aggregate``)."""
+        """The frame means under the metric JSON keys (``scoring.aggregate``)."""
         return aggregate(self.records)

@@ -16,7 +16,7 @@ script does).
 In both, TDT<k is the fraction of *all* pixels with E < k (k = 1, 2, 3; non-confident pixels
 have E = 0 and so count as below k).
 
-The depth each protocol compares (``runner.tdt_depth``): paper, the prediction median-scaled
+The depth each protocol compares (``scoring.tdt_depth``): paper, the prediction median-scaled
 and clamped as for accuracy; official, ``D · median(GT valid, whole frame) / median(D, all
 pixels)`` without a clamp (``official_tdt_ratio``).
 
