@@ -1,7 +1,7 @@
 """Reading other methods' depth outputs: per-frame files or one array per video.
 
-Per frame, at ``PRED/<sequence.relative_path(frame)>`` with one of these extensions (the first
-that exists for the sequence's first predicted frame decides, for the whole sequence):
+Per frame, at ``PRED/<sequence.relative_path(frame)>`` with one of these extensions (one for
+the whole sequence):
 
 - ``.png``: single-channel uint16, value = prediction × ``png_scale`` (256: KITTI metres);
 - ``.npy``: an H×W (or 1×H×W) float array;
@@ -11,9 +11,15 @@ OpenEXR is not offered: the OpenCV build here has no EXR codec (convert to ``.np
 
 Per video (as Video Depth Anything writes ``NAME_depths.npz``): one T×H×W array for the
 sequence, found at ``PRED/<rel_dir>.npz`` / ``.npy`` / ``_depths.npz`` or inside the folder
-``PRED/<rel_dir>/`` as its only ``*.npz`` / ``*.npy`` file; an ``.npz`` holds it under the
-key ``depths`` (or ``depth``, ``disparity``, or as its only array). Map ``i`` belongs to the
-sequence's ``i``-th frame; the array must have exactly as many maps as the sequence frames.
+``PRED/<rel_dir>/`` as an ``*.npz`` / ``*.npy`` file not named like a frame (``0000000001.npy``
+is a per-frame map); an ``.npz`` holds it under the key ``depths`` (or ``depth``,
+``disparity``, or as its only array). Map ``i`` belongs to the sequence's ``i``-th frame; the
+array must have exactly as many maps as the sequence frames.
+
+A sequence's predictions are in one place and one format: two per-video files (``X.npz`` and
+``X.npy``), a per-video file next to per-frame maps, or per-frame maps in two formats (``.png``
+and ``.npy``) are refused with one line naming both, never resolved by a precedence that
+would silently ignore one of them.
 
 Values are what the method outputs (``pred_kind``): ``depth``, ``disparity`` or
 ``inverse-depth`` (both the latter are proportional to 1/depth); ``to_depth`` converts.
@@ -22,6 +28,8 @@ Values are what the method outputs (``pred_kind``): ``depth``, ``disparity`` or
 from __future__ import annotations
 
 import os
+import re
+import string
 from pathlib import Path
 
 import cv2
@@ -110,18 +118,82 @@ def read_video_array(path: Path) -> np.ndarray:
     return array
 
 
-def _video_file(pred_dir: Path, rel_dir: Path) -> Path | None:
-    base = pred_dir / rel_dir
-    for suffix in (".npz", ".npy", "_depths.npz"):  # _depths.npz: Video Depth Anything's name
-        candidate = base.with_name(base.name + suffix)
-        if candidate.is_file():
-            return candidate
+def _file_names(folder: Path, cache: dict[Path, set[str]]) -> set[str]:
+    """The names of the files in ``folder`` (empty if it is none), listed once."""
+    if folder not in cache:
+        try:
+            cache[folder] = {e.name for e in os.scandir(folder) if e.is_file()}
+        except (FileNotFoundError, NotADirectoryError):
+            cache[folder] = set()
+    return cache[folder]
+
+
+def _frame_files(pred_dir: Path, sequence) -> dict[str, list[Path]]:
+    """The per-frame prediction files of ``sequence`` under ``pred_dir``, by extension."""
+    listed: dict[Path, set[str]] = {}
+    found: dict[str, list[Path]] = {}
+    for frame in sequence.frames:
+        for ext in FRAME_EXTENSIONS:
+            path = pred_dir / sequence.relative_path(frame, ext)
+            if path.name in _file_names(path.parent, listed):
+                found.setdefault(ext, []).append(path)
+    return found
+
+
+def _frame_like(sequence):
+    """Predicate: a file stem that names a frame of ``sequence``'s layout (any frame number:
+    a per-frame map, never a per-video array)."""
+    pattern = "".join(
+        re.escape(literal) + (r"\d+" if name is not None else "")
+        for literal, name, _, _ in string.Formatter().parse(sequence.name_format)
+    )
+    stems = set((sequence.names or {}).values())
+    return lambda stem: stem in stems or re.fullmatch(pattern, stem) is not None
+
+
+def _video_files(pred_dir: Path, sequence) -> list[Path]:
+    """The per-video array files of ``sequence``: ``PRED/<rel_dir>`` + ``.npz`` / ``.npy`` /
+    ``_depths.npz`` (Video Depth Anything's name), and the ``*.npz`` / ``*.npy`` files inside
+    the folder ``PRED/<rel_dir>/`` not named like a frame."""
+    base = pred_dir / Path(sequence.rel_dir)
+    found = [
+        base.with_name(base.name + suffix)
+        for suffix in (".npz", ".npy", "_depths.npz")
+        if base.with_name(base.name + suffix).is_file()
+    ]
     if base.is_dir():
-        arrays = sorted(p for p in base.iterdir() if p.suffix.lower() in (".npz", ".npy"))
-        # one array file in the folder, and no per-frame maps next to it
-        if len(arrays) == 1 and not any(base.glob("*.png")):
-            return arrays[0]
-    return None
+        frame_like = _frame_like(sequence)
+        found += sorted(
+            p
+            for p in base.iterdir()
+            if p.suffix.lower() in (".npz", ".npy") and not frame_like(p.stem) and p.is_file()
+        )
+    return found
+
+
+def _find_predictions(pred_dir: Path, sequence) -> tuple[Path | None, str]:
+    """``(per-video file or None, per-frame extension)`` of ``sequence``'s predictions;
+    DataError (one line, naming both) when they are in two places or formats."""
+    frames = _frame_files(pred_dir, sequence)
+    videos = _video_files(pred_dir, sequence)
+    where = f"sequence {sequence.key}"
+    if len(videos) > 1:
+        raise DataError(
+            f"{videos[0]} and {videos[1]}: two per-video prediction files for {where}; keep one"
+        )
+    if videos and frames:
+        ext, paths = next(iter(frames.items()))
+        raise DataError(
+            f"{videos[0]} and {len(paths)} per-frame {ext} map(s) (first: {paths[0]}): two "
+            f"predictions for {where}; keep one"
+        )
+    if len(frames) > 1:
+        (ext_a, (a, *_)), (ext_b, (b, *_)) = list(frames.items())[:2]
+        raise DataError(
+            f"{a.parent}: per-frame predictions in two formats, {ext_a} and {ext_b} (e.g. "
+            f"{a.name} and {b.name}), for {where}; keep one"
+        )
+    return (videos[0] if videos else None), next(iter(frames), ".png")
 
 
 class SequencePredictions:
@@ -131,17 +203,10 @@ class SequencePredictions:
         self.pred_dir = Path(pred_dir)
         self.sequence = sequence
         self.png_scale = float(png_scale)
-        self.video = _video_file(self.pred_dir, Path(sequence.rel_dir))
+        self.video, self.ext = _find_predictions(self.pred_dir, sequence)
         self._array: np.ndarray | None = None
-        self.ext = ".png"
         self._shape: tuple[int, int] | None = None
         self._shape_path: Path | None = None
-        if self.video is None:
-            for frame in sequence.frames:
-                found = [e for e in FRAME_EXTENSIONS if self._frame_path(frame, e).is_file()]
-                if found:
-                    self.ext = found[0]
-                    break
 
     @property
     def format(self) -> str:
