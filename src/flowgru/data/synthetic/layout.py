@@ -122,7 +122,16 @@ def add_block_side(
     half: float,
     walk: float,
 ) -> None:
-    """Buildings, poles, trees and parked cars along one side of one block."""
+    """Buildings, poles, trees and parked cars along one side of one block (drawn from
+    ``rng`` in that order)."""
+    _add_buildings(b, rng, street, s0, side, half, walk)
+    _add_poles(b, rng, street, s0, side, half)
+    _add_trees(b, rng, street, s0, side, half, walk)
+    _add_parked_cars(b, rng, street, s0, side, half)
+
+
+def _add_buildings(b, rng, street, s0: float, side: int, half: float, walk: float) -> None:
+    """Facade boxes with gaps, set back behind the sidewalk, to the end of the block."""
     s = s0
     while s < s0 + BLOCK - 4:
         w = min(rng.uniform(8, 22), s0 + BLOCK - s)
@@ -152,7 +161,11 @@ def add_block_side(
             z=height / 2,
         )
         s += w
-    for _ in range(rng.integers(0, 3)):  # poles at the curb
+
+
+def _add_poles(b, rng, street, s0: float, side: int, half: float) -> None:
+    """Up to two poles at the curb."""
+    for _ in range(rng.integers(0, 3)):
         h, r = rng.uniform(5, 8), rng.uniform(0.08, 0.15)
         col = rng.uniform(0.3, 0.7) * np.ones(3)
         place(
@@ -165,7 +178,11 @@ def add_block_side(
             BARK,
             [*col, 1.0, 0, 0, 0, 0, rng.integers(1 << 20)],
         )
-    for _ in range(rng.integers(0, 3)):  # trees on the sidewalk
+
+
+def _add_trees(b, rng, street, s0: float, side: int, half: float, walk: float) -> None:
+    """Up to two trees (a trunk and a crown) on the sidewalk."""
+    for _ in range(rng.integers(0, 3)):
         st, h = s0 + rng.uniform(0, BLOCK), rng.uniform(2.5, 3.6)
         r, crown = rng.uniform(0.15, 0.25), rng.uniform(1.3, 2.4)
         d = side * (half + walk - 0.9)
@@ -191,7 +208,11 @@ def add_block_side(
             [*green, 0, 0, 0, 0, 0, rng.integers(1 << 20)],
             z=h + 0.6 * crown,
         )
-    for k in range(int(BLOCK // 6.5)):  # parked cars in the parking strip
+
+
+def _add_parked_cars(b, rng, street, s0: float, side: int, half: float) -> None:
+    """Cars in the parking strip, one slot every 6.5 m, each taken with probability 0.55."""
+    for k in range(int(BLOCK // 6.5)):
         if rng.random() < 0.45:
             continue
         st = s0 + 6.5 * (k + 0.5) + rng.uniform(-0.6, 0.6)
