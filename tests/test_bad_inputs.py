@@ -301,6 +301,13 @@ def p_fps_negative(t):
     return _predict(t, "--out", str(t / "o"), "--fps", "-5"), ["--fps", "(0, 1000]", "-5"]
 
 
+def p_image_folder_gap_strict(t):
+    f = write_frames(t / "frames", count=4)
+    (f / "3.png").rename(f / "5.png")
+    argv = _predict(t, "--out", str(t / "o"), "--strict", frames=f)
+    return argv, [f"{t}/frames", "1 gap", "between 2.png and 5.png", "(--strict)"]
+
+
 def p_cuts_file_missing_inside_out(t):
     (t / "o").mkdir()
     argv = _predict(t, "--out", str(t / "o"), "--cuts", str(t / "o" / "cuts.txt"))
@@ -906,6 +913,7 @@ CASES = [
         p_min_depth_nan,
         p_fps_nan,
         p_fps_negative,
+        p_image_folder_gap_strict,
         p_cuts_file_missing_inside_out,
         p_cuts_key_of_no_sequence_strict,
         p_cuts_past_the_last_frame_strict,

@@ -236,3 +236,30 @@ def test_stabilize_names_cut_entries_that_apply_nowhere(tmp_path, frames, capsys
     lines = capsys.readouterr().err.splitlines()
     assert len(lines) == 1 and "flowgru stabilize: warning: " in lines[0], lines
     assert "line 1 (other 1) names no sequence" in lines[0] and "line 2 (5) lies past" in lines[0]
+
+
+def test_image_folder_maps_keep_their_frames_numbers_and_a_gap_warns(
+    tmp_path, tiny_checkpoint, capsys
+):
+    """Frames 0, 1, 2, 5: the map of 5.png is 0000000005.png (it was written as 3), and the
+    gap is a warning line (in summary.json too); frames numbered from 7 keep 7, 8, 9."""
+    gap = write_frames(tmp_path / "gap", count=4)
+    (gap / "3.png").rename(gap / "5.png")
+    out = tmp_path / "out"
+    capsys.readouterr()
+    assert _predict(gap, "--out", out, "--checkpoint", tiny_checkpoint) == 0
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("flowgru predict: warning: "), lines
+    assert "1 gap (2 frames missing; the first between 2.png and 5.png)" in lines[0]
+    names = sorted(p.name for p in (out / "depth").glob("*.png"))
+    assert names == [f"{i:010d}.png" for i in (0, 1, 2, 5)]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["warnings"] == [lines[0].removeprefix("flowgru predict: warning: ")]
+    later = tmp_path / "later"
+    later.mkdir()
+    for i in range(3):
+        (later / f"frame_{7 + i:04d}.png").write_bytes((gap / f"{i}.png").read_bytes())
+    assert _predict(later, "--out", tmp_path / "out2", "--checkpoint", tiny_checkpoint) == 0
+    assert capsys.readouterr().err == ""
+    names = sorted(p.name for p in (tmp_path / "out2" / "depth").glob("*.png"))
+    assert names == [f"{i:010d}.png" for i in (7, 8, 9)]

@@ -145,10 +145,10 @@ def short_video(job, decoded: int) -> str | None:
 
 
 def input_warnings(o: PredictOptions, jobs: list) -> list[str]:
-    """What of the input will not be used as asked, found before any work: ``--cuts``
-    entries that apply to no frame. Each is a warning line (and in ``summary.json``), an
-    error under ``--strict``."""
-    found = []
+    """What of the input will not be used as asked, found before any work: gaps in an image
+    folder's frame numbers, ``--cuts`` entries that apply to no frame. Each is a warning line
+    (and in ``summary.json``), an error under ``--strict``."""
+    found = [j.info.get("gap") for j in jobs]
     if o.cuts not in ("auto", "off"):
         from flowgru.engine.cuts import unused_cuts
 

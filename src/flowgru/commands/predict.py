@@ -15,7 +15,9 @@ from flowgru.model.config import RECURRENCES
 
 EPILOG = """\
 outputs (DIR):
-  video file / image folder   DIR/depth/NNNNNNNNNN.png (frame index from 0), DIR/depth.mp4
+  video file / image folder   DIR/depth/NNNNNNNNNN.png, DIR/depth.mp4: N is the number in
+                              the frame's name (5.png, frame_0005.jpg: 0000000005.png), else
+                              the position from 0 (videos, names without one numbering)
   KITTI / synthetic / Cityscapes root, a drive or a camera folder
                               the prediction layout DIR/DATE/DRIVE/image_0X/NNNNNNNNNN.png;
                               DIR/depth.mp4 for one sequence, else DIR/videos/KEY.mp4
@@ -104,7 +106,8 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
         "--strict",
         action="store_true",
         help="exit 1 where the default warns: a video that decodes to fewer frames than it "
-        "announces, --cuts entries that apply to no frame",
+        "announces, gaps in an image folder's frame numbers, --cuts entries that apply to no "
+        "frame",
     )
     p.add_argument(
         "--cuts",

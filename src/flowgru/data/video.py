@@ -11,6 +11,7 @@ that can be off by a frame or two; None when the container does not say) and ``s
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,10 +42,24 @@ class FrameSource:
     def name(self) -> str:
         return self.path.stem if self.path.is_file() else self.path.name
 
+    def map_name(self, index: int) -> str:
+        """The file stem of the map of frame ``index`` (0-based position): the position."""
+        return f"{index:010d}"
+
 
 @dataclass
 class ImageFolder(FrameSource):
+    """``numbers``: the frame number each file's name carries (:func:`frame_numbers`), or
+    None; ``gap``: a line naming the gaps in those numbers, or None."""
+
     files: list[Path] = field(default_factory=list, repr=False)
+    numbers: list[int] | None = field(default=None, repr=False)
+    gap: str | None = None
+
+    def map_name(self, index: int) -> str:
+        """The map of a frame keeps the frame's own number (``5.png`` -> ``0000000005``);
+        by position from 0 where the names carry no one numbering."""
+        return f"{self.numbers[index] if self.numbers else index:010d}"
 
     def __iter__(self) -> Iterator[np.ndarray]:
         for path in self.files:
@@ -118,7 +133,54 @@ def open_folder(path: str | os.PathLike) -> ImageFolder:
     check_unique_frames(files)
     size = image_size(files[0])
     _check_png_sizes(files, size)
-    return ImageFolder(path=path, size=size, frame_count=len(files), files=files)
+    numbers = frame_numbers(files)
+    return ImageFolder(
+        path=path,
+        size=size,
+        frame_count=len(files),
+        files=files,
+        numbers=numbers,
+        gap=_gap_line(path, files, numbers),
+    )
+
+
+_LAST_NUMBER = re.compile(r"^(.*?)(\d+)(\D*)$")
+
+
+def frame_numbers(files: list[Path]) -> list[int] | None:
+    """The frame number in each name: the last run of digits of its stem, where every stem is
+    the same text around it (``5.png``, ``0000000005.png``, ``frame_0005.jpg``); None when a
+    name has no digits or the names differ elsewhere (``left_1``, ``right_1``; timestamps)."""
+    numbers, frame = [], None
+    for path in files:
+        found = _LAST_NUMBER.match(path.stem)
+        if found is None:
+            return None
+        shape = (found.group(1).casefold(), found.group(3).casefold())
+        if frame is not None and shape != frame:
+            return None
+        frame = shape
+        numbers.append(int(found.group(2)))
+    return numbers
+
+
+def _gap_line(folder: Path, files: list[Path], numbers: list[int] | None) -> str | None:
+    """The warning for frame numbers with gaps (``0, 1, 2, 5``), else None."""
+    if not numbers:
+        return None
+    gaps = [i for i in range(1, len(numbers)) if numbers[i] != numbers[i - 1] + 1]
+    if not gaps:
+        return None
+    from flowgru.outputs import show
+
+    i = gaps[0]
+    missing = sum(numbers[j] - numbers[j - 1] - 1 for j in gaps)
+    return (
+        f"{show(folder)}: the frame numbers have {len(gaps)} gap{'s' * (len(gaps) > 1)} "
+        f"({missing} frame{'s' * (missing > 1)} missing; the first between {files[i - 1].name} "
+        f"and {files[i].name}): the maps keep their frames' numbers, the flow and the memory "
+        "span each gap"
+    )
 
 
 def _check_png_sizes(files: list[Path], size: tuple[int, int]) -> None:

@@ -47,13 +47,14 @@ def _source_job(source, fps: float | None = None):
     return StreamJob(
         key=source.name,
         frames=lambda: iter(source),
-        rel_path=lambda i: Path("depth", f"{i:010d}.png"),
+        rel_path=lambda i: Path("depth", source.map_name(i) + ".png"),  # a frame's number
         count=source.frame_count,
         fps=fps or source.fps,
         info={
             "kind": "video" if source.path.is_file() else "folder",
             "files": list(getattr(source, "files", None) or [source.path]),
             "size": source.size,
+            "gap": getattr(source, "gap", None),  # gaps in an image folder's numbers
         },
     )
 
