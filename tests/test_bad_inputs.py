@@ -308,6 +308,13 @@ def p_image_folder_gap_strict(t):
     return argv, [f"{t}/frames", "1 gap", "between 2.png and 5.png", "(--strict)"]
 
 
+def p_image_folder_that_is_also_a_root(t):
+    root = kitti_root(t / "data", velodyne=False)
+    write_frames(root)  # 0.png, 1.png, 2.png beside DATE/
+    argv = _predict(t, "--out", str(t / "o"), frames=root)
+    return argv, [f"{t}/data", "both an image folder (0.png and 2 more)", "KITTI raw", "ambiguous"]
+
+
 def p_cuts_file_missing_inside_out(t):
     (t / "o").mkdir()
     argv = _predict(t, "--out", str(t / "o"), "--cuts", str(t / "o" / "cuts.txt"))
@@ -914,6 +921,7 @@ CASES = [
         p_fps_nan,
         p_fps_negative,
         p_image_folder_gap_strict,
+        p_image_folder_that_is_also_a_root,
         p_cuts_file_missing_inside_out,
         p_cuts_key_of_no_sequence_strict,
         p_cuts_past_the_last_frame_strict,

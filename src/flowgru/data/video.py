@@ -183,6 +183,22 @@ def _gap_line(folder: Path, files: list[Path], numbers: list[int] | None) -> str
     )
 
 
+def check_not_also_images(folder: Path, reading: str) -> None:
+    """DataError when ``folder``, which reads as ``reading`` (a KITTI raw root), also holds
+    images of its own: which of the two is meant cannot be told, and one would be ignored."""
+    images = natural_sorted(
+        p for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file()
+    )
+    if images:
+        from flowgru.outputs import show
+
+        more = f" and {len(images) - 1} more" if len(images) > 1 else ""
+        raise DataError(
+            f"{show(folder)}: is both an image folder ({images[0].name}{more}) and {reading}; "
+            "which is meant is ambiguous: move the images into a folder of their own"
+        )
+
+
 def _check_png_sizes(files: list[Path], size: tuple[int, int]) -> None:
     """DataError before any work when a PNG frame's header gives another size than the first
     frame's (other formats are checked as they are decoded)."""

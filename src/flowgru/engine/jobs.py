@@ -83,7 +83,7 @@ def discover_jobs(
 ) -> tuple[str, list]:
     """(input kind, jobs) for a video, an image folder, a data root or part of a KITTI root."""
     from flowgru.data.groundtruth import detect_layout, list_sequences
-    from flowgru.data.video import IMAGE_EXTENSIONS, open_frames
+    from flowgru.data.video import IMAGE_EXTENSIONS, check_not_also_images, open_frames
 
     path = Path(input_path)
     if not path.exists():
@@ -100,6 +100,8 @@ def discover_jobs(
     except DataError:
         layout = None
     if layout is not None:
+        what = {"kitti": "a KITTI raw / synthetic root (DATE/DRIVE/image_0X/data)"}
+        check_not_also_images(path, what.get(layout, "a Cityscapes root (leftImg8bit_sequence)"))
         sequences = list_sequences(path, gt="none") if layout == "kitti" else list_sequences(path)
         kind = f"{layout} root"
     else:
