@@ -407,6 +407,19 @@ def t_resume_other_width(t):
     return _train(t, None, "--resume"), ["ckpt_00000001.pt", "cannot resume", "model.width=0.25"]
 
 
+def t_foreign_checkpoints_folder(t):
+    (t / "run" / "checkpoints").mkdir(parents=True)
+    (t / "run" / "checkpoints" / "notes.txt").write_text("mine")
+    return _train(t), [f"{t}/run/checkpoints", "not written by flowgru train", "move it"]
+
+
+def t_foreign_checkpoints_folder_resume(t):
+    (t / "run" / "checkpoints").mkdir(parents=True)
+    (t / "run" / "checkpoints" / "notes.txt").write_text("mine")
+    argv = _train(t, None, "--resume")
+    return argv, [f"{t}/run/checkpoints", "not written by flowgru train", "another --out"]
+
+
 def t_duplicate_yaml_key(t):
     text = "train:\n  epochs: 1\n  epochs: 5\n"
     return _train(t, text), [f"{t}/cfg.yaml", "'epochs' given twice", "line 3"]
@@ -939,6 +952,8 @@ CASES = [
         t_set_without_equals,
         t_resume_and_force,
         t_resume_other_width,
+        t_foreign_checkpoints_folder,
+        t_foreign_checkpoints_folder_resume,
         t_duplicate_yaml_key,
         t_yaml_key_not_a_name,
         t_yaml_nested_too_deeply,

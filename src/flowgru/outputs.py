@@ -200,10 +200,12 @@ class OutputFolder:
             for depth in range(1, len(parts) + 1):
                 head = "/".join(parts[:depth])
                 if not exists(head):
-                    if not self.owns(head):
+                    if self.whole or not self.owns(head):  # whole: a legacy folder's
                         self._added.add(head)
                     break
                 if self.owns(head):
+                    if self.whole and head not in self.created:
+                        self._added.add(head)  # a legacy folder's entry: recorded from now on
                     break
                 if depth == len(parts) or not os.path.isdir(self.folder / head):
                     other = self._writer(head)
@@ -330,9 +332,11 @@ def _legacy_run(folder: Path) -> bool:
 
 def train_run_folder(out: PathLike, cfg, config: PathLike | None, force: bool) -> OutputFolder:
     """``flowgru train``'s --out: disjoint from the config file, the data and the split
-    files, the validation data and ``init_from``; with ``force`` (which deletes the old run),
-    every run entry present must be flowgru's. Call :meth:`OutputFolder.record` once the run
-    folder is prepared."""
+    files, the validation data and ``init_from``; every run entry present (``checkpoints/``,
+    ``tb/``, ...) must be flowgru train's, whatever the flags: ``--force`` would delete a
+    foreign one and ``--resume`` would mix a run into it, so a foreign entry is refused with
+    advice that works (move it or choose another --out). Call :meth:`OutputFolder.record`
+    once the run folder is prepared."""
     out = Path(out)
     data, val, train = cfg.data, cfg.val, cfg.train
     inputs: list[tuple[str, PathLike | None]] = []
@@ -345,11 +349,8 @@ def train_run_folder(out: PathLike, cfg, config: PathLike | None, force: bool) -
     inputs.append(("train.init_from", train.init_from))
     check_disjoint([("--out", out)], inputs)
     owned = OutputFolder(out, "--out", "train", legacy=_legacy_run)
-    if force:
-        owned.claim(RUN_ENTRIES, write=False)
-    else:  # a new run (prepare_run_dir refuses entries without --resume) or a resumed one
-        owned.whole = owned.whole or any((out / e).exists() for e in RUN_ENTRIES)
-        owned.claim(RUN_ENTRIES, write=False)
+    # before prepare_run_dir's "already holds a run": only a run of flowgru's is one
+    owned.claim(RUN_ENTRIES, write=False)
     return owned
 
 

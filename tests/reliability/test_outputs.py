@@ -65,6 +65,9 @@ def test_predict_output_of_an_older_flowgru_is_still_its_own(tmp_path, frames, t
     assert main(argv) == 0
     (out / MARKER).unlink()
     assert main([*argv, "--force"]) == 0
+    # its entries are in the marker from now on: the next run still owns them
+    assert {"depth", "summary.json"} <= set(json.loads((out / MARKER).read_text())["created"])
+    assert main([*argv, "--force"]) == 0
 
 
 def test_case_insensitive_file_systems_compare_folded(tmp_path, monkeypatch):
