@@ -420,6 +420,18 @@ def t_foreign_checkpoints_folder_resume(t):
     return argv, [f"{t}/run/checkpoints", "not written by flowgru train", "another --out"]
 
 
+def t_resume_other_lr(t):
+    run = t / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    cfg = {"model": {"width": 0.125}, "optim": {"lr": 1e-3, "milestones": [100, 140, 170]}}
+    torch.save(
+        {"model": {}, "optimizer": {}, "position": {}, "config": cfg},
+        run / "checkpoints" / "ckpt_00000001.pt",
+    )
+    argv = _train(t, None, "--resume", "--set", "optim.lr=0.0005")
+    return argv, ["ckpt_00000001.pt", "optim.lr=0.001 in the checkpoint (config asks 0.0005)"]
+
+
 def t_duplicate_yaml_key(t):
     text = "train:\n  epochs: 1\n  epochs: 5\n"
     return _train(t, text), [f"{t}/cfg.yaml", "'epochs' given twice", "line 3"]
@@ -952,6 +964,7 @@ CASES = [
         t_set_without_equals,
         t_resume_and_force,
         t_resume_other_width,
+        t_resume_other_lr,
         t_foreign_checkpoints_folder,
         t_foreign_checkpoints_folder_resume,
         t_duplicate_yaml_key,

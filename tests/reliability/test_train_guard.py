@@ -118,3 +118,23 @@ def test_resume_refuses_tampered_weights_before_loading(tmp_path, config, capsys
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and str(path) in err and name in err and "is bool" in err
     assert _snapshot(run) == before
+
+
+def test_resume_with_other_optimiser_settings_is_refused(tmp_path, config, capsys):
+    """A resume restores Adam's and the schedule's settings from the checkpoint: a changed
+    optim.lr (or milestones) would be kept silently, so it is refused, naming the setting, the
+    stored and the asked value, as a changed model width is; unchanged settings resume."""
+    run = tmp_path / "run"
+    argv = ["train", "--config", str(config), "--out", str(run)]
+    assert main(argv) == 0
+    before = _snapshot(run)
+    capsys.readouterr()
+    more = ["--set", "train.max_steps=2", "--set", "train.epochs=2"]
+    rc = main([*argv, "--resume", *more, "--set", "optim.lr=0.0005", "--set", "optim.gamma=0.1"])
+    err = capsys.readouterr().err
+    assert rc == 1 and err.count("\n") == 1 and checkpoint_name(1) in err, err
+    assert "optim.lr=0.001 in the checkpoint (config asks 0.0005)" in err
+    assert "optim.gamma=0.5 in the checkpoint (config asks 0.1)" in err
+    assert _snapshot(run) == before
+    assert main([*argv, "--resume", *more, "--set", "optim.grad_clip=1.0"]) == 0  # applied
+    assert [step for step, _ in list_checkpoints(run / "checkpoints")][-1] == 2

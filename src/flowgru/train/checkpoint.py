@@ -188,3 +188,29 @@ def check_resume_config(state: dict[str, Any], model_config: dict[str, Any], pat
             + ", ".join(f"model.{k}={a!r} (config asks {b!r})" for k, (a, b) in diff.items())
             + "; resume with the run's own config or start a new run (--force or another --out)"
         )
+
+
+# what a resumed run takes from its checkpoint, not from the config: Adam's settings (its
+# param_groups) and the schedule's (StepSchedule.load_state_dict)
+RESUMED_OPTIM = ("lr", "betas", "eps", "weight_decay", "milestones", "gamma")
+
+
+def check_resume_optim(state: dict[str, Any], optim: dict[str, Any], path: Path) -> None:
+    """CheckpointError when the config asks for other optimiser settings than the checkpoint
+    holds: a resume restores the checkpoint's (as a changed model is refused, so is this)."""
+    saved = state.get("config", {})
+    saved = saved.get("optim") if isinstance(saved, dict) else None
+    if not isinstance(saved, dict):
+        return  # a checkpoint that recorded no optimiser settings: nothing to compare
+    diff = [
+        (k, saved[k], optim[k]) for k in RESUMED_OPTIM if k in saved and saved[k] != optim.get(k)
+    ]
+    if diff:
+        asked = ", ".join(
+            f"optim.{k}={a!r} in the checkpoint (config asks {b!r})" for k, a, b in diff
+        )
+        raise CheckpointError(
+            f"{path}: cannot resume with other optimiser settings: {asked}; a resumed run keeps "
+            "its optimiser's: resume without the change, or start a new run from these weights "
+            "(--set train.init_from=CHECKPOINT, another --out)"
+        )

@@ -121,6 +121,7 @@ class TrainState:
         """Continue from the checkpoint ``path`` (its weights, optimiser, position and RNG)."""
         state = ckpt.load_checkpoint(path)
         ckpt.check_resume_config(state, cfg.model.to_dict(), Path(path))
+        ckpt.check_resume_optim(state, cfg.to_dict()["optim"], Path(path))  # kept, not applied
         from flowgru.model.checkpoint import check_state
 
         check_state(self.net, state.get("model"), str(path))  # kinds, shapes, finite: no cast
