@@ -25,8 +25,6 @@ import re
 import struct
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 
 OUTSIDE = re.compile(
@@ -37,10 +35,6 @@ OUTSIDE = re.compile(
     r"|(?<![\w.~])/(?:home|Users)/[A-Za-z0-9_.-]+"
     r"|(?<![\w.~])/root/"
 )
-
-# Files another change is editing; their citations are listed for that change to replace.
-# While one of them still names an outside path, test_pending_files is an expected failure.
-PENDING = ("src/flowgru/engine/streamer.py",)
 
 
 def _text(path: Path) -> str:
@@ -74,10 +68,6 @@ def _hits(files: list[Path]) -> list[str]:
     return hits
 
 
-def _pending() -> list[Path]:
-    return [ROOT / name for name in PENDING if (ROOT / name).is_file()]
-
-
 def test_the_pattern_catches_what_it_should():
     for text in (
         "see ../shared/data",
@@ -104,22 +94,7 @@ def test_the_pattern_catches_what_it_should():
 
 
 def test_docs_and_source_name_no_outside_path():
-    pending = set(_pending())
-    hits = _hits([f for f in _files() if f not in pending])
+    hits = _hits(_files())
     assert not hits, (
         "paths outside the repository (cite the project's docs instead):\n" + "\n".join(hits)
     )
-
-
-_PENDING_HITS = _hits(_pending())
-
-
-@pytest.mark.xfail(
-    bool(_PENDING_HITS),
-    strict=False,
-    reason="src/flowgru/engine/streamer.py is being rewritten by another change; its citation of "
-    "the outside notes is listed for it to replace (docs/release.md, section 6)",
-)
-def test_pending_files_name_no_outside_path():
-    hits = _hits(_pending())
-    assert not hits, "\n".join(hits)

@@ -116,13 +116,13 @@ def test_stream_matches_model_step_loop(checkpoint):
 def test_stream_resizes_to_model_size_and_back(checkpoint):
     streamer = DepthStreamer(load_model(checkpoint), size=(32, 24))
     captured = []
-    original = streamer.model.step
+    original = streamer.net.step
 
     def spy(frame, prev, flow, state, prev_standardised=None):
         captured.append((tuple(frame.shape), None if flow is None else tuple(flow.shape)))
         return original(frame, prev, flow, state, prev_standardised)
 
-    streamer.model.step = spy
+    streamer.net.step = spy
     depths = [streamer(rgb) for rgb in _frames(2, 50, 30)]
     assert captured == [((1, 3, 24, 32), None), ((1, 3, 24, 32), (1, 2, 24, 32))]
     assert all(d.shape == (30, 50) for d in depths)

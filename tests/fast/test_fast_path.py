@@ -116,17 +116,17 @@ def test_bf16_abs_rel_within_one_percent_of_fp32_on_synthetic_drives():
 def test_inputs_checked_on_the_first_frame_of_each_sequence_only():
     streamer = DepthStreamer(_tiny_model())
     seen = []
-    original = streamer.model.step
+    original = streamer.net.step
 
-    def spy(*args):
-        seen.append(streamer.model.check_inputs)
-        return original(*args)
+    def spy(*args, **kwargs):
+        seen.append(streamer.net.check_inputs)
+        return original(*args, **kwargs)
 
-    streamer.model.step = spy
+    streamer.net.step = spy
     for _ in range(2):
         stream(streamer, _job(_frames(3)), overlap=False)
     assert seen == [True, False, False, True, False, False]
-    assert streamer.model.check_inputs is True  # restored
+    assert streamer.net.check_inputs is True  # restored
 
 
 def test_jit_backend_matches_eager():

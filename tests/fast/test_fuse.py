@@ -12,10 +12,10 @@ from flowgru.fast.fuse import (
     FusedUpConv,
     batch_to_space,
     fusion_available,
-    inference_copy,
     onednn_uses_amx,
     space_to_batch,
 )
+from flowgru.fast.network import inference_copy
 from flowgru.model import FlowGRU, ModelConfig
 from flowgru.model.layers import Conv
 
@@ -300,5 +300,5 @@ def test_bf16_streamer_runs_a_fused_copy_with_the_models_numbers():
     expected = [reference(f) for f in frames]
     for a, b in zip(expected, got):
         np.testing.assert_array_equal(a, b)
-    fp32 = DepthStreamer(model, precision="fp32")
-    assert fp32.net is fp32.model  # fp32 runs the model itself (fused fp32 measured slower)
+    fp32 = DepthStreamer(model, precision="fp32")  # unfused (fused fp32 measured slower)
+    assert not any(isinstance(m, FusedConv) for m in fp32.net.modules())

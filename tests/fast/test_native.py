@@ -208,7 +208,8 @@ def test_falls_back_where_inputs_do_not_fit(mode):
 def test_the_fused_copy_takes_the_kernels(monkeypatch):
     """Every map a bf16 inference step after the first hands the kernels fits them (no silent
     fallback to the PyTorch ops)."""
-    from flowgru.fast.fuse import fusion_available, inference_copy
+    from flowgru.fast.fuse import fusion_available
+    from flowgru.fast.network import inference_copy
     from flowgru.model import FlowGRU, ModelConfig
 
     if native.library() is None:

@@ -82,24 +82,3 @@ def test_ablation_modes():
     none, _ = _memory(memory="none")
     assert torch.equal(conv.align(hidden, flow, frame, prev)[0], hidden)
     assert torch.equal(none.align(hidden, flow, frame, prev)[0], torch.zeros_like(hidden))
-
-
-def test_align_written_channels_last_is_the_same_on_any_thread_count():
-    # without autograd the state is warped one band of rows per thread (a single frame)
-    memory, hidden_ch = _memory()
-    g = torch.Generator().manual_seed(5)
-    hidden = torch.randn(1, hidden_ch, 12, 8, generator=g)
-    hidden = hidden.contiguous(memory_format=torch.channels_last)
-    frame, prev = torch.randn(2, 1, 3, 12, 8, generator=g)
-    flow = 2 * torch.randn(1, 2, 12, 8, generator=g)
-    reference, conf = memory.align(hidden, flow, frame, prev)
-    before = torch.get_num_threads()
-    try:
-        for threads in (1, 2, 3, 4, 5):
-            torch.set_num_threads(threads)
-            with torch.no_grad():
-                aligned, c = memory.align(hidden, flow, frame, prev, torch.channels_last)
-            assert aligned.is_contiguous(memory_format=torch.channels_last)
-            assert torch.equal(aligned, reference) and torch.equal(c, conf)
-    finally:
-        torch.set_num_threads(before)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from flowgru.fast.network import inference_copy
 from flowgru.losses import flowgru_loss, scale_invariant_loss
 from flowgru.model import FlowGRU, ModelConfig
 from flowgru.train import distributed as dist_utils
@@ -34,13 +35,15 @@ def test_meta_tensors_refuse_host_reads():  # what the tests below rely on
 @pytest.mark.parametrize("recurrence", ["paper", "release_test"])
 def test_inference_steps_on_meta(recurrence):
     model = _meta_model(recurrence=recurrence).eval().to(memory_format=torch.channels_last)
+    fast = inference_copy(model, fuse=False)  # what a stream runs
     frame = torch.empty(1, 3, 30, 42, device=META)  # pads to a multiple of 4 and crops back
     flow = torch.empty(1, 2, 30, 42, device=META)
     with torch.inference_mode():
         depth, state, extras = model.step(frame, check_finite=False)
+        depth, state, extras = model.step(frame, frame.clone(), flow, state, check_finite=False)
         for _ in range(2):  # steady steps: previous frame, flow, state, standardised frame
             prev_std = extras["standardised"]
-            depth, state, extras = model.step(
+            depth, state, extras = fast.step(
                 frame, frame.clone(), flow, state, prev_std, check_finite=False
             )
     assert depth.device == META and depth.shape == (1, 1, 30, 42)

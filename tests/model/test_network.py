@@ -113,28 +113,6 @@ def test_first_frame_is_its_own_previous_with_zero_flow_and_state():
     assert torch.equal(a, b)
 
 
-def test_passing_back_the_standardised_frame_changes_nothing():
-    torch.manual_seed(0)
-    model = FlowGRU(ModelConfig(width=0.125)).eval()
-    g = torch.Generator().manual_seed(2)
-    frames = torch.rand(3, 1, 3, 18, 26, generator=g)  # padded to 20×28 inside
-    flows = torch.randn(3, 1, 2, 18, 26, generator=g)
-    state = reused = None
-    plain_state = None
-    for t in range(3):
-        prev = frames[t - 1] if t else None
-        depth, state, extras = model.step(frames[t], prev, flows[t], state, reused)
-        plain, plain_state, _ = model.step(frames[t], prev, flows[t], plain_state)
-        assert torch.equal(depth, plain) and torch.equal(state, plain_state)
-        reused = extras["standardised"]
-        assert reused.shape == (1, 3, 20, 28)
-    # a stand-in that is not the previous frame's changes the confidence M: it is used
-    other = model.step(frames[2], frames[1], flows[2], state, torch.zeros(1, 3, 20, 28))[0]
-    assert not torch.equal(other, model.step(frames[2], frames[1], flows[2], state)[0])
-    with pytest.raises(InputError, match="prev_standardised must be"):
-        model.step(frames[2], frames[1], flows[2], None, torch.zeros(1, 3, 18, 26))
-
-
 def test_state_carries_information_only_with_memory():
     g = torch.Generator().manual_seed(1)
     frame, prev = torch.rand(2, 1, 3, 16, 24, generator=g)

@@ -9,8 +9,8 @@ not grow with the length of the stream. Per frame:
    default, the authors' choice); none for the first frame of a sequence (zero flow, the frame
    is its own previous one, zero state — as in training);
 2. frame and flow resized (area) to the model size, flow vectors rescaled (the authors'
-   test-time protocol, NOTES.md); without a model size the frame's own size is used (the
-   network pads to a multiple of 4 internally);
+   test-time protocol, docs/release.md, section 6); without a model size the frame's own
+   size is used (the network pads to a multiple of 4 internally);
 3. ``model.step`` under ``torch.inference_mode()``, optionally in bfloat16 autocast, with
    channels-last weights and inputs; the state is carried in float32 (in bf16 on a copy whose
    conv weights are cast once, with conv + ReLU fused: ``flowgru.fast.fuse``, the same
@@ -45,9 +45,8 @@ import torch
 from flowgru.choices import BACKENDS, PRECISION_CHOICES
 from flowgru.data.clips import resize_for_model, resize_prediction
 from flowgru.errors import ConfigError, DataError
-from flowgru.fast import capability
-from flowgru.fast.fuse import fusion_available, inference_copy
-from flowgru.fast.int8 import int8_copy
+from flowgru.fast import capability, streaming_copy
+from flowgru.fast.network import FastFlowGRU
 from flowgru.flow.backends import FlowBackend, get_backend
 
 
@@ -268,16 +267,9 @@ class DepthStreamer:
         self.model = model.to(self.device).eval()
         if self.channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
-        # what the eager step runs: in bf16 a copy with the conv weights cast once and
-        # conv + ReLU fused (the same numbers, flowgru.fast.fuse); in fp32 the model itself
-        # (oneDNN's fused fp32 kernels measured slower than conv + in-place ReLU here)
-        self.net = self.model
-        if self.precision == "int8":  # the bf16 copy with an int8 encoder, calibrated here
-            self.net = int8_copy(self.model)
-        elif self.precision == "bf16" and backend == "eager":
-            self.net = inference_copy(
-                self.model, torch.bfloat16, fuse=fusion_available(self.device)
-            )
+        # what the eager step runs: the inference copy of the model for this precision (the
+        # same numbers, flowgru.fast); the jit and compile backends trace the model itself
+        self.net = streaming_copy(self.model, self.precision) if backend == "eager" else None
         self._graphs: dict[tuple, Callable] = {}
         self._frame_buffers: list[torch.Tensor | None] = [None, None]
         self._flow_buffer: torch.Tensor | None = None
@@ -413,9 +405,13 @@ class DepthStreamer:
                 checks = getattr(net, "check_inputs", None)
                 if checks is not None:  # validate once per sequence, on its first frame
                     net.check_inputs = first
+                # the inference copy takes frame t−1's standardised form back (a reference
+                # model, as the bit-equality tests run, standardises it again)
+                reuse = {"prev_standardised": self._prev_standardised}
+                reuse = reuse if isinstance(net, FastFlowGRU) else {}
                 try:
                     depth, state, extras = net.step(
-                        frame, self._prev_frame, flow_t, self._state, self._prev_standardised
+                        frame, self._prev_frame, flow_t, self._state, **reuse
                     )
                     self._prev_standardised = extras["standardised"]  # reused next step
                 finally:

@@ -1,4 +1,4 @@
-"""An inference copy of a FlowGRU: weights cast once, conv + ReLU fused by oneDNN.
+"""The fused modules of the inference copy: weights cast once, conv + ReLU fused by oneDNN.
 
 Costs of the eager bf16 step that the copy removes without changing a single output value:
 
@@ -33,20 +33,23 @@ Costs of the eager bf16 step that the copy removes without changing a single out
   between threads by batch entry only, so the state is warped one band of rows per thread
   (:func:`~flowgru.ops.warp.backward_warp_in_bands`; the same samples).
 * **R3 alone**: the memory warps with R3 only, so the refine network computes R1 and R2 only
-  at the pixels the next scale subsamples, as stride-2 convs
-  (:attr:`~flowgru.model.refine.FlowRefineNet.last_only`); the step's ``extras["flows"]``
-  are then [None, None, R3].
+  at the pixels the next scale subsamples, as one stride-2 oneDNN call each
+  (:class:`~flowgru.fast.network.FastRefine`); the step's ``extras["flows"]`` are then
+  [None, None, R3].
 * **small things**: TF 'SAME' padding into kept zero-bordered buffers (no fill per frame, a
   float32 input cast on the way in), one add and one sigmoid for both gates of eqs. 2-3, and
   eq. 4's tanh through float32 (the same bf16 values; the bf16 kernel is 2.3× slower here).
 
-:func:`inference_copy` returns such a copy; the model passed in is left as it is (it may go on
-training). ``tests/fast/test_fuse.py`` checks that the copy's outputs equal the original's.
+:func:`fuse_modules` puts them into the copy that
+:func:`flowgru.fast.network.inference_copy` makes (``fuse=True``); the model passed in is left
+as it is (it may go on training). ``tests/fast/test_fuse.py`` checks that the copy's outputs
+equal the original's.
 """
 
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Sequence
 
 import torch
@@ -54,16 +57,11 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from flowgru.fast import capability, native
+from flowgru.fast.subsample import check_subsampled, conv_subsampled
 from flowgru.model.decoder import Decoder
-from flowgru.model.layers import (
-    Conv,
-    UpConv,
-    check_subsampled,
-    conv_subsampled,
-    tf_same_padding,
-)
-from flowgru.model.memory import FlowGuidedMemory
-from flowgru.model.refine import FlowRefineNet
+from flowgru.model.layers import Conv, UpConv, tf_same_padding
+from flowgru.model.memory import FlowGuidedMemory, matching_confidence
+from flowgru.ops.warp import backward_warp, backward_warp_in_bands
 
 _LAST = torch.channels_last
 
@@ -408,12 +406,32 @@ class FusedGates(nn.Module):
         self.h_paths = PointwiseConv(_stacked([memory.h_update, memory.h_reset]))
         self.h_candidate = PointwiseConv(memory.h_candidate)
 
-    def align(self, hidden: torch.Tensor, *args: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The memory's eqs. 1 and 6, h̄ written in the state's memory format: the CPU
-        ``grid_sample`` returns NCHW, which the gates' convs and products would otherwise read
-        across layouts (the same values)."""
+    def align(
+        self, hidden: torch.Tensor, flow: torch.Tensor, frame: torch.Tensor, prev: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The memory's eqs. 1 and 6 (:meth:`FlowGuidedMemory.align`), h̄ written in the
+        state's memory format: the CPU ``grid_sample`` returns NCHW, which the gates' convs
+        and products would otherwise read across layouts; the confidence product writes it so,
+        with no copy of its own. The state of a single frame on the CPU is warped one band of
+        rows per thread (``grid_sample`` splits its work by batch entry only; the same
+        samples: :func:`~flowgru.ops.warp.backward_warp_in_bands`)."""
+        memory = self.memory
         last = hidden.is_contiguous(memory_format=_LAST)
-        return self.memory.align(hidden, *args, memory_format=_LAST if last else None)
+        if not (last and memory.use_confidence) or torch.is_grad_enabled():
+            aligned, confidence = memory.align(hidden, flow, frame, prev)
+            return (aligned.contiguous(memory_format=_LAST) if last else aligned), confidence
+        confidence = matching_confidence(
+            frame, backward_warp(prev, flow), memory.epsilon, memory.reduce
+        )
+        n, _, h, _ = hidden.shape
+        bands = math.gcd(h, torch.get_num_threads()) if n == 1 and hidden.is_cpu else 1
+        aligned = torch.empty_like(hidden, memory_format=_LAST)
+        if bands == 1:
+            return torch.mul(confidence, backward_warp(hidden, flow), out=aligned), confidence
+        warped = backward_warp_in_bands(hidden, flow, bands)  # 1×C×bands×(H/bands)×W
+        by_band = (bands, h // bands)
+        torch.mul(confidence.unflatten(2, by_band), warped, out=aligned.unflatten(2, by_band))
+        return aligned, confidence  # eq. 1
 
     def gates(self, x: torch.Tensor, aligned: torch.Tensor) -> torch.Tensor:
         c = self.hidden_channels
@@ -432,7 +450,10 @@ class FusedGates(nn.Module):
         return self.gates(x, aligned), confidence
 
 
-def _replace(module: nn.Module) -> None:
+def fuse_modules(module: nn.Module) -> None:
+    """Replace, in place, ``module``'s convs, transposed convs, decoder and memory by their
+    fused forms (the same values; :func:`flowgru.fast.copy.inference_copy` calls it on its
+    copy)."""
     for name, child in module.named_children():
         if isinstance(child, Decoder):
             setattr(module, name, FusedDecoder(child))
@@ -443,24 +464,4 @@ def _replace(module: nn.Module) -> None:
         elif isinstance(child, FlowGuidedMemory):
             setattr(module, name, FusedGates(child))
         else:
-            _replace(child)
-
-
-def inference_copy(
-    model: nn.Module, dtype: torch.dtype = torch.float32, fuse: bool = True
-) -> nn.Module:
-    """A copy of ``model`` for inference: the weights and biases of its convolutions in
-    ``dtype`` (``torch.bfloat16`` for bf16 autocast; every other parameter stays float32) and,
-    with ``fuse``, conv + ReLU as single oneDNN calls (CPU only). Same memory format and
-    device as ``model``; in eval mode. Its refine network computes R3 alone (R1 and R2 only
-    where the next scale reads them: ``FlowRefineNet.last_only``), so the step's
-    ``extras["flows"]`` are [None, None, R3]; depth, state and the rest are unchanged."""
-    fast = copy.deepcopy(model).eval()
-    for module in fast.modules():
-        if isinstance(module, (nn.Conv2d, nn.ConvTranspose2d)):
-            module.to(dtype)
-        elif isinstance(module, FlowRefineNet):
-            module.last_only = True  # the memory warps with R3 alone
-    if fuse:
-        _replace(fast)
-    return fast
+            fuse_modules(child)

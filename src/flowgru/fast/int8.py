@@ -30,7 +30,8 @@ import torch.nn as nn
 
 from flowgru.errors import ConfigError
 from flowgru.fast import capability
-from flowgru.fast.fuse import SamePadBuffer, inference_copy
+from flowgru.fast.fuse import SamePadBuffer
+from flowgru.fast.network import inference_copy
 from flowgru.model.encoder import LAYERS, EncoderStream
 from flowgru.model.layers import Conv
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from flowgru.fast.native import scaled_cat
 from flowgru.model.layers import Conv, channels
 
 # (name, base in, base out, stride, dilation) for every layer after Econv1a (Table I;
@@ -86,5 +85,5 @@ class TwoStreamEncoder(nn.Module):
         """
         f_rgb, skip_rgb = self.rgb(frame)
         f_flow, skip_flow = self.flow(flow)
-        x = scaled_cat([f_rgb, f_flow], [self.k, 1 - self.k])  # [k·f_rgb, (1 − k)·f_flow]
+        x = torch.cat([self.k * f_rgb, (1 - self.k) * f_flow], dim=1)  # [k·f_rgb, (1 − k)·f_flow]
         return x, (skip_rgb, skip_flow)

@@ -63,28 +63,6 @@ class Conv(nn.Module):
         # in place when no graph is recorded (inference): one pass less over the activation
         return F.relu(x, inplace=not torch.is_grad_enabled())
 
-    def subsampled(self, x: torch.Tensor) -> torch.Tensor:
-        """``self(x)[..., ::2, ::2]`` (every 2nd pixel from the top-left) as a stride-2 conv:
-        a quarter of the work where only those pixels are read. Stride-1 convs with
-        symmetric padding only."""
-        return conv_subsampled(self.conv, x, self.relu, self.same_padding)
-
-
-def check_subsampled(conv: nn.Conv2d, same_padding: bool) -> None:
-    """Refuse a strided or 'SAME'-padded conv for :meth:`Conv.subsampled`."""
-    if same_padding or conv.stride != (1, 1) or not isinstance(conv.padding, tuple):
-        raise ValueError("subsampled() needs a stride-1 conv with symmetric padding")
-
-
-def conv_subsampled(
-    conv: nn.Conv2d, x: torch.Tensor, relu: bool, same_padding: bool
-) -> torch.Tensor:
-    """``conv`` (+ ReLU) of ``x`` at every 2nd pixel from the top-left, as a stride-2 conv
-    (:meth:`Conv.subsampled`)."""
-    check_subsampled(conv, same_padding)
-    y = F.conv2d(x, conv.weight, conv.bias, 2, conv.padding, conv.dilation, conv.groups)
-    return F.relu(y, inplace=not torch.is_grad_enabled()) if relu else y
-
 
 class UpConv(nn.Module):
     """Stride-2 transposed convolution (+ ReLU) to an explicitly given output size.

@@ -14,12 +14,10 @@ the text writes r ⊙ (W * h̄). Gates are 5×5 convs with the bias on the x-pat
 
 from __future__ import annotations
 
-import math
-
 import torch
 import torch.nn as nn
 
-from flowgru.ops.warp import backward_warp, backward_warp_in_bands
+from flowgru.ops.warp import backward_warp
 
 
 def matching_confidence(
@@ -29,10 +27,6 @@ def matching_confidence(
     diff = (frame - warped_prev).abs()
     dist = diff.mean(dim=1, keepdim=True) if reduce == "mean" else diff.sum(dim=1, keepdim=True)
     return torch.exp(-epsilon * dist)  # eq. 6
-
-
-def _in_format(x: torch.Tensor, memory_format: torch.memory_format | None) -> torch.Tensor:
-    return x if memory_format is None else x.contiguous(memory_format=memory_format)
 
 
 class FlowGuidedMemory(nn.Module):
@@ -77,15 +71,10 @@ class FlowGuidedMemory(nn.Module):
         flow: torch.Tensor,
         frame: torch.Tensor,
         prev_frame: torch.Tensor,
-        memory_format: torch.memory_format | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Eq. 1 and 6: the previous state aligned to frame t, and the confidence M^t.
 
         ``flow`` is R_3^t; ``frame``/``prev_frame`` are I_3^t, I_3^{t-1} (standardised, 1/4).
-        ``memory_format``: that of the warped state (the CPU ``grid_sample`` returns NCHW);
-        without autograd the confidence product writes it so, with no copy of its own, and
-        the state of a single frame on the CPU is warped one band of rows per thread (the
-        same samples: :func:`~flowgru.ops.warp.backward_warp_in_bands`).
         """
         ones = torch.ones_like(hidden[:, :1])
         if self.mode == "none":
@@ -93,23 +82,11 @@ class FlowGuidedMemory(nn.Module):
         if self.mode == "convgru":
             return hidden, ones
         if not self.use_confidence:
-            return _in_format(backward_warp(hidden, flow), memory_format), ones
+            return backward_warp(hidden, flow), ones
         confidence = matching_confidence(
             frame, backward_warp(prev_frame, flow), self.epsilon, self.reduce
         )
-        if memory_format is not None and not torch.is_grad_enabled():  # written so: no copy
-            # one band of rows per thread (a single frame): CPU grid_sample splits by batch
-            n, _, h, _ = hidden.shape
-            on_cpu = hidden.device.type == "cpu"
-            bands = math.gcd(h, torch.get_num_threads()) if n == 1 and on_cpu else 1
-            aligned = torch.empty_like(hidden, memory_format=memory_format)
-            if bands == 1:
-                return torch.mul(confidence, backward_warp(hidden, flow), out=aligned), confidence
-            warped = backward_warp_in_bands(hidden, flow, bands)  # 1×C×bands×(H/bands)×W
-            by_band = (bands, h // bands)
-            torch.mul(confidence.unflatten(2, by_band), warped, out=aligned.unflatten(2, by_band))
-            return aligned, confidence  # eq. 1
-        return _in_format(confidence * backward_warp(hidden, flow), memory_format), confidence
+        return confidence * backward_warp(hidden, flow), confidence  # eq. 1
 
     def gates(self, x: torch.Tensor, aligned: torch.Tensor) -> torch.Tensor:
         """Eqs. 2-5 given x^t and h̄^t."""

@@ -54,6 +54,18 @@ def standardise(frame: torch.Tensor, value_range: float = 255.0, eps: float = 1e
 
 
 @dataclass
+class StepInputs:
+    """One step's inputs as :meth:`FlowGRU.network` takes them: padded to a multiple of 4."""
+
+    frame: torch.Tensor
+    prev_frame: torch.Tensor  # the frame itself where it is its own previous
+    flow: torch.Tensor
+    state: torch.Tensor
+    size: tuple[int, int]  # (H, W) before padding
+    self_previous: bool  # the frame is its own previous frame (first frame, release_test)
+
+
+@dataclass
 class Window:
     """Outputs of one truncated-BPTT window of ``FlowGRU.iter_windows``."""
 
@@ -188,7 +200,6 @@ class FlowGRU(nn.Module):
         prev_frame: torch.Tensor | None = None,
         flow: torch.Tensor | None = None,
         state: torch.Tensor | None = None,
-        prev_standardised: torch.Tensor | None = None,
         *,
         check_finite: bool | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, dict]:
@@ -200,9 +211,6 @@ class FlowGRU(nn.Module):
                 The ``release_test`` recurrence ignores it (see below).
             flow: O^t, backward flow N×2×H×W in pixels; ``None`` means zero flow.
             state: what the previous step returned; ``None`` means zeros.
-            prev_standardised: ``extras["standardised"]`` of the step that ran on
-                ``prev_frame``: used instead of standardising ``prev_frame`` again (the same
-                values; a streamer saves one pass over a full-resolution frame per step).
             check_finite: look for NaN/Inf in the inputs (``None``: ``self.check_inputs``).
                 The look reads a value back from the device, a host sync per input: the
                 trainer checks each batch on the CPU once and steps with it off, the
@@ -210,12 +218,11 @@ class FlowGRU(nn.Module):
 
         Returns:
             ``(depth, state, extras)``: depth N×1×H×W in metres (the raw regression), the
-            state to pass to the next step, and ``extras`` with ``flows`` [R1, R2, R3] (R1
-            and R2 None where the refine network computes R3 alone, ``last_only``),
+            state to pass to the next step, and ``extras`` with ``flows`` [R1, R2, R3],
             ``confidence`` M^t (1/4), ``hidden`` h^t (the state the depth is decoded from),
             ``aligned`` M^t ⊙ W(·; R3^t), the RGB pyramids ``images``/``prev_images``, and
             ``standardised``, the standardised frame t as the step used it (padded to a
-            multiple of 4), for the next step's ``prev_standardised``.
+            multiple of 4).
 
         ``config.recurrence`` decides what is carried:
 
@@ -226,11 +233,30 @@ class FlowGRU(nn.Module):
           a = M ⊙ W(h̄; R3) with M comparing the frame with itself warped, h^t = GRU(x^t, a);
           returns a as the state.
         """
+        inputs = self.padded_inputs(frame, prev_frame, flow, state, check_finite)
+        std = standardise(inputs.frame, self.config.standardise_range)
+        if inputs.self_previous:
+            prev_std = std
+        else:
+            prev_std = standardise(inputs.prev_frame, self.config.standardise_range)
+        return self.network(inputs, std, prev_std)
+
+    def padded_inputs(
+        self,
+        frame: torch.Tensor,
+        prev_frame: torch.Tensor | None,
+        flow: torch.Tensor | None,
+        state: torch.Tensor | None,
+        check_finite: bool | None = None,
+    ) -> StepInputs:
+        """The step's inputs validated, with their defaults (zero flow and state, the frame as
+        its own previous) and padded (replicate, bottom/right) to a multiple of 4."""
         finite = self.check_inputs if check_finite is None else check_finite
         self._validate(frame, prev_frame, flow, state, finite)
-        test_pairing = self.config.recurrence == "release_test"
         n, _, h, w = frame.shape
-        self_previous = prev_frame is None or test_pairing or prev_frame is frame
+        self_previous = (
+            prev_frame is None or self.config.recurrence == "release_test" or prev_frame is frame
+        )
         if flow is None:
             flow = frame.new_zeros(n, 2, h, w)
         pad_h, pad_w = (-h) % 4, (-w) % 4
@@ -239,26 +265,21 @@ class FlowGRU(nn.Module):
             frame, flow = (F.pad(t, pad, mode="replicate") for t in (frame, flow))
             if not self_previous:
                 prev_frame = F.pad(prev_frame, pad, mode="replicate")
-        if self_previous:  # the frame is its own previous: pad and standardise it once
+        if self_previous:  # the frame is its own previous: padded and standardised once
             prev_frame = frame
         if state is None:
             state = self.init_state(n, h, w, frame.device, frame.dtype)
+        return StepInputs(frame, prev_frame, flow, state, (h, w), self_previous)
 
-        value_range = self.config.standardise_range
-        std = standardise(frame, value_range)
-        if self_previous:
-            prev_std = std
-        elif prev_standardised is not None:
-            if prev_standardised.shape != std.shape:
-                raise InputError(
-                    f"prev_standardised must be {tuple(std.shape)} (the padded frame), got "
-                    f"{tuple(prev_standardised.shape)}"
-                )
-            prev_std = prev_standardised
-        else:
-            prev_std = standardise(prev_frame, value_range)
-        flows = [flow]
-        images, prev_images = [frame], [prev_frame]
+    def network(
+        self, inputs: StepInputs, std: torch.Tensor, prev_std: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, dict]:
+        """Fig. 2 on padded inputs and their standardised frames: refine, encode, remember,
+        decode. Returns what :meth:`step` returns."""
+        test_pairing = self.config.recurrence == "release_test"
+        frame, h, w = inputs.frame, *inputs.size
+        flows = [inputs.flow]
+        images, prev_images = [frame], [inputs.prev_frame]
         for _ in range(2):  # D(O)/2 and D(D(O))/4, with the frames at the same sizes
             flows.append(self.downsample(flows[-1]) * 0.5)
             images.append(self.downsample(images[-1]))
@@ -266,10 +287,10 @@ class FlowGRU(nn.Module):
         if self.refine is not None:
             flows = self.refine(std, prev_std, flows)
 
-        x, skips = self.encoder(std, flow)
+        x, skips = self.encoder(std, inputs.flow)
         std_quarter = self.downsample(self.downsample(std))
         prev_std_quarter = self.downsample(self.downsample(prev_std))
-        previous = self.memory.gates(x, state) if test_pairing else state
+        previous = self.memory.gates(x, inputs.state) if test_pairing else inputs.state
         aligned, confidence = self.memory.align(previous, flows[2], std_quarter, prev_std_quarter)
         hidden = self.memory.gates(x, aligned)
         depth = self.decoder(hidden, skips, frame.shape[-2:])[..., :h, :w]

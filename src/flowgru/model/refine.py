@@ -11,30 +11,8 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from flowgru.fast.cat import cat_channels
-from flowgru.fast.native import cat_to
 from flowgru.model.layers import Conv, channels
 from flowgru.ops.pyramid import halve
-
-
-def _conv_input_dtype(x: torch.Tensor) -> torch.dtype:
-    """The dtype a conv's autocast would cast ``x`` to (float32 under autocast), else its own:
-    the refine input is cast while it is concatenated (flowgru.fast.native.cat_to), the same
-    values in one pass."""
-    kind = x.device.type
-    if kind == "meta":  # no autocast there (the host-sync tests run on it)
-        return x.dtype
-    if x.dtype == torch.float32 and torch.is_autocast_enabled(kind):
-        return torch.get_autocast_dtype(kind)
-    return x.dtype
-
-
-def _cat_to(inputs: list[torch.Tensor], dtype: torch.dtype) -> torch.Tensor:
-    """``torch.cat(inputs, 1).to(dtype)``; on the CPU in one pass (:func:`cat_to`, whose C
-    kernels are built on first use: never for a CUDA run, which could not use them)."""
-    if inputs[0].device.type != "cpu":
-        return torch.cat(inputs, dim=1).to(dtype)
-    return cat_to(inputs, dtype)
 
 
 class FlowRefineNet(nn.Module):
@@ -74,8 +52,6 @@ class FlowRefineNet(nn.Module):
         self.out1 = Conv(4, 2, 3, relu=False)  # R1
         self.out2 = Conv(4, 2, 3, relu=False)  # R2
         self.out3 = Conv(4, 2, 3, relu=False)  # R3
-        # only R3 is wanted (inference: the memory warps with R3 alone); see forward
-        self.last_only = False
 
     @torch.no_grad()
     def start_as_identity(self) -> None:
@@ -99,38 +75,23 @@ class FlowRefineNet(nn.Module):
         """Refine the input flow pyramid ``flows = [O, D(O)/2, D(D(O))/4]``.
 
         ``frame``/``prev_frame`` are the standardised frames at full resolution. Returns
-        [R1, R2, R3]; with ``last_only`` and ``downsample="subsample"``, [None, None, R3]:
-        R1 and R2 are then computed only at the pixels the next scale reads (every 2nd from
-        the top-left, as stride-2 convs: the same values), the rest of them not at all.
+        [R1, R2, R3].
         """
         inputs = [flows[0], frame, prev_frame]
         if self.with_difference:
             inputs.append(frame - prev_frame)
-        f1 = self.feat1(_cat_to(inputs, _conv_input_dtype(inputs[0])))
-        f2 = self.feat2(f1)
-        f3 = self.feat3(f2)
+        f1 = self.feat1(torch.cat(inputs, dim=1))  # Fconv1a
+        f2 = self.feat2(f1)  # Fconv2a
+        f3 = self.feat3(f2)  # Fconv3a
         scale = 0.5 if self.rescale_refined else 1.0
 
-        def head(residual: torch.Tensor, flow: torch.Tensor) -> torch.Tensor:
-            # the flow in the residual's dtype before the cat: under bf16 autocast the same
-            # values as casting the float32 cat for the conv, one float32 copy less; two
-            # 2-channel maps: a cat word by word (flowgru.fast.cat)
-            return cat_channels([residual, flow.to(residual.dtype)])
+        def down(r: torch.Tensor) -> torch.Tensor:  # down(R_i) for the next scale's head
+            d = halve(r, self.downsample_mode)
+            return d * scale if scale != 1.0 else d  # (× 1 changes nothing)
 
-        last_only = self.last_only and self.downsample_mode == "subsample"
-
-        def refined(out: Conv, x: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor]:
-            """R_i = out(x), and down(R_i) for the next scale's head."""
-            if last_only:
-                r, down = None, out.subsampled(x)
-            else:
-                r = out(x)
-                down = halve(r, self.downsample_mode)
-            return r, (down * scale if scale != 1.0 else down)  # (× 1 changes nothing)
-
-        r1, down1 = refined(self.out1, head(self.residual1(f1), flows[0]))
-        res2 = self.residual2(torch.cat([f2, down1], dim=1))
-        r2, down2 = refined(self.out2, head(res2, flows[1]))
-        res3 = self.residual3(torch.cat([f3, down2], dim=1))
-        r3 = self.out3(head(res3, flows[2]))
+        r1 = self.out1(torch.cat([self.residual1(f1), flows[0]], dim=1))
+        res2 = self.residual2(torch.cat([f2, down(r1)], dim=1))
+        r2 = self.out2(torch.cat([res2, flows[1]], dim=1))
+        res3 = self.residual3(torch.cat([f3, down(r2)], dim=1))
+        r3 = self.out3(torch.cat([res3, flows[2]], dim=1))
         return [r1, r2, r3]
