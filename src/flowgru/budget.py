@@ -10,7 +10,10 @@ under the line may still need more (threads, the video writer, the optimiser sta
 
 from __future__ import annotations
 
-from flowgru.arrays import available_memory, gib
+from pathlib import Path
+
+from flowgru.arrays import available_memory as host_memory
+from flowgru.arrays import gib
 from flowgru.errors import ConfigError
 
 # bytes per pixel of one inference step (frames, flow, activations, state), a + b x width
@@ -19,8 +22,12 @@ INFER_BYTES = (200.0, 350.0)
 TRAIN_BYTES = (250.0, 2200.0)
 
 
-# bytes per pixel of DIS flow on a frame pair (OpenCV's pyramids and buffers; ~36 measured)
-FLOW_BYTES = 32.0
+# bytes per pixel of bench's flow timing: DIS (medium) on a pair of synthetic pan frames.
+# Peak RSS (VmHWM) over a warmed process, measured on 512x512 to 2048x2048: DIS on a
+# pair 66 B/px (the two frames 6, the flow 8, OpenCV's pyramids and buffers 52), the pan
+# texture the frames are cut from 46 more (3 frame widths of float32 noise, resized and
+# clipped): 112-122 in all (tests/reliability/test_budget.py measures it again)
+FLOW_BYTES = 110.0
 
 
 def flow_bytes(width: int, height: int) -> int:
@@ -36,6 +43,41 @@ def train_bytes(crop: tuple[int, int], batch: int, frames: int, model_width: flo
     """``batch`` clips of ``frames`` frames in the graph at once, ``crop`` = (h, w)."""
     a, b = TRAIN_BYTES
     return int(crop[0] * crop[1] * batch * frames * (a + b * model_width))
+
+
+def available_memory() -> int | None:
+    """Bytes this process can still allocate: the host's available memory, less where a
+    limit of the process says so (``ulimit -v`` / ``-d``: the limit less what is mapped
+    already; a cgroup v2 ``memory.max``: less what the group uses)."""
+    found = [host_memory()]
+    try:
+        import resource
+
+        status = Path("/proc/self/status").read_text(encoding="ascii")
+        fields = dict(line.split(":", 1) for line in status.splitlines() if ":" in line)
+        for limit, field in ((resource.RLIMIT_AS, "VmSize"), (resource.RLIMIT_DATA, "VmData")):
+            soft = resource.getrlimit(limit)[0]
+            if soft != resource.RLIM_INFINITY and field in fields:
+                found.append(max(0, soft - int(fields[field].split()[0]) * 1024))
+    except (ImportError, OSError, ValueError, IndexError):
+        pass
+    found.append(_cgroup_headroom())
+    known = [n for n in found if n is not None]
+    return min(known) if known else None
+
+
+def _cgroup_headroom() -> int | None:
+    """``memory.max`` less ``memory.current`` of this process's cgroup (v2), or None."""
+    try:
+        line = Path("/proc/self/cgroup").read_text(encoding="ascii").splitlines()[0]
+        group = Path("/sys/fs/cgroup" + line.split("::", 1)[1])
+        limit = (group / "memory.max").read_text(encoding="ascii").strip()
+        if limit == "max":
+            return None
+        used = int((group / "memory.current").read_text(encoding="ascii"))
+        return max(0, int(limit) - used)
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 def check_fits(needed: int, what: str, hint: str, available: int | None = None) -> None:

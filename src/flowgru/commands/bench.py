@@ -121,5 +121,37 @@ def run(args: argparse.Namespace) -> int:
         threads=args.threads,
         json=args.json,
     )
-    run_bench(options)
+    try:
+        run_bench(options)
+    except Exception as exc:  # an allocation that failed past the estimate: one line
+        detail = out_of_memory(exc)
+        if detail is None:
+            raise
+        from flowgru.errors import FlowGRUError
+
+        raise FlowGRUError(
+            f"bench ran out of memory ({detail}); the sizes asked (--size, --flow-size, "
+            "--stream) need more than this process may allocate: give smaller ones"
+        ) from None
     return 0
+
+
+def out_of_memory(exc: BaseException) -> str | None:
+    """The one line of an allocation failure (OpenCV's ``Insufficient memory``, NumPy's or
+    Python's MemoryError, PyTorch's CPU allocator), else None."""
+    if isinstance(exc, MemoryError):
+        return str(exc).splitlines()[0][:160] if str(exc) else "MemoryError"
+    text = str(exc)
+    import cv2
+
+    allocation = "Insufficient memory" in text or "Failed to allocate" in text
+    if isinstance(exc, cv2.error) and allocation:
+        import re
+
+        from flowgru.arrays import gib
+
+        found = re.search(r"Failed to allocate (\d+) bytes", text)
+        return "OpenCV failed to allocate " + (gib(int(found.group(1))) if found else "memory")
+    if isinstance(exc, RuntimeError) and "can't allocate memory" in text:
+        return text.splitlines()[0][:160]
+    return None
