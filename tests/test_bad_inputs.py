@@ -32,9 +32,9 @@ from reliability_helpers import (  # noqa: E402
 )
 
 from flowgru.cli import main  # noqa: E402
-from flowgru.flow.flo import encode_flo  # noqa: E402
+from flowgru.io.flo import encode_flo  # noqa: E402
 from flowgru.model import FlowGRU, ModelConfig  # noqa: E402
-from flowgru.model.checkpoint import save_weights  # noqa: E402
+from flowgru.weights import save_weights  # noqa: E402
 
 TINY_TRAIN = {
     "model": {"width": 0.125},
@@ -895,6 +895,61 @@ def o_synth_foreign_date_folder(t):
     return argv, [f"{t}/s/2000_01_01", "not written by flowgru"]
 
 
+def o_evaluate_table_over_a_users_file(t):
+    (t / "thesis.md").write_text("# my thesis\n")
+    argv = _evaluate(t, "--table", str(t / "thesis.md"))
+    return argv, [f"{t}/thesis.md", "--table already exists and was not written by flowgru"]
+
+
+def o_evaluate_per_frame_over_a_users_file(t):
+    (t / "frames.csv").write_text("mine\n")
+    argv = _evaluate(t, "--per-frame", str(t / "frames.csv"))
+    return argv, [f"{t}/frames.csv", "--per-frame already exists", "pass --overwrite"]
+
+
+def o_evaluate_plot_over_a_users_file(t):
+    (t / "figure.png").write_bytes(b"a user's figure")
+    argv = _evaluate(t, "--plot", str(t / "figure.png"))
+    return argv, [f"{t}/figure.png", "--plot already exists", "--overwrite"]
+
+
+def o_evaluate_out_written_by_another_command(t):
+    import json
+
+    (t / "r.json").write_text("{}\n")
+    (t / ".flowgru_outputs.json").write_text(json.dumps({"created": {"r.json": "export"}}))
+    argv = _evaluate(t, "--out", str(t / "r.json"))
+    return argv, [f"{t}/r.json", "was written by flowgru export, not flowgru evaluate"]
+
+
+def o_evaluate_out_edited_since_written(t):
+    import json
+
+    (t / "m.json").write_text('{"edited": true}\n')
+    marker = {"created": {"m.json": "evaluate"}, "sha256": {"m.json": "0" * 64}}
+    (t / ".flowgru_outputs.json").write_text(json.dumps(marker))
+    argv = _evaluate(t, "--out", str(t / "m.json"))
+    return argv, [f"{t}/m.json", "--out was changed since flowgru evaluate wrote it"]
+
+
+def o_export_onnx_over_a_users_file(t):
+    (t / "model.onnx").write_bytes(b"a user's graph")
+    argv = ["export", "--onnx", str(t / "model.onnx"), "--size", "64x32", "--no-check"]
+    return argv, [f"{t}/model.onnx", "--onnx already exists and was not written by flowgru"]
+
+
+def o_export_json_over_a_users_file(t):
+    (t / "report.json").write_text("{}")
+    argv = ["export", "--onnx", str(t / "m.onnx"), "--json", str(t / "report.json")]
+    return argv + ["--size", "64x32"], [f"{t}/report.json", "--json already exists"]
+
+
+def o_bench_json_over_a_users_file(t):
+    (t / "b.json").write_text("{}")
+    argv = ["bench", "--size", "64x32", "--stream", "none", "--json", str(t / "b.json")]
+    return argv, [f"{t}/b.json", "--json already exists and was not written by flowgru bench"]
+
+
 def o_flow_cache_is_root(t):
     root = kitti_root(t / "data", velodyne=False)
     argv = ["flow", "--data", str(root), "--cache", str(root), "--no-progress"]
@@ -1038,6 +1093,14 @@ CASES = [
         o_train_force_on_foreign_tb,
         o_demo_foreign_metrics,
         o_synth_foreign_date_folder,
+        o_evaluate_table_over_a_users_file,
+        o_evaluate_per_frame_over_a_users_file,
+        o_evaluate_plot_over_a_users_file,
+        o_evaluate_out_written_by_another_command,
+        o_evaluate_out_edited_since_written,
+        o_export_onnx_over_a_users_file,
+        o_export_json_over_a_users_file,
+        o_bench_json_over_a_users_file,
         o_flow_cache_is_root,
         o_flow_cache_among_frames,
     )

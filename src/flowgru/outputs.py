@@ -10,7 +10,10 @@
    the command that created them. A planned output that already exists may be replaced only
    when it lies under an entry the same command created; anything else (a user's file,
    another command's output) is never replaced or deleted: the run is refused before any
-   work. New outputs are written beside unrelated files.
+   work. New outputs are written beside unrelated files. A named output *file*
+   (``evaluate --table``, ``export --onnx``) is listed in its folder's marker with the SHA-256
+   of what was written (:class:`OutputFiles`): one that exists is replaced only when the same
+   command wrote it and it is unchanged since, or with ``--overwrite``.
 3. **One orphan pattern**: every temporary file is ``.NAME.XXXXXXXX.part[.EXT]``
    (:mod:`flowgru.atomic`); :meth:`OutputFolder.remove_orphans` and
    :func:`remove_file_orphans` delete those of a killed run, and only under what flowgru owns.
@@ -149,6 +152,7 @@ class OutputFolder:
         self.command = command
         self.existed = self.folder.exists()
         self.entries: dict[str, str] = {}  # every entry flowgru created here -> its command
+        self.digests: dict[str, str] = {}  # a named output file -> SHA-256 of what was written
         self.whole = False
         self._new_marker = False
         self._added: set[str] = set()
@@ -160,6 +164,8 @@ class OutputFolder:
                 listed = data.get("created", [])
                 pairs = listed.items() if isinstance(listed, dict) else ((e, by) for e in listed)
                 self.entries = {_rel(e): str(c) for e, c in pairs}
+                digests = data.get("sha256", {})
+                self.digests = {_rel(e): str(d) for e, d in digests.items()}
             except (OSError, ValueError, TypeError, AttributeError):
                 raise ConfigError(
                     f"{show(marker)}: unreadable record of what flowgru wrote in "
@@ -238,8 +244,20 @@ class OutputFolder:
         self.entries.update(dict.fromkeys(self._added, self.command))
         self._added = set()
         created = {entry: self.entries[entry] for entry in sorted(self.entries)}
-        data = {"by": f"flowgru {self.command}".strip(), "created": created}
+        data: dict = {"by": f"flowgru {self.command}".strip(), "created": created}
+        if self.digests:
+            data["sha256"] = {entry: self.digests[entry] for entry in sorted(self.digests)}
         write_text(self.folder / MARKER, json.dumps(data, indent=1) + "\n")
+
+    def record_file(self, name: str, digest: str) -> None:
+        """Record the output file ``name`` (in this folder) as this command's, with the
+        SHA-256 of what it wrote."""
+        name = _rel(name)
+        self.entries[name] = self.command
+        self.created.add(name)
+        self.digests[name] = digest
+        self._added.add(name)
+        self.record()
 
     def rollback(self) -> None:
         """After a failed run: remove the marker if this run wrote it and nothing it lists
@@ -302,20 +320,104 @@ def _glob_escape(name: str) -> str:
     return "".join(f"[{c}]" if c in "*?[]" else c for c in name)
 
 
-def prepare_files(outputs: Named, inputs: Named) -> None:
+def prepare_files(
+    outputs: Named, inputs: Named, command: str = "", overwrite: bool = False
+) -> OutputFiles:
     """Before any work, for named output files (``--out m.json``, ``--onnx``): each can be
     written as a file (:func:`flowgru.atomic.check_output_file`), none is, lies inside or
-    contains an input, no two are one file; the temporary files a killed write of any of
-    them left are removed. An output file the user names is replaced (that is what naming
-    it asks for) unless it is an input."""
+    contains an input, no two are one file, and none that exists is replaced unless flowgru
+    ``command`` wrote it (and it is unchanged since) or ``overwrite`` (:class:`OutputFiles`);
+    the temporary files a killed write of any of them left are removed. Call
+    :meth:`OutputFiles.record` when the command ends (``finally``)."""
     from flowgru.atomic import check_output_file
 
     for label, path in outputs:
         check_output_file(path, label)
     check_disjoint(outputs, inputs)
+    files = OutputFiles(outputs, command, overwrite)
+    files.claim()
     for _, path in outputs:
         if path is not None:
             remove_file_orphans(path)
+    return files
+
+
+OVERWRITE = "--overwrite"
+
+
+def file_digest(path: PathLike) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _identity(path: Path) -> tuple[int, int, int] | None:
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_ino, st.st_mtime_ns, st.st_size
+
+
+class OutputFiles:
+    """The output files a command names (``evaluate --table``, ``export --onnx``, ``bench
+    --json``): one that exists is replaced only when the same flowgru command wrote it (its
+    folder's ``.flowgru_outputs.json`` lists it, with the SHA-256 of what was written, and it
+    still holds that) or with ``--overwrite``; anything else (a user's ``thesis.md``, another
+    command's output, a file edited since) is refused before any work. :meth:`record`, when
+    the command ends, lists each file this run wrote in its folder's marker."""
+
+    def __init__(self, outputs: Named, command: str, overwrite: bool = False) -> None:
+        self.items = [(label, Path(p)) for label, p in outputs if p is not None]
+        self.command, self.overwrite = command, overwrite
+        self.before: dict[Path, tuple[int, int, int] | None] = {}
+
+    def claim(self) -> None:
+        for label, path in self.items:
+            self.before[path] = _identity(path)
+            if self.overwrite or not os.path.lexists(path):
+                continue
+            problem = self._problem(path)
+            if problem is not None:
+                raise ConfigError(
+                    f"{show(path)}: {label} {problem}; it is not replaced: move it, choose "
+                    f"another {label}, or pass {OVERWRITE} to replace it"
+                )
+
+    def _problem(self, path: Path) -> str | None:
+        folder = OutputFolder(path.parent, command=self.command)
+        writer = folder.entries.get(path.name)
+        by = f"flowgru {self.command}".strip()
+        if path.is_symlink() or not path.is_file():
+            return "already exists and is no file flowgru wrote"
+        if writer is None:
+            return f"already exists and was not written by {by}"
+        if self.command and writer != self.command:
+            return f"already exists and was written by flowgru {writer}, not {by}"
+        digest = folder.digests.get(path.name)
+        if digest is not None and digest != file_digest(path):
+            return f"was changed since {by} wrote it"
+        return None
+
+    def record(self) -> None:
+        """Each named output this run wrote (new, or replaced since :meth:`claim`) is listed
+        in its folder's marker with the SHA-256 of its content; a run that failed midway
+        records what it did write, so its re-run replaces it."""
+        for _, path in self.items:
+            if not path.is_file() or path.is_symlink():
+                continue
+            if _identity(path) == self.before.get(path):
+                continue  # not written by this run
+            try:
+                OutputFolder(path.parent, command=self.command).record_file(
+                    path.name, file_digest(path)
+                )
+            except (OSError, ConfigError):
+                continue  # the output is written; only its record is missing
 
 
 # -- the commands' output sets ---------------------------------------------------------------

@@ -219,3 +219,87 @@ def test_stabilize_never_replaces_the_maps_predict_wrote(tmp_path, frames, tiny_
     err = capsys.readouterr().err
     assert "depth: already exists and was not written by flowgru stabilize" in err
     assert "(flowgru predict wrote it)" in err and snapshot(out) == before
+
+
+# -- named output files: replaced only when the same command wrote them --------------------
+def _evaluate_into(tmp_path, *outs) -> list[str]:
+    from reliability_helpers import kitti_root, write_predictions
+
+    root = tmp_path / "data"
+    if not root.exists():
+        kitti_root(root)
+        write_predictions(tmp_path / "pred")
+    argv = ["evaluate", "--pred", str(tmp_path / "pred"), "--data", str(root), "--quiet"]
+    return argv + [str(o) for o in outs]
+
+
+def test_evaluate_replaces_its_own_output_files_and_nothing_else(tmp_path, capsys):
+    """Its own earlier outputs are replaced on a re-run (the marker lists each with the
+    SHA-256 of what was written); an output edited since, or a user's file, is refused
+    until --overwrite."""
+    res = tmp_path / "res"
+    res.mkdir()
+    outs = ["--out", res / "m.json", "--table", res / "t.md", "--per-frame", res / "f.csv"]
+    outs += ["--plot", res / "p.png", "--csv", res / "c.csv"]
+    argv = _evaluate_into(tmp_path, *outs)
+    assert main(argv) == 0
+    marker = json.loads((res / MARKER).read_text())
+    names = {"m.json", "t.md", "f.csv", "p.png", "c.csv"}
+    assert set(marker["created"]) == names and set(marker["created"].values()) == {"evaluate"}
+    assert marker["sha256"]["t.md"] == outputs.file_digest(res / "t.md")
+    assert main(argv) == 0  # the same command onto its own earlier outputs
+    (res / "t.md").write_text("my edits\n")
+    capsys.readouterr()
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "t.md: --table was changed since flowgru evaluate" in err
+    assert (res / "t.md").read_text() == "my edits\n"
+    assert main([*argv, "--overwrite"]) == 0 and (res / "t.md").read_text() != "my edits\n"
+    assert main(argv) == 0  # recorded again: its own once more
+
+
+def test_a_run_that_fails_midway_records_what_it_wrote(tmp_path, monkeypatch, capsys):
+    import errno
+
+    from flowgru.evaluate import report
+
+    res = tmp_path / "res"
+    argv = _evaluate_into(tmp_path, "--out", res / "m.json", "--plot", res / "p.png")
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device", str(res / "p.png"))
+
+    with monkeypatch.context() as m:
+        m.setattr(report, "plot_tdt", full)
+        assert main(argv) == 1
+    assert (res / "m.json").is_file() and not (res / "p.png").exists()
+    assert set(json.loads((res / MARKER).read_text())["created"]) == {"m.json"}
+    assert main(argv) == 0  # its re-run replaces what the failed run wrote
+
+
+def test_export_replaces_its_own_graph_and_report(tmp_path, capsys):
+    argv = ["export", "--onnx", str(tmp_path / "m.onnx"), "--json", str(tmp_path / "r.json")]
+    argv += ["--size", "64x32", "--no-check"]
+    assert main(argv) == 0
+    assert set(json.loads((tmp_path / MARKER).read_text())["created"]) == {"m.onnx", "r.json"}
+    assert main(argv) == 0
+    other = ["evaluate", "--pred", "x", "--data", "y", "--out", str(tmp_path / "r.json")]
+    capsys.readouterr()
+    assert main(other) == 1  # another command's output: not evaluate's to replace
+    assert "--out already exists and was written by flowgru export" in capsys.readouterr().err
+
+
+def test_output_files_without_a_command_record(tmp_path):
+    """OutputFiles on its own: claim refuses a foreign file, record lists what was written."""
+    path = tmp_path / "out" / "x.txt"
+    files = outputs.OutputFiles([("--x", path)], "demo")
+    files.claim()
+    path.parent.mkdir()
+    path.write_text("mine")
+    files.record()
+    again = outputs.OutputFiles([("--x", path)], "demo")
+    again.claim()  # its own, unchanged
+    (tmp_path / "y.txt").write_text("user")
+    with pytest.raises(ConfigError, match="not written by flowgru demo"):
+        outputs.OutputFiles([("--y", tmp_path / "y.txt")], "demo").claim()
+    outputs.OutputFiles([("--y", tmp_path / "y.txt")], "demo", overwrite=True).claim()

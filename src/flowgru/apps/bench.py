@@ -99,6 +99,7 @@ class BenchOptions:
     device: str = "auto"  # cpu | cuda | auto
     threads: int | None = None  # torch CPU threads (1-4096; None: torch's default)
     json: str | None = None  # FILE: the results written as JSON
+    overwrite: bool = False  # --json may replace a file flowgru bench did not write
 
 
 @dataclass(frozen=True)

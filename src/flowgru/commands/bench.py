@@ -80,6 +80,12 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     p.add_argument("--device", default="auto", metavar="cpu|cuda|auto")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--json", metavar="FILE", help="write the results as JSON")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an existing --json file that flowgru bench did not write (default: "
+        "refused; its own earlier output is replaced)",
+    )
     p.set_defaults(func=run)
     return p
 
@@ -94,8 +100,11 @@ def run(args: argparse.Namespace) -> int:
     from flowgru.outputs import prepare_files
 
     models = (item.rsplit("@", 1)[0] for item in str(args.stream or "").split(","))
-    prepare_files(  # before minutes of timing: --json writable, not a checkpoint timed here
-        [("--json", args.json)], [("--stream checkpoint", m) for m in models if Path(m).is_file()]
+    files = prepare_files(  # before minutes of timing: --json writable, not a checkpoint timed
+        [("--json", args.json)],  # here, not a file that flowgru bench did not write
+        [("--stream checkpoint", m) for m in models if Path(m).is_file()],
+        "bench",
+        args.overwrite,
     )
     options = BenchOptions(
         size=args.size,
@@ -120,6 +129,7 @@ def run(args: argparse.Namespace) -> int:
         device=args.device,
         threads=args.threads,
         json=args.json,
+        overwrite=args.overwrite,
     )
     try:
         run_bench(options)
@@ -133,6 +143,8 @@ def run(args: argparse.Namespace) -> int:
             f"bench ran out of memory ({detail}); the sizes asked (--size, --flow-size, "
             "--stream) need more than this process may allocate: give smaller ones"
         ) from None
+    finally:
+        files.record()  # --json written by this run: its re-run may replace it
     return 0
 
 

@@ -145,6 +145,12 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
         metavar="FILE.csv",
         help="write the methods x metrics table as CSV (with one or several --pred)",
     )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an existing output file that flowgru evaluate did not write (default: "
+        "refused; its own earlier outputs are replaced)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     return p
@@ -166,9 +172,6 @@ def _report_skipped(summary: dict) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowgru.atomic import write_text
-    from flowgru.evaluate import report
-    from flowgru.evaluate.runner import evaluate_detailed
     from flowgru.numbers import check_number
     from flowgru.outputs import prepare_files
 
@@ -183,9 +186,23 @@ def run(args: argparse.Namespace) -> int:
     tdt_dir = None if args.tdt_flow in TDT_FLOWS else args.tdt_flow
     inputs = [("--pred", d) for _, d in methods]
     inputs += [("--data", args.data), ("--split", args.split)]
-    prepare_files(outputs + [("--table", args.table)], inputs + [("--tdt-flow", tdt_dir)])
-    if len(methods) > 1:
-        return _compare(args, methods)
+    files = prepare_files(  # a file there that flowgru evaluate did not write: refused
+        outputs + [("--table", args.table)],
+        inputs + [("--tdt-flow", tdt_dir)],
+        "evaluate",
+        args.overwrite,
+    )
+    try:
+        return _compare(args, methods) if len(methods) > 1 else _one(args, methods)
+    finally:
+        files.record()  # what this run wrote: its re-run may replace it
+
+
+def _one(args: argparse.Namespace, methods: list[tuple[str, str]]) -> int:
+    from flowgru.atomic import write_text
+    from flowgru.evaluate import report
+    from flowgru.evaluate.runner import evaluate_detailed
+
     ((label, pred),) = methods
     args.label = label
     result = evaluate_detailed(pred, args.data, _settings(args), progress=_progress(args))

@@ -34,6 +34,12 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     p.add_argument("--opset", type=int, default=17, help="ONNX opset (>= 16; default 17)")
     p.add_argument("--no-check", action="store_true", help="skip the onnxruntime comparison")
     p.add_argument("--json", metavar="FILE", help="also write the export report as JSON")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an existing output file that flowgru export did not write (default: "
+        "refused; its own earlier outputs are replaced)",
+    )
     p.set_defaults(func=run)
     return p
 
@@ -61,37 +67,42 @@ def run(args: argparse.Namespace) -> int:
         "give a smaller --size (the graph has dynamic height and width unless --static)",
     )
     int8_path = Path(args.onnx).with_suffix(".int8.onnx") if args.int8 else None
-    prepare_files(
+    files = prepare_files(  # a file there that flowgru export did not write: refused
         [("--onnx", args.onnx), ("--int8 copy", int8_path), ("--json", args.json)],
         [("--checkpoint", resolve_checkpoint(args.checkpoint))],
+        "export",
+        args.overwrite,
     )
-    model = load_model(args.checkpoint)
-    report = export_onnx(
-        model,
-        args.onnx,
-        width=size[0],
-        height=size[1],
-        opset=args.opset,
-        check=not args.no_check,
-        dynamic=not args.static,
-    )
-    if args.int8:
-        from flowgru.apps.export import quantize_int8
-
-        int8 = quantize_int8(args.onnx, int8_path)
-        report["int8"] = str(int8)
-        print(f"wrote {int8} (int8 QDQ, calibrated on synthetic frames)")
-    report["checkpoint"] = args.checkpoint or "flowgru"
-    print(f"wrote {args.onnx} ({report['bytes'] / 1e6:.1f} MB, opset {args.opset})")
-    print("inputs:  " + ", ".join(f"{k} {v}" for k, v in report["inputs"].items()))
-    print("outputs: " + ", ".join(f"{k} {v}" for k, v in report["outputs"].items()))
-    if "max_abs_diff" in report:
-        diffs = report["max_abs_diff"]
-        print(
-            "onnxruntime vs PyTorch, max abs diff: "
-            + ", ".join(f"{k} {v:.3g}" for k, v in diffs.items())
+    try:
+        model = load_model(args.checkpoint)
+        report = export_onnx(
+            model,
+            args.onnx,
+            width=size[0],
+            height=size[1],
+            opset=args.opset,
+            check=not args.no_check,
+            dynamic=not args.static,
         )
-    if args.json:
-        write_text(args.json, json.dumps(report, indent=2) + "\n")
-    sys.stdout.flush()
-    return 0
+        if args.int8:
+            from flowgru.apps.export import quantize_int8
+
+            int8 = quantize_int8(args.onnx, int8_path)
+            report["int8"] = str(int8)
+            print(f"wrote {int8} (int8 QDQ, calibrated on synthetic frames)")
+        report["checkpoint"] = args.checkpoint or "flowgru"
+        print(f"wrote {args.onnx} ({report['bytes'] / 1e6:.1f} MB, opset {args.opset})")
+        print("inputs:  " + ", ".join(f"{k} {v}" for k, v in report["inputs"].items()))
+        print("outputs: " + ", ".join(f"{k} {v}" for k, v in report["outputs"].items()))
+        if "max_abs_diff" in report:
+            diffs = report["max_abs_diff"]
+            print(
+                "onnxruntime vs PyTorch, max abs diff: "
+                + ", ".join(f"{k} {v:.3g}" for k, v in diffs.items())
+            )
+        if args.json:
+            write_text(args.json, json.dumps(report, indent=2) + "\n")
+        sys.stdout.flush()
+        return 0
+    finally:
+        files.record()  # what this run wrote: its re-run may replace it

@@ -29,6 +29,12 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
         help="recurrence recorded in the file (default release_test: the release's test.py "
         "pairing, which produced the published numbers)",
     )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an existing --out file that flowgru import-tf did not write (default: "
+        "refused; its own earlier output is replaced)",
+    )
     p.set_defaults(func=run)
     return p
 
@@ -50,11 +56,17 @@ def run(args: argparse.Namespace) -> int:
     ckpt = TFCheckpoint(prefix)
     shards = [ckpt.shard_path(i) for i in range(ckpt.num_shards)]
     inputs = [("checkpoint", p) for p in [ckpt.index_path, *shards]]
-    prepare_files([("--out", out)], inputs)  # also removes a killed run's temporary files
-    state, skipped = read_release_state(prefix)
-    model = FlowGRU(release_config(args.recurrence))
-    model.load_state_dict(state, strict=True)
-    save_weights(out, model, extra={"flowgru_source": f"tensorflow checkpoint {prefix.name}"})
+    # also removes a killed run's temporary files; a file flowgru import-tf did not write there
+    # is refused
+    files = prepare_files([("--out", out)], inputs, "import-tf", args.overwrite)
+    try:
+        state, skipped = read_release_state(prefix)
+        model = FlowGRU(release_config(args.recurrence))
+        model.load_state_dict(state, strict=True)
+        extra = {"flowgru_source": f"tensorflow checkpoint {prefix.name}"}
+        save_weights(out, model, extra=extra)
+    finally:
+        files.record()  # what this run wrote: its re-run may replace it
     params = sum(v.numel() for v in state.values())
     print(
         f"wrote {out}: {len(state)} release variables, {params:,} parameters "
