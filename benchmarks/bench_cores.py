@@ -37,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from flowgru.apps.bench import bench_model, synthetic_video_job
     from flowgru.engine.sinks import DepthPngSink, VideoSink
-    from flowgru.engine.stream import stream
+    from flowgru.engine.stream import chosen_split, start_with_split, stream
     from flowgru.engine.streamer import DepthStreamer
     from flowgru.fast.cores import Split
     from flowgru.size import parse_size
@@ -60,12 +60,12 @@ def main(argv: list[str] | None = None) -> int:
         for _ in range(max(1, args.frames // args.segment)):
             for name, (overlap, split) in configs.items():
                 every.apply()
-                streamer.core_split = split if split is not None else chosen
+                start_with_split(streamer, split if split is not None else chosen)
                 out = Path(tmp, "out")
                 sinks = [DepthPngSink(out), VideoSink(out / "depth.mp4")]
                 fps[name].append(stream(streamer, segment, sinks, overlap=overlap).fps)
                 if split is None:
-                    chosen = streamer.core_split
+                    chosen = chosen_split(streamer)
                 shutil.rmtree(out, ignore_errors=True)
     every.apply()
     medians = {name: statistics.median(v) for name, v in fps.items()}

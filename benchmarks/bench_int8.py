@@ -45,8 +45,8 @@ def main() -> int:
     from flowgru.engine.streamer import DepthStreamer
     from flowgru.evaluate.accuracy import frame_accuracy
     from flowgru.fast.int8 import calibration_sequence, int8_copy
-    from flowgru.model.checkpoint import load_model
     from flowgru.size import parse_size
+    from flowgru.weights import load_model
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--drives", type=int, default=3)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from flowgru.model.checkpoint import ASSETS, load_model, save_weights
+from flowgru.weights import ASSETS, load_model, save_weights
 
 BUNDLE = {"flowgru": "flowgru", "per_frame": "per_frame"}  # asset name -> run folder
 

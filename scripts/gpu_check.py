@@ -224,7 +224,7 @@ def _flows(rgbs):
 
 def _depths(device, precision, rgbs, flows, tf32=False):
     from flowgru.engine.streamer import DepthStreamer
-    from flowgru.model.checkpoint import load_model
+    from flowgru.weights import load_model
 
     streamer = DepthStreamer(
         load_model(None), flow=None, precision=precision, device=device, tf32=tf32
@@ -364,7 +364,7 @@ def check_bf16_vs_fp32():
 
 
 def check_syncs_inference():
-    from flowgru.model.checkpoint import load_model
+    from flowgru.weights import load_model
 
     model = load_model(None).to(DEV).eval().to(memory_format=torch.channels_last)
     w, h = (960, 320) if DEV == "cuda" else SIZE
@@ -600,7 +600,7 @@ def check_onnx_export(tmp: Path):
         yield "SKIP", "onnx/onnxruntime not installed (pip install 'flowgru[onnx]')"
         return
     from flowgru.apps.export import export_onnx
-    from flowgru.model.checkpoint import load_model
+    from flowgru.weights import load_model
 
     model = load_model(None).to(DEV).to(memory_format=torch.channels_last).eval()
     report = export_onnx(model, tmp / "step.onnx", width=416, height=128)

@@ -39,14 +39,14 @@ def score(path: Path, val_root: Path, frames: int | None, sequences: int | None)
     import torch
 
     from flowgru.model import FlowGRU
-    from flowgru.model.checkpoint import check_state
     from flowgru.train.checkpoint import load_checkpoint
     from flowgru.train.config import config_from_dict
     from flowgru.train.validate import validate
+    from flowgru.weights import check_state
 
     if str(path).startswith("bundled:"):
-        from flowgru.model.checkpoint import load_model
         from flowgru.train.config import load_config
+        from flowgru.weights import load_model
 
         net = load_model(str(path).removeprefix("bundled:"))
         cfg = load_config("synthetic_cpu_long")

@@ -30,7 +30,7 @@ from flowgru.data.synthetic.frames import synthetic_frames
 from flowgru.engine.streamer import DepthStreamer
 from flowgru.fast import capability
 from flowgru.model import FlowGRU
-from flowgru.model.checkpoint import load_model
+from flowgru.weights import load_model
 
 
 def _models() -> list[tuple[str, FlowGRU, tuple[int, int], int]]:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from flowgru.model.checkpoint import bundled_models, load_model, read_metadata
+from flowgru.weights import bundled_models, load_model, read_metadata
 
 EXPECTED = {"flowgru": "flowgru", "per_frame": "none"}
 

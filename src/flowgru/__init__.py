@@ -23,7 +23,7 @@ def __getattr__(name: str):
 
         return ModelConfig
     if name == "load_model":
-        from flowgru.model.checkpoint import load_model
+        from flowgru.weights import load_model
 
         return load_model
     raise AttributeError(f"module 'flowgru' has no attribute {name!r}")

@@ -459,12 +459,10 @@ def train_run_folder(out: PathLike, cfg, config: PathLike | None, force: bool) -
 DEMO_OUTPUTS = ("data", "pred", "demo.mp4", "tdt.png", "metrics.md", "metrics.json")
 
 
-def demo_folder(out: PathLike) -> OutputFolder:
-    """``flowgru demo``'s --out: its entries are flowgru's or new; not the bundled models."""
-    from flowgru.model.checkpoint import bundled_models
-
+def demo_folder(out: PathLike, models: Iterable[PathLike]) -> OutputFolder:
+    """``flowgru demo``'s --out: its entries are flowgru's or new; not the bundled ``models``."""
     out = Path(out)
-    check_disjoint([("--out", out)], [("bundled model", p) for p in bundled_models().values()])
+    check_disjoint([("--out", out)], [("bundled model", Path(p)) for p in models])
     owned = OutputFolder(
         out,
         "--out",

@@ -74,6 +74,15 @@ def bound_openmp_spinning() -> str | None:
     return env.get("GOMP_SPINCOUNT")
 
 
+def workers_yield_soon() -> bool:
+    """True when idle OpenMP workers do not hold a core for long: ``OMP_WAIT_POLICY=PASSIVE``
+    or a ``GOMP_SPINCOUNT`` of at most 100,000 iterations."""
+    if os.environ.get("OMP_WAIT_POLICY", "").upper() == "PASSIVE":
+        return True
+    count = os.environ.get("GOMP_SPINCOUNT", "").strip()
+    return count.isdigit() and int(count) <= 100_000
+
+
 def _glibc() -> ctypes.CDLL | None:
     if not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc":
         return None

@@ -34,7 +34,7 @@ from flowgru.tfimport.release import is_tf_checkpoint, read_release_state, relea
 CONFIG_KEY = "flowgru_config"
 # what configs stored before these settings existed were trained with
 LEGACY_SETTINGS = {"standardise_range": 1.0, "smoothness": "second_order"}
-ASSETS = Path(__file__).resolve().parent.parent / "assets"
+ASSETS = Path(__file__).resolve().parent / "assets"
 
 
 def bundled_models() -> dict[str, Path]:

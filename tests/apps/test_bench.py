@@ -62,7 +62,7 @@ def test_bench_streams_a_checkpoint_file(tmp_path):
     import torch
 
     from flowgru.model import FlowGRU, ModelConfig
-    from flowgru.model.checkpoint import save_weights
+    from flowgru.weights import save_weights
 
     torch.manual_seed(0)
     weights = tmp_path / "w@x.safetensors"  # an '@' in the path: the size is after the last

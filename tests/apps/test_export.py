@@ -20,7 +20,7 @@ from flowgru.cli import main
 from flowgru.data.synthetic.frames import synthetic_frames
 from flowgru.errors import ConfigError
 from flowgru.model import FlowGRU, ModelConfig
-from flowgru.model.checkpoint import load_model, save_weights
+from flowgru.weights import load_model, save_weights
 
 ort = pytest.importorskip("onnxruntime")
 W, H = 66, 42  # not multiples of 4: the padding and cropping are in the graph

@@ -14,15 +14,15 @@ import torch
 
 from flowgru.cli import main
 from flowgru.data.synthetic.frames import synthetic_frames
-from flowgru.depth_io import read_depth_png
 from flowgru.engine.stream import StreamJob, stream
 from flowgru.engine.streamer import DepthStreamer, resolve_precision
 from flowgru.errors import CheckpointError, DataError
 from flowgru.fast import capability
 from flowgru.flow.backends import get_backend
+from flowgru.io.depth_png import read_depth_png
 from flowgru.model import FlowGRU, ModelConfig
-from flowgru.model.checkpoint import load_model, save_weights
 from flowgru.viz import DepthColouriser
+from flowgru.weights import load_model, save_weights
 
 SNIPPET_DRIVE = "2011_09_26/2011_09_26_drive_snippet_sync"
 
@@ -309,7 +309,7 @@ def test_bad_checkpoint_and_inputs(checkpoint, tmp_path, capsys):
 
 
 def test_default_checkpoint_message(tmp_path, capsys, monkeypatch):
-    from flowgru.model import checkpoint as ckpt
+    from flowgru import weights as ckpt
 
     monkeypatch.setattr(ckpt, "bundled_models", lambda: {})
     folder = tmp_path / "frames"

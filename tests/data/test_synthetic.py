@@ -18,8 +18,8 @@ from flowgru.data.synthetic import lidar, render, writer
 from flowgru.data.synthetic.raycast import cast
 from flowgru.data.synthetic.scene import DT, build_scene
 from flowgru.data.synthetic.street import Street
-from flowgru.depth_io import read_depth_png
-from flowgru.flow.flo import read_flo
+from flowgru.io.depth_png import read_depth_png
+from flowgru.io.flo import read_flo
 from flowgru.ops.warp import backward_warp
 
 W, H, FRAMES, SEED = 320, 96, 6, 1

@@ -17,12 +17,12 @@ import torch
 
 from flowgru.cli import main
 from flowgru.data.synthetic import render, writer
-from flowgru.depth_io import read_depth_png
 from flowgru.engine.cuts import CutDetector, Cuts, read_cut_file
 from flowgru.errors import ConfigError, DataError
 from flowgru.flow.backends import get_backend
+from flowgru.io.depth_png import read_depth_png
 from flowgru.model import FlowGRU, ModelConfig
-from flowgru.model.checkpoint import save_weights
+from flowgru.weights import save_weights
 
 W, H, FRAMES, SEEDS = 256, 80, 5, (2000, 2001, 2002)
 CUTS = [FRAMES * i for i in range(1, len(SEEDS))]

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from flowgru.cli import main
-from flowgru.depth_io import read_depth_png, write_depth_png
 from flowgru.errors import DataError
 from flowgru.evaluate.runner import evaluate, evaluate_detailed
-from flowgru.flow.flo import write_flo
+from flowgru.io.depth_png import read_depth_png, write_depth_png
+from flowgru.io.flo import write_flo
 
 DATE, DRIVE, CAM = "2011_09_26", "2011_09_26_drive_0001_sync", "image_02"
 H, W, FRAMES = 40, 96, 4

@@ -16,13 +16,13 @@ import pytest
 from flowgru.cli import main
 from flowgru.data.poses import camera_geometry, oxts_pose
 from flowgru.data.synthetic import render, writer
-from flowgru.depth_io import read_depth_png
 from flowgru.errors import ConfigError, DataError
 from flowgru.evaluate.align import DisparityFit, apply_disparity_fit
 from flowgru.evaluate.formats import read_map, to_depth, to_disparity
 from flowgru.evaluate.opw import frame_opw
 from flowgru.evaluate.runner import evaluate
 from flowgru.evaluate.tae import frame_tae, reproject_depth
+from flowgru.io.depth_png import read_depth_png
 
 W, H, FRAMES, SEED = 128, 48, 5, 3
 CONTRACT = {"abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3", "tdt", "tdt_lt1"}

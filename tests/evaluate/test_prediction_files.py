@@ -15,9 +15,9 @@ import pytest
 
 from flowgru.cli import main
 from flowgru.data.sequence import Sequence
-from flowgru.depth_io import write_depth_png
 from flowgru.errors import DataError
 from flowgru.evaluate.formats import open_predictions
+from flowgru.io.depth_png import write_depth_png
 
 DATE, DRIVE, CAM = "2011_09_26", "2011_09_26_drive_0001_sync", "image_02"
 REL = Path(DATE, DRIVE, CAM)

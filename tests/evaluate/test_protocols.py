@@ -282,7 +282,7 @@ def test_runner_vda_tae_and_nvds_opw_equal_the_protocols(drive, tmp_path):
     from flowgru.data.groundtruth import list_sequences
     from flowgru.data.poses import camera_geometry
     from flowgru.evaluate.runner import evaluate
-    from flowgru.flow.flo import read_flo
+    from flowgru.io.flo import read_flo
 
     (seq,) = list_sequences(drive)
     gts = np.stack([seq.ground_truth(f) for f in seq.frames])

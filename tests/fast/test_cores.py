@@ -12,11 +12,11 @@ import torch
 
 from flowgru.data.synthetic.frames import synthetic_frames
 from flowgru.engine.sinks import DepthPngSink
-from flowgru.engine.stream import StreamJob, stream
+from flowgru.engine.stream import StreamJob, chosen_split, stream
 from flowgru.engine.streamer import DepthStreamer
 from flowgru.fast import cores
 from flowgru.fast.cores import CoreSplit, Split
-from flowgru.model.checkpoint import load_model
+from flowgru.weights import load_model
 
 
 @pytest.fixture
@@ -109,7 +109,7 @@ def test_split_stream_gives_the_sequential_bytes(monkeypatch, tmp_path, two_thre
         assert times.network_threads in (1, 2)
         if overlap:
             options = (Split(2, 1), Split(1, 1), Split(2, 1, gated=True))
-            assert streamer.core_split in options  # for later streams
+            assert chosen_split(streamer) in options  # for later streams
     assert Split(1, 1) in applied  # the stream ran frames on one torch thread
     assert len(files[True]) == 14 and files[True] == files[False]
     assert (torch.get_num_threads(), cv2.getNumThreads()) == (2, 2)  # restored
@@ -120,8 +120,7 @@ def test_split_stream_gives_the_sequential_bytes(monkeypatch, tmp_path, two_thre
 
 def test_a_later_stream_starts_with_the_streamers_choice(monkeypatch, two_threads):
     streamer = DepthStreamer(load_model(None), precision="bf16")
-    streamer.core_split = Split(1, 1)
-    split = CoreSplit.for_streamer(streamer, every=40)
+    split = CoreSplit.for_streamer(streamer, every=40, choice=Split(1, 1))
     assert split.choice == Split(1, 1)
     applied = []
     monkeypatch.setattr(Split, "apply", lambda self: applied.append(self))

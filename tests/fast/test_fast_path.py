@@ -19,7 +19,7 @@ from flowgru.errors import ConfigError, DataError
 from flowgru.fast import capability
 from flowgru.fast.int8 import int8_available
 from flowgru.model import FlowGRU, ModelConfig
-from flowgru.model.checkpoint import load_model
+from flowgru.weights import load_model
 
 CPU = torch.device("cpu")
 

@@ -11,8 +11,8 @@ from flowgru.engine.streamer import DepthStreamer, resolve_precision
 from flowgru.errors import ConfigError
 from flowgru.fast import capability, int8
 from flowgru.model import FlowGRU, ModelConfig
-from flowgru.model.checkpoint import load_model
 from flowgru.model.layers import Conv
+from flowgru.weights import load_model
 
 CPU = torch.device("cpu")
 pytestmark = pytest.mark.skipif(

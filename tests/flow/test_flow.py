@@ -16,7 +16,7 @@ from flowgru.data.groundtruth import list_sequences
 from flowgru.errors import ConfigError, DataError
 from flowgru.flow.backends import get_backend
 from flowgru.flow.cache import FlowProvider, backend_tag
-from flowgru.flow.flo import read_flo, write_flo
+from flowgru.io.flo import read_flo, write_flo
 from flowgru.ops.warp import backward_warp
 
 DRIVE = "2011_09_26/2011_09_26_drive_snippet_sync"

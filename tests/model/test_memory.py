@@ -42,7 +42,12 @@ def _memory(**kw):
     config = ModelConfig(width=0.25, **kw)
     hidden = config.channels(64)
     memory = FlowGuidedMemory(
-        32, hidden, config.memory, config.confidence, config.epsilon, config.confidence_reduce
+        32,
+        hidden,
+        config.memory,
+        confidence=config.confidence,
+        epsilon=config.epsilon,
+        reduce=config.confidence_reduce,
     )
     return memory, hidden
 

@@ -55,14 +55,14 @@ def test_inference_steps_on_meta(recurrence):
 
 
 def test_streamer_graph_step_is_unchecked():
-    from flowgru.engine.streamer import _StepGraph
+    from flowgru.model.network import StepGraph
 
     model = _meta_model().eval()
     assert model.check_inputs  # the caller's model keeps its checks
     frame = torch.empty(1, 3, 16, 24, device=META)
     state = torch.zeros(model.state_shape(1, 16, 24), device=META)
     with torch.inference_mode():
-        depth, new_state = _StepGraph(model)(frame, frame, torch.zeros_like(frame[:, :2]), state)
+        depth, new_state = StepGraph(model)(frame, frame, torch.zeros_like(frame[:, :2]), state)
     assert depth.shape == (1, 1, 16, 24) and new_state.shape == state.shape
 
 

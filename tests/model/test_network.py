@@ -5,8 +5,8 @@ import torch
 
 from flowgru import FlowGRU, ModelConfig
 from flowgru.errors import CheckpointError, ConfigError, InputError
-from flowgru.model.checkpoint import load_model, save_weights
 from flowgru.model.layers import Conv, UpConv
+from flowgru.weights import load_model, save_weights
 
 
 def _count(model):

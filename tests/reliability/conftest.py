@@ -9,7 +9,7 @@ import torch
 from reliability_helpers import write_frames
 
 from flowgru.model import FlowGRU, ModelConfig
-from flowgru.model.checkpoint import save_weights
+from flowgru.weights import save_weights
 
 
 @pytest.fixture(scope="session")

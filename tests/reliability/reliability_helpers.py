@@ -71,7 +71,7 @@ def kitti_root(
 
 def write_predictions(pred: Path, frames: int = 4, size: tuple[int, int] = (32, 48)) -> Path:
     """Depth PNGs (10 m everywhere, a gradient across) for the frames of ``kitti_root``."""
-    from flowgru.depth_io import write_depth_png
+    from flowgru.io.depth_png import write_depth_png
 
     h, w = size
     for f in range(frames):

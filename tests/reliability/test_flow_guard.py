@@ -11,7 +11,7 @@ from flowgru.data.groundtruth import list_sequences
 from flowgru.errors import DataError
 from flowgru.flow.backends import get_backend
 from flowgru.flow.cache import FlowProvider, cache_path
-from flowgru.flow.flo import encode_flo, read_flo
+from flowgru.io.flo import encode_flo, read_flo
 
 
 def _flow_args(root, cache):

@@ -25,12 +25,12 @@ from flowgru.data.calib import read_calib_file
 from flowgru.data.sequence import read_rgb
 from flowgru.data.splits import read_split
 from flowgru.data.velodyne import read_velodyne
-from flowgru.depth_io import encode_depth_png, read_depth_png
 from flowgru.errors import FlowGRUError
-from flowgru.flow.flo import encode_flo, read_flo
+from flowgru.io.depth_png import encode_depth_png, read_depth_png
+from flowgru.io.flo import encode_flo, read_flo
 from flowgru.model import FlowGRU, ModelConfig
-from flowgru.model.checkpoint import load_model, save_weights
 from flowgru.train.config import load_config
+from flowgru.weights import load_model, save_weights
 
 TRIES = 40
 

@@ -170,7 +170,7 @@ def test_non_finite_depth_names_the_weights_and_precision(tmp_path, frames, caps
     import torch
 
     from flowgru.model import FlowGRU, ModelConfig
-    from flowgru.model.checkpoint import save_weights
+    from flowgru.weights import save_weights
 
     torch.manual_seed(0)
     model = FlowGRU(ModelConfig(width=0.125, output_bias=8.0))

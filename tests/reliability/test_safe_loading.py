@@ -12,7 +12,6 @@ import torch
 
 from flowgru.cli import main
 from flowgru.errors import CheckpointError
-from flowgru.model.checkpoint import load_model, save_weights
 from flowgru.model.config import ModelConfig
 from flowgru.model.network import FlowGRU
 from flowgru.train.checkpoint import (
@@ -21,6 +20,7 @@ from flowgru.train.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
+from flowgru.weights import load_model, save_weights
 
 
 class _Exploit:

@@ -12,9 +12,9 @@ import pytest
 
 from flowgru.cli import main
 from flowgru.data.synthetic.frames import synthetic_frames
-from flowgru.depth_io import read_depth_png
 from flowgru.engine.sinks import h264_writer
 from flowgru.errors import DataError
+from flowgru.io.depth_png import read_depth_png
 from flowgru.stabilize import DepthStabilizer, StabilizerParams, stabilize
 
 W, H, N = 96, 64, 8

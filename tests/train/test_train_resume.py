@@ -12,8 +12,8 @@ import time
 import torch
 from train_helpers import env, run_train, tiny_config, train_cmd, weights, write_config
 
-from flowgru.model.checkpoint import load_model
 from flowgru.train.checkpoint import latest_checkpoint, list_checkpoints
+from flowgru.weights import load_model
 
 
 def test_sigkill_mid_epoch_then_resume_matches_uninterrupted(tmp_path):

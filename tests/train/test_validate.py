@@ -17,9 +17,9 @@ from flowgru.engine.streamer import DepthStreamer
 from flowgru.evaluate.runner import evaluate
 from flowgru.flow.backends import get_backend
 from flowgru.model import FlowGRU, ModelConfig
-from flowgru.model.checkpoint import save_weights
 from flowgru.train.config import config_from_dict
 from flowgru.train.validate import validate
+from flowgru.weights import save_weights
 
 W, H, FRAMES = 160, 48, 5
 KEYS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "tdt", "tdt_lt1", "tdt_lt2")

@@ -42,7 +42,7 @@ def bench_model(name: str, variant: str = "official"):
     """The model a benchmark names: a width (``1``, ``0.25``: a seeded random model of that
     width), ``bundled`` (the default checkpoint), a bundled name, a weights file or a TF
     checkpoint."""
-    from flowgru.model.checkpoint import load_model
+    from flowgru.weights import load_model
 
     width = model_width(name)
     if width is not None:

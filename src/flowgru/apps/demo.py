@@ -17,7 +17,7 @@ GROUND_TRUTH = "ground truth"
 
 def bundled(name: str):
     """A bundled model and the (width, height) it was trained at."""
-    from flowgru.model.checkpoint import bundled_models, load_model, read_metadata
+    from flowgru.weights import bundled_models, load_model, read_metadata
 
     path = bundled_models().get(name)
     if path is None:
@@ -58,7 +58,7 @@ def predict_sequence(
 
 
 def write_ground_truth(seq, root: Path) -> None:
-    from flowgru.depth_io import write_depth_png
+    from flowgru.io.depth_png import write_depth_png
 
     for frame in seq.frames:
         write_depth_png(root / seq.relative_path(frame, ".png"), seq.ground_truth(frame))
@@ -75,8 +75,8 @@ def _label(panel: np.ndarray, text: str) -> np.ndarray:
 def write_video(path: Path, seq, roots: dict[str, Path], fps: float = 10) -> None:
     """Input | one panel per depth folder (2×2), one fixed colour range from the first GT."""
     from flowgru.atomic import atomic_path
-    from flowgru.depth_io import read_depth_png
     from flowgru.engine.sinks import h264_writer, pad_even
+    from flowgru.io.depth_png import read_depth_png
     from flowgru.viz import colour_depth
 
     first = seq.ground_truth(seq.frames[0])

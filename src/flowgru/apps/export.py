@@ -38,6 +38,7 @@ import torch.nn as nn
 
 from flowgru.atomic import atomic_path
 from flowgru.errors import ConfigError, FlowGRUError
+from flowgru.model.network import StepGraph
 
 INPUT_NAMES = ["frame", "prev_frame", "flow", "state"]
 OUTPUT_NAMES = ["depth", "new_state"]
@@ -46,18 +47,6 @@ MIN_OPSET = 16
 
 class ExportError(FlowGRUError, RuntimeError):
     """The ONNX export or its check against PyTorch failed."""
-
-
-class StepGraph(nn.Module):
-    """``model.step`` with every input explicit and only (depth, new state) as outputs."""
-
-    def __init__(self, model: nn.Module) -> None:
-        super().__init__()
-        self.model = model
-
-    def forward(self, frame, prev_frame, flow, state):
-        depth, new_state, _ = self.model.step(frame, prev_frame, flow, state)
-        return depth, new_state
 
 
 def example_inputs(
@@ -246,26 +235,25 @@ def calibration_feeds(
 ) -> list[dict[str, np.ndarray]]:
     """Inputs of a real sequence for int8 calibration: ``frames`` (H×W×3 uint8 RGB, in order)
     with their DIS flows and the states the float graph at ``path`` carries through them."""
-    from flowgru.flow.backends import get_backend
+    from flowgru.flow.backends import get_backend, with_backward_flow
 
-    backend = get_backend(flow)
     session = onnx_session(path)
-    feeds, prev_rgb, prev, state = [], None, None, None
-    for rgb in frames:
+    feeds, prev, state = [], None, None
+    for rgb, backward in with_backward_flow(frames, get_backend(flow)):
         frame = np.ascontiguousarray(rgb.transpose(2, 0, 1)[None], dtype=np.float32) / 255.0
         h, w = rgb.shape[:2]
-        if prev_rgb is None:
+        if backward is None:
             flow_t = np.zeros((1, 2, h, w), np.float32)
             state_shape = [d.shape for d in session.get_inputs() if d.name == "state"][0]
             channels = state_shape[1]
             state = np.zeros((1, channels, -(-h // 4), -(-w // 4)), np.float32)
             prev = frame
         else:
-            flow_t = np.ascontiguousarray(backend(prev_rgb, rgb).transpose(2, 0, 1)[None])
+            flow_t = np.ascontiguousarray(backward.transpose(2, 0, 1)[None])
         feed = {"frame": frame, "prev_frame": prev, "flow": flow_t, "state": state}
         feeds.append(feed)
         _, state = session.run(OUTPUT_NAMES, feed)
-        prev_rgb, prev = rgb, frame
+        prev = frame
     return feeds
 
 

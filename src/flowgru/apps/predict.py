@@ -12,10 +12,10 @@ from pathlib import Path
 from typing import Any
 
 from flowgru.choices import DEFAULT_X264_PRESET
-from flowgru.depth_io import NonFiniteDepth
 from flowgru.engine import jobs as job_lib
 from flowgru.engine import resume
 from flowgru.errors import DataError
+from flowgru.io.depth_png import NonFiniteDepth
 
 
 @dataclass
@@ -55,8 +55,8 @@ def video_path(out: Path, jobs: list, job) -> Path:
 def _streamer(o: PredictOptions):
     """The model, the streamer and the settings a resumed run must match."""
     from flowgru.engine.streamer import DepthStreamer, resolve_device
-    from flowgru.model.checkpoint import checkpoint_digest, load_model, resolve_checkpoint
     from flowgru.size import parse_size
+    from flowgru.weights import checkpoint_digest, load_model, resolve_checkpoint
 
     size = parse_size(o.size, what="--size")
     device = resolve_device(o.device)
@@ -85,9 +85,6 @@ def _streamer(o: PredictOptions):
         "min_depth": o.min_depth,
         "cuts": o.cuts,
     }
-    from flowgru.engine.cuts import Cuts
-
-    streamer.cuts = Cuts.from_option(o.cuts)  # shot cuts reset the memory
     return streamer, settings, checkpoint
 
 
@@ -207,8 +204,8 @@ def predict(o: PredictOptions) -> dict[str, Any]:
 def _claim(o: PredictOptions, out: Path):
     """The input's kind and sequences, and ``--out`` claimed for the planned outputs: refused
     before any work where an output would replace what flowgru did not write."""
-    from flowgru.model.checkpoint import resolve_checkpoint
     from flowgru.outputs import OutputFolder
+    from flowgru.weights import resolve_checkpoint
 
     job_lib.check_out_folder(out)
     kind, jobs = job_lib.discover_jobs(o.input, job_lib.parse_cameras(o.cameras), o.fps)
@@ -287,12 +284,12 @@ def _run_jobs(o: PredictOptions, out: Path, jobs: list, pipeline: tuple, bar):
 def _stream_job(o: PredictOptions, job, streamer, sinks: list, bar):
     """One sequence through the streamer into the sinks: its stage times and the shot cuts
     found in it."""
+    from flowgru.engine.cuts import Cuts
     from flowgru.engine.stream import stream
 
-    if streamer.cuts is not None:
-        streamer.cuts.begin(job.key)
+    cuts = Cuts.from_option(o.cuts)  # shot cuts reset the memory
     try:
-        seq_times = stream(streamer, job, sinks, progress=bar, overlap=o.overlap)
+        seq_times = stream(streamer, job, sinks, progress=bar, overlap=o.overlap, cuts=cuts)
     except NonFiniteDepth as exc:  # name what made it: the weights and the precision
         raise NonFiniteDepth(
             f"{exc}: the network's output for {job.key} is not finite; made by "
@@ -300,7 +297,7 @@ def _stream_job(o: PredictOptions, job, streamer, sinks: list, bar):
             f"{streamer.precision} (try --precision fp32; weights trained to diverge "
             "give this too)"
         ) from None
-    found = streamer.cuts.end() if streamer.cuts is not None else []
+    found = cuts.end() if cuts is not None else []
     return seq_times, found
 
 

@@ -40,13 +40,16 @@ def run(args: argparse.Namespace) -> int:
     from flowgru.engine.streamer import resolve_device
     from flowgru.numbers import check_number
     from flowgru.outputs import demo_folder
+    from flowgru.weights import bundled_models
 
     check_number(args.frames, "--frames", low=2, high=100000, integer=True)  # TDT needs pairs
     check_number(args.seed, "--seed", low=0, integer=True)
     resolve_device(args.device)  # a device that is not there: refused before any work
     start = time.perf_counter()
     out: Path = args.out
-    owned = demo_folder(out)  # refuses a foreign metrics.json, pred/, ... before any work
+    owned = demo_folder(
+        out, bundled_models().values()
+    )  # refuses a foreign metrics.json, pred/, ... before any work
     try:
         return _run(args, out, start)
     except BaseException:

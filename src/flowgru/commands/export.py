@@ -50,10 +50,10 @@ def run(args: argparse.Namespace) -> int:
     from flowgru.apps.export import MIN_OPSET, export_onnx, max_opset
     from flowgru.atomic import write_text
     from flowgru.errors import ConfigError
-    from flowgru.model.checkpoint import load_model, resolve_checkpoint
     from flowgru.numbers import check_number
     from flowgru.outputs import prepare_files
     from flowgru.size import parse_size
+    from flowgru.weights import load_model, resolve_checkpoint
 
     check_number(args.opset, "--opset", low=MIN_OPSET, high=max_opset(), integer=True)
     size = parse_size(args.size, what="--size")

@@ -49,7 +49,7 @@ def _init_worker(method: str, params: dict[str, Any]) -> None:
 
 def _compute(task: tuple[Any, int, str]) -> float:
     from flowgru.flow.cache import compute_flow
-    from flowgru.flow.flo import write_flo
+    from flowgru.io.flo import write_flo
 
     sequence, frame, out = task
     t0 = time.perf_counter()

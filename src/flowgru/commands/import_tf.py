@@ -43,11 +43,11 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from flowgru.errors import ConfigError
-    from flowgru.model.checkpoint import save_weights
     from flowgru.model.network import FlowGRU
     from flowgru.outputs import prepare_files
     from flowgru.tfimport.bundle import TFCheckpoint, resolve_prefix
     from flowgru.tfimport.release import read_release_state, release_config
+    from flowgru.weights import save_weights
 
     out = Path(args.out)
     if out.suffix != ".safetensors":

@@ -27,8 +27,8 @@ from flowgru.data.calib import KittiCalib, read_kitti_calib
 from flowgru.data.naming import natural_sorted
 from flowgru.data.sequence import NoDepth, Sequence, check_frames, read_rgb
 from flowgru.data.velodyne import read_velodyne, velodyne_depth
-from flowgru.depth_io import read_depth_png
 from flowgru.errors import ConfigError, DataError
+from flowgru.io.depth_png import read_depth_png
 
 __all__ = ["Sequence", "list_kitti_sequences", "is_kitti_root", "read_rgb", "CAMERAS"]
 

@@ -18,9 +18,9 @@ import numpy as np
 
 from flowgru.atomic import atomic_path, write_bytes, write_text
 from flowgru.choices import DEFAULT_X264_PRESET, X264_PRESETS
-from flowgru.depth_io import DEPTH_SCALE, write_depth_png
 from flowgru.engine.stream import FrameResult, StreamJob
 from flowgru.errors import ConfigError, DataError
+from flowgru.io.depth_png import DEPTH_SCALE, write_depth_png
 from flowgru.viz import DepthColouriser
 
 # the smallest positive depth a PNG holds: a prediction is never written as 0 (= "no depth")

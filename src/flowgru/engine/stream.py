@@ -1,10 +1,13 @@
-"""Constant-memory streaming of whole sequences: ``stream(streamer, job, sinks)``.
+"""Constant-memory streaming of whole sequences: ``stream(processor, job, sinks)``.
 
-A job's frames go one at a time through a :class:`~flowgru.engine.streamer.DepthStreamer`
-(flow, network, resize back) into sinks (``flowgru.engine.sinks``); the timings of each stage
-come back. With ``overlap`` (the CLI's default) three stages run at once, joined by bounded
-queues: reading + flow of frame t+1 in one thread while the network runs frame t in the
-caller's thread, and the sinks (PNG encoding, video) in a third. OpenCV and torch release the
+The one engine for every stream. A job's frames go one at a time through a per-frame
+processor (:class:`FrameProcessor`: the model's :class:`~flowgru.engine.streamer.DepthStreamer`
+(flow, network, resize back) or the stabiliser of :mod:`flowgru.stabilize.run`) into sinks
+(``flowgru.engine.sinks``); the engine owns the sequence's shot-cut policy, the sinks' begin and
+end, and the timings of each stage, which come back. With ``overlap`` (the CLI's default)
+three stages run at once, joined by bounded queues: reading + flow of frame t+1 in one
+thread while the network runs frame t in the caller's thread, and the sinks (PNG encoding,
+video) in a third. OpenCV and torch release the
 GIL, so the stages really overlap; the outputs are the same, byte for byte, as the sequential
 path (the same functions run on the same data in the same order, and in bf16/int8 the
 network's numbers do not depend on the thread count that ``flowgru.fast.cores`` picks).
@@ -17,6 +20,7 @@ import itertools
 import queue
 import threading
 import time
+import weakref
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,11 +29,11 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-from flowgru.engine.streamer import DepthStreamer, StageTimes
+from flowgru.engine.streamer import StageTimes
 from flowgru.errors import DataError
 from flowgru.fast import capability
 from flowgru.fast.cores import CoreSplit
-from flowgru.fast.omp import workers_yield_soon
+from flowgru.process import workers_yield_soon
 
 
 # -- sequences and sinks --------------------------------------------------------------------
@@ -69,6 +73,41 @@ class Sink(Protocol):
     def write(self, result: FrameResult) -> None: ...
 
     def end(self, job: StreamJob, completed: bool) -> None: ...
+
+
+class FrameProcessor(Protocol):
+    """What :func:`stream` runs: two stages per frame and the timings of both.
+
+    ``prepare(rgb, flow)`` (stage 1: the frame's flow and whatever else needs the previous
+    frame; in its own thread when overlapped) returns an object with the frame as read
+    (``.rgb``); ``infer(prepared)`` (stage 2) returns the frame's H×W output map; ``reset(cuts)``
+    starts a sequence with its shot-cut policy (or ``None``); ``times`` accumulates
+    ``frames``, ``flow_s`` and ``network_s``."""
+
+    times: StageTimes
+
+    def reset(self, cuts: Any = None) -> None: ...
+
+    def prepare(self, rgb: np.ndarray, flow: np.ndarray | None = None) -> Any: ...
+
+    def infer(self, prepared: Any) -> np.ndarray: ...
+
+
+_CHOSEN_SPLITS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def chosen_split(processor: FrameProcessor) -> Any:
+    """The thread split an overlapped stream of ``processor`` chose (:mod:`flowgru.fast.cores`),
+    with which its later streams start; ``None`` before one chose."""
+    return _CHOSEN_SPLITS.get(processor)
+
+
+def start_with_split(processor: FrameProcessor, split: Any) -> None:
+    """Make ``processor``'s next overlapped streams start with ``split`` (benchmarks)."""
+    if split is None:
+        _CHOSEN_SPLITS.pop(processor, None)
+    else:
+        _CHOSEN_SPLITS[processor] = split
 
 
 class _End:
@@ -134,7 +173,7 @@ def _close(iterator: Any) -> None:
 
 def overlap_by_default() -> bool:
     """Overlap the stages unless they would fight spinning OpenMP workers for the cores: on
-    when idle workers yield soon (``flowgru.fast.omp``: a bounded ``GOMP_SPINCOUNT``, which
+    when idle workers yield soon (``flowgru.process``: a bounded ``GOMP_SPINCOUNT``, which
     the CLI sets, or ``OMP_WAIT_POLICY=PASSIVE``) or when a core is left over beside torch's
     threads for the flow and writer threads."""
     if workers_yield_soon():
@@ -143,15 +182,20 @@ def overlap_by_default() -> bool:
 
 
 def stream(
-    streamer: DepthStreamer,
+    streamer: FrameProcessor,
     job: StreamJob,
     sinks: Sequence[Sink] = (),
     progress: Any = None,
     on_frame: Callable[[int], None] | None = None,
     overlap: bool | None = None,
     queue_size: int = 2,
+    cuts: Any = None,
 ) -> StageTimes:
-    """Run one sequence through ``streamer`` (state reset first) into ``sinks``.
+    """Run one sequence through ``streamer`` (a :class:`FrameProcessor`, reset first) into
+    ``sinks``.
+
+    ``cuts``: the shot-cut policy (:class:`flowgru.engine.cuts.Cuts`), begun for ``job`` and
+    handed to the processor, which resets its state at each cut; ``cuts.end()`` lists them.
 
     ``progress``: an object with ``update(n)`` (a tqdm bar); ``on_frame(i)`` is called after
     each frame is written (benchmarks hook memory probes there). Sinks see
@@ -166,7 +210,9 @@ def stream(
     ``overlap=None``: :func:`overlap_by_default`.
     Returns the timings of this sequence (also accumulated in ``streamer.times``).
     """
-    streamer.reset()
+    if cuts is not None:
+        cuts.begin(job.key)
+    streamer.reset(cuts)
     before = StageTimes(**vars(streamer.times))
     times = StageTimes()
     start = time.perf_counter()
@@ -278,51 +324,85 @@ class _Gate:
             self._changed.wait_for(lambda: not (self.open and self.gated and self.written < index))
 
 
-def _run_overlapped(streamer, job, sinks, times, progress, on_frame, queue_size) -> int:
-    stop = threading.Event()
-    prepared_q: queue.Queue = queue.Queue(maxsize=queue_size)
-    results_q: queue.Queue = queue.Queue(maxsize=queue_size)
-    gate = _Gate()
+class _Overlapped:
+    """The three stages of an overlapped stream and what joins them (:func:`_run_overlapped`)."""
 
-    def read_and_flow(put: Callable[[Any], None]) -> None:
-        frames: Iterator[np.ndarray] = iter(job.frames())
-        try:
-            for rgb in _timed(frames, times, before=gate.wait):
-                if stop.is_set():
-                    return
-                put(streamer.prepare(*_frame_and_flow(rgb)))
-                if stop.is_set():
-                    return
-        finally:
-            _close(frames)
+    def __init__(self, streamer, job, sinks, times, progress, on_frame, queue_size) -> None:
+        self.streamer, self.job = streamer, job
+        self.stop = threading.Event()
+        self.writer_stop = threading.Event()  # set on interrupt: pending frames are not written
+        self.prepared_q: queue.Queue = queue.Queue(maxsize=queue_size)
+        self.results_q: queue.Queue = queue.Queue(maxsize=queue_size)
+        self.writer_out: queue.Queue = queue.Queue()
+        self.gate = _Gate()
 
-    writer_stop = threading.Event()  # set on interrupt: pending frames are not written
-
-    def write_all(put: Callable[[Any], None]) -> None:
-        while True:
-            item = _get(results_q, threading.main_thread())
-            if isinstance(item, _End):
-                return
+        def read_and_flow(put: Callable[[Any], None]) -> None:
+            frames: Iterator[np.ndarray] = iter(job.frames())
             try:
-                if not writer_stop.is_set():
-                    _write(item, sinks, times, progress, on_frame)
+                for rgb in _timed(frames, times, before=self.gate.wait):
+                    if self.stop.is_set():
+                        return
+                    put(streamer.prepare(*_frame_and_flow(rgb)))
+                    if self.stop.is_set():
+                        return
             finally:
-                gate.wrote()
+                _close(frames)
 
-    producer = _Stage("flowgru-read-flow", read_and_flow, prepared_q, stop)
-    writer_out: queue.Queue = queue.Queue()
-    writer = _Stage("flowgru-write", write_all, writer_out, threading.Event())
+        def write_all(put: Callable[[Any], None]) -> None:
+            while True:
+                item = _get(self.results_q, threading.main_thread())
+                if isinstance(item, _End):
+                    return
+                try:
+                    if not self.writer_stop.is_set():
+                        _write(item, sinks, times, progress, on_frame)
+                finally:
+                    self.gate.wrote()
+
+        self.producer = _Stage("flowgru-read-flow", read_and_flow, self.prepared_q, self.stop)
+        self.writer = _Stage("flowgru-write", write_all, self.writer_out, threading.Event())
+
+    def hand_over(self, result: FrameResult) -> bool:
+        """Queue ``result`` for the writer; False when the writer stopped early (it failed)."""
+        while self.writer.is_alive() and self.writer_out.empty():
+            try:
+                self.results_q.put(result, timeout=0.05)
+                break
+            except queue.Full:
+                continue
+        return self.writer_out.empty()
+
+    def shut_down(self) -> _End | None:
+        """Stop the reader, let the writer drain what the network finished; the writer's end."""
+        self.stop.set()
+        self.gate.close()
+        while self.producer.is_alive():  # unblock a producer waiting on a full queue
+            with contextlib.suppress(queue.Empty):
+                self.prepared_q.get(timeout=0.05)
+        self.producer.join()
+        while self.writer.is_alive():
+            try:
+                self.results_q.put(_End(), timeout=0.05)
+                break
+            except queue.Full:
+                continue
+        self.writer.join()
+        return self.writer_out.get_nowait() if not self.writer_out.empty() else None
+
+
+def _run_overlapped(streamer, job, sinks, times, progress, on_frame, queue_size) -> int:
+    run = _Overlapped(streamer, job, sinks, times, progress, on_frame, queue_size)
     # threads and turns: tried, the faster kept; a trial's first frames are those in flight
-    split = CoreSplit.for_streamer(streamer, settle=queue_size + 1)
-    split.gate = gate.set
+    split = CoreSplit.for_streamer(streamer, settle=queue_size + 1, choice=chosen_split(streamer))
+    split.gate = run.gate.set
     split.start()  # OpenCV's threads, fixed before any stage runs OpenCV
-    producer.start()
-    writer.start()
+    run.producer.start()
+    run.writer.start()
     index = 0
     error: BaseException | None = None
     try:
         while True:
-            item = _get(prepared_q, producer)
+            item = _get(run.prepared_q, run.producer)
             if isinstance(item, _End):
                 if item.error is not None:
                     raise item.error
@@ -331,15 +411,7 @@ def _run_overlapped(streamer, job, sinks, times, progress, on_frame, queue_size)
             depth = streamer.infer(item)
             result = FrameResult(job, index, item.rgb, depth)
             del item, depth
-            while True:  # hand over to the writer, unless the writer failed
-                if not writer.is_alive() or not writer_out.empty():
-                    break
-                try:
-                    results_q.put(result, timeout=0.05)
-                    break
-                except queue.Full:
-                    continue
-            if not writer_out.empty():  # the writer stopped early: it failed
+            if not run.hand_over(result):
                 break
             del result
             split.done(index)
@@ -347,28 +419,15 @@ def _run_overlapped(streamer, job, sinks, times, progress, on_frame, queue_size)
     except BaseException as exc:
         error = exc
         if not isinstance(exc, Exception):  # KeyboardInterrupt and the like: stop at once
-            writer_stop.set()
+            run.writer_stop.set()
         raise
     finally:
         times.network_threads = torch.get_num_threads()
-        times.stages_gated = gate.gated
+        times.stages_gated = run.gate.gated
         if split.choice is not None:  # later streams start with it
-            streamer.core_split = split.choice
-        stop.set()
-        gate.close()
-        while producer.is_alive():  # unblock a producer waiting on a full queue
-            with contextlib.suppress(queue.Empty):
-                prepared_q.get(timeout=0.05)
-        producer.join()
-        while writer.is_alive():  # the writer drains what the network finished, then ends
-            try:
-                results_q.put(_End(), timeout=0.05)
-                break
-            except queue.Full:
-                continue
-        writer.join()
+            start_with_split(streamer, split.choice)
+        ended = run.shut_down()
         split.restore()  # after the stages: no thread is inside OpenCV now
-        ended = writer_out.get_nowait() if not writer_out.empty() else None
         if error is None and ended is not None and ended.error is not None:
             raise ended.error
     return index

@@ -48,6 +48,7 @@ from flowgru.errors import ConfigError, DataError
 from flowgru.fast import capability, streaming_copy
 from flowgru.fast.network import FastFlowGRU
 from flowgru.flow.backends import FlowBackend, get_backend
+from flowgru.model.network import StepGraph
 
 
 def resolve_device(name: str | None) -> torch.device:
@@ -185,20 +186,6 @@ class Prepared:
     cut: bool = False  # a shot cut before this frame: infer starts from a zero state
 
 
-class _StepGraph(torch.nn.Module):
-    """``model.step`` with every input explicit and (depth, state) as the only outputs, and
-    no NaN/Inf look (a host read: a graph break and a sync per frame under ``torch.compile``;
-    the first frame of a sequence is checked by the eager step)."""
-
-    def __init__(self, model: torch.nn.Module) -> None:
-        super().__init__()
-        self.model = model
-
-    def forward(self, frame, prev_frame, flow, state):
-        depth, new_state, _ = self.model.step(frame, prev_frame, flow, state, check_finite=False)
-        return depth, new_state
-
-
 class DepthStreamer:
     """Depth for a stream of frames, one frame at a time, carrying the FlowGRU state.
 
@@ -274,13 +261,14 @@ class DepthStreamer:
         self._frame_buffers: list[torch.Tensor | None] = [None, None]
         self._flow_buffer: torch.Tensor | None = None
         self.times = StageTimes()
-        self.cuts: Any = None  # a flowgru.engine.cuts.Cuts: resets the state at shot cuts
-        self.core_split: Any = None  # the overlapped stream's flowgru.fast.cores.Split
         self.reset()
 
     # -- state ----------------------------------------------------------------------------
-    def reset(self) -> None:
-        """Start a new sequence: forget the previous frame and the hidden state."""
+    def reset(self, cuts: Any = None) -> None:
+        """Start a new sequence: forget the previous frame and the hidden state. ``cuts``: the
+        sequence's shot-cut policy (a :class:`flowgru.engine.cuts.Cuts`, begun for it), which
+        resets the state at each cut; ``None``: no cuts."""
+        self._cuts = cuts
         self._prev_rgb: np.ndarray | None = None
         self._prev_frame: torch.Tensor | None = None
         self._prev_standardised: torch.Tensor | None = None  # of _prev_frame, eager only
@@ -333,7 +321,7 @@ class DepthStreamer:
         graph = self._graphs.get(key)
         if graph is not None:
             return graph
-        module = _StepGraph(self.model).eval()
+        module = StepGraph(self.model).eval()
         if self.backend_name == "compile":  # inductor options: weights frozen as constants
             graph = torch.compile(module, dynamic=False, options={"freezing": True})
         else:  # jit: traced for this size, frozen, oneDNN-optimised (conv + ReLU fused)
@@ -374,8 +362,8 @@ class DepthStreamer:
         elif np.shape(flow) != (h, w, 2):
             raise DataError(f"flow of shape {np.shape(flow)} for a {w}x{h} frame")
         cut = False
-        if flow is not None and self.cuts is not None:
-            cut = self.cuts.check(self._index, self._prev_rgb, rgb, flow)  # a new shot
+        if flow is not None and self._cuts is not None:
+            cut = self._cuts.check(self._index, self._prev_rgb, rgb, flow)  # a new shot
             flow = None if cut else flow
         self._index += 1
         small, flow = to_model_size(rgb, flow, mw, mh)

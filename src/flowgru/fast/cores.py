@@ -124,17 +124,19 @@ class CoreSplit:
         self.gate: Callable[[bool], None] | None = None  # the stream's: turns taken or not
 
     @classmethod
-    def for_streamer(cls, streamer, **kwargs) -> CoreSplit:
+    def for_streamer(cls, streamer, choice: Split | None = None, **kwargs) -> CoreSplit:
         """On the CPU: the stages overlapped freely or taking turns (gated); where the outputs
         do not depend on the thread count also the network on one torch thread less, with
         OpenCV on the cores torch does not use (at least one) for the whole stream. Where
         they do (fp32), the thread counts stay as they are, OpenCV's included. Nothing is
-        tried on CUDA. The streamer's earlier choice (``streamer.core_split``, set by the
-        overlapped stream) starts the stream, and the trials run only ``every`` frames in."""
+        tried on CUDA or for a processor without a device (the stabiliser). An earlier
+        ``choice`` (:func:`flowgru.engine.stream.chosen_split`) starts the stream, and the
+        trials run only ``every`` frames in."""
         now = Split.current()
-        if streamer.device.type != "cpu":  # a CUDA network leaves the CPU to OpenCV as it is
+        device = getattr(streamer, "device", None)
+        if device is None or device.type != "cpu":  # a CUDA network leaves the CPU as it is
             return cls([], **kwargs)
-        n, choice = now.torch_threads, getattr(streamer, "core_split", None)
+        n = now.torch_threads
         if not thread_invariant(streamer) or n < 2:  # the threads stay as they are
             options = [now, Split(n, now.cv_threads, gated=True)]
             return cls(options, choice=choice if choice in options else None, **kwargs)

@@ -181,17 +181,15 @@ def calibration_sequence(
     frames: list[np.ndarray], flow: str = "dis"
 ) -> list[tuple[torch.Tensor, torch.Tensor | None]]:
     """Model inputs of ``frames`` (H×W×3 uint8, in order): tensors and their backward flows."""
-    from flowgru.flow.backends import get_backend
+    from flowgru.flow.backends import get_backend, with_backward_flow
 
-    backend = get_backend(flow)
-    sequence, prev_rgb = [], None
-    for rgb in frames:
+    sequence = []
+    for rgb, backward in with_backward_flow(frames, get_backend(flow)):
         frame = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None].float() / 255
         flow_t = None
-        if prev_rgb is not None:
-            flow_t = torch.from_numpy(backend(prev_rgb, rgb)).permute(2, 0, 1)[None].contiguous()
+        if backward is not None:
+            flow_t = torch.from_numpy(backward).permute(2, 0, 1)[None].contiguous()
         sequence.append((frame, flow_t))
-        prev_rgb = rgb
     return sequence
 
 

@@ -16,6 +16,7 @@ current frame to the previous one). ``.name`` and ``.params`` identify the resul
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +25,7 @@ import numpy as np
 
 from flowgru.data.sequence import Sequence
 from flowgru.errors import ConfigError, DataError
-from flowgru.flow.flo import read_flo
+from flowgru.io.flo import read_flo
 
 DIS_PRESETS = {
     "ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
@@ -188,3 +189,15 @@ def get_backend(name: str, **params: Any) -> FlowBackend:
         return _BACKENDS[name](**params)
     except TypeError as exc:
         raise ConfigError(f"flow method {name!r}: bad parameters {params} ({exc})") from None
+
+
+def with_backward_flow(
+    frames: Iterable[np.ndarray], backend: FlowBackend
+) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
+    """Each of ``frames`` (H×W×3 uint8 RGB, in order) with its backward flow into the frame
+    before (H×W×2 float32 pixels; ``None`` for the first): the frame → flow iteration of every
+    loop that feeds a model outside the streaming engine (int8 and ONNX calibration)."""
+    prev = None
+    for rgb in frames:
+        yield rgb, (None if prev is None else backend(prev, rgb))
+        prev = rgb

@@ -33,7 +33,7 @@ from flowgru.atomic import write_text
 from flowgru.data.sequence import Sequence
 from flowgru.errors import DataError
 from flowgru.flow.backends import FlowBackend
-from flowgru.flow.flo import FLO_MAGIC, check_plausible, read_flo, write_flo
+from flowgru.io.flo import FLO_MAGIC, check_plausible, read_flo, write_flo
 
 CACHE_VERSION = 1
 

@@ -34,6 +34,7 @@ class Decoder(nn.Module):
         width: float = 1.0,
         kernel: int = 3,
         output_kernel: int = 1,
+        *,
         same_padding: bool = True,
         output_bias: bool = False,
     ) -> None:

@@ -44,7 +44,7 @@ class EncoderStream(nn.Module):
         same_padding: TF 'SAME' padding for the stride-2 convs (the release).
     """
 
-    def __init__(self, in_channels: int, width: float = 1.0, same_padding: bool = True) -> None:
+    def __init__(self, in_channels: int, width: float = 1.0, *, same_padding: bool = True) -> None:
         super().__init__()
         c = lambda base: channels(base, width)  # noqa: E731
         same = same_padding
@@ -67,10 +67,10 @@ class EncoderStream(nn.Module):
 class TwoStreamEncoder(nn.Module):
     """Spatial (RGB) and temporal (flow) streams fused with the learned scalar k."""
 
-    def __init__(self, width: float = 1.0, same_padding: bool = True) -> None:
+    def __init__(self, width: float = 1.0, *, same_padding: bool = True) -> None:
         super().__init__()
-        self.rgb = EncoderStream(3, width, same_padding)
-        self.flow = EncoderStream(2, width, same_padding)
+        self.rgb = EncoderStream(3, width, same_padding=same_padding)
+        self.flow = EncoderStream(2, width, same_padding=same_padding)
         self.k = nn.Parameter(torch.tensor(0.5))
         self.out_channels = 2 * self.rgb.out_channels
         self.skip_channels = 2 * self.rgb.skip_channels

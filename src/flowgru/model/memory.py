@@ -46,6 +46,7 @@ class FlowGuidedMemory(nn.Module):
         in_channels: int,
         hidden_channels: int,
         mode: str = "flowgru",
+        *,
         confidence: bool = True,
         epsilon: float = 1.0,
         reduce: str = "mean",

@@ -90,25 +90,23 @@ class FlowGRU(nn.Module):
             config = config.replace(**overrides)
         self.config = config
         same = config.padding == "tf_same"
-        self.encoder = TwoStreamEncoder(config.width, same)
-        self.refine = (
-            FlowRefineNet(
+        self.encoder = TwoStreamEncoder(config.width, same_padding=same)
+        self.refine = None
+        if config.refine:
+            self.refine = FlowRefineNet(
                 config.width,
-                same,
-                config.refine_difference,
-                config.rescale_refined,
-                config.downsample,
+                same_padding=same,
+                with_difference=config.refine_difference,
+                rescale_refined=config.rescale_refined,
+                downsample=config.downsample,
             )
-            if config.refine
-            else None
-        )
         self.memory = FlowGuidedMemory(
             self.encoder.out_channels,
             config.channels(64),
             config.memory,
-            config.confidence,
-            config.epsilon,
-            config.confidence_reduce,
+            confidence=config.confidence,
+            epsilon=config.epsilon,
+            reduce=config.confidence_reduce,
         )
         self.decoder = Decoder(
             self.memory.hidden_channels,
@@ -116,8 +114,8 @@ class FlowGRU(nn.Module):
             config.width,
             config.decoder_kernel,
             config.output_kernel,
-            same,
-            config.output_bias is not None,
+            same_padding=same,
+            output_bias=config.output_bias is not None,
         )
         self.check_inputs = True
         self.reset_parameters()
@@ -374,3 +372,17 @@ class FlowGRU(nn.Module):
             extras += window.extras
             state = window.state
         return torch.stack(depths, dim=1), extras, state
+
+
+class StepGraph(nn.Module):
+    """``model.step`` with every input explicit and (depth, state) as the only outputs, and no
+    NaN/Inf look (a host read: a graph break and a sync per frame): the form that TorchScript,
+    ``torch.compile`` and the ONNX export trace."""
+
+    def __init__(self, model: FlowGRU) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, frame, prev_frame, flow, state) -> tuple[torch.Tensor, torch.Tensor]:
+        depth, new_state, _ = self.model.step(frame, prev_frame, flow, state, check_finite=False)
+        return depth, new_state

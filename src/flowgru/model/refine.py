@@ -31,6 +31,7 @@ class FlowRefineNet(nn.Module):
     def __init__(
         self,
         width: float = 1.0,
+        *,
         same_padding: bool = True,
         with_difference: bool = True,
         rescale_refined: bool = False,

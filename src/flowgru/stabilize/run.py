@@ -134,15 +134,36 @@ def _sinks(staging: Path, npy: bool, video: bool, fps: float | None) -> list[Any
     return sinks
 
 
-class _Run:
-    """One pass of the filter over a sequence: frames and maps in step, one at a time."""
+@dataclass
+class _Prepared:
+    """A frame ready for the filter: at the maps' size, with its map and backward flow."""
 
-    def __init__(self, preds, source, pred_kind, flow, policy, stabilizer, sinks, job):
-        self.preds, self.source, self.pred_kind = preds, source, pred_kind
-        self.flow, self.policy, self.stabilizer = flow, policy, stabilizer
-        self.sinks, self.job = sinks, job
-        self.times = {"read": 0.0, "flow": 0.0, "filter": 0.0, "write": 0.0}
+    rgb: np.ndarray
+    depth: np.ndarray
+    flow: np.ndarray | None
+    cut: bool = False
+
+
+class Stabilizing:
+    """The stabiliser as the engine's per-frame processor
+    (:class:`flowgru.engine.stream.FrameProcessor`): stage 1 reads map ``i``, resizes frame
+    ``i`` to the maps' size and computes its backward flow (none after a shot cut); stage 2
+    filters the map (:class:`DepthStabilizer`)."""
+
+    def __init__(self, preds: PredictionList, frames_path: Path, pred_kind: str, flow, params):
+        from flowgru.engine.streamer import StageTimes
+
+        self.preds, self.frames_path, self.pred_kind = preds, frames_path, pred_kind
+        self.flow = flow
+        self.stabilizer = DepthStabilizer(params)
+        self.times = StageTimes()
         self.shape: tuple[int, int] | None = None
+        self.reset()
+
+    def reset(self, cuts: Any = None) -> None:
+        self._cuts, self._prev = cuts, None
+        self._index = 0
+        self.stabilizer.reset()
 
     def depth(self, index: int) -> np.ndarray:
         preds = self.preds
@@ -163,50 +184,55 @@ class _Run:
         (fh, fw), (dh, dw) = frame, depth
         if abs((fw / fh) / (dw / dh) - 1.0) > 0.01:
             raise DataError(
-                f"{self.source.path}: frames are {fw}x{fh}, the maps of {self.preds.source} "
+                f"{self.frames_path}: frames are {fw}x{fh}, the maps of {self.preds.source} "
                 f"{dw}x{dh}; their aspect ratios differ by more than 1 %: these maps were not "
                 "made from these frames"
             )
 
-    def run(self) -> None:
-        """Every frame; DataError when frames and maps do not match one to one."""
-        from flowgru.engine.stream import FrameResult
-
-        count, prev_small, index = len(self.preds), None, -1
+    def prepare(self, rgb: np.ndarray, flow: np.ndarray | None = None) -> _Prepared:
         t0 = time.perf_counter()
-        for index, rgb in enumerate(self.source):
-            if index >= count:
-                raise DataError(
-                    f"{self.source.path}: has more frames than the {count} predictions of "
-                    f"{self.preds.source}; they must match one to one"
-                )
-            depth = self.depth(index)
-            small = rgb
-            if index == 0:
-                self.check_aspect(rgb.shape[:2], depth.shape)
-            if rgb.shape[:2] != depth.shape:
-                small = cv2.resize(rgb, depth.shape[::-1], interpolation=cv2.INTER_AREA)
-            t1 = time.perf_counter()
-            fl = None if prev_small is None else self.flow(prev_small, small)
-            cut = fl is not None and self.policy is not None
-            if cut and self.policy.check(index, prev_small, small, fl):
-                fl = None
-                self.stabilizer.reset()
-            t2 = time.perf_counter()
-            result = self.stabilizer.step(depth, small, fl)
-            t3 = time.perf_counter()
-            for sink in self.sinks:
-                sink.write(FrameResult(self.job, index, small, result))
-            t4 = time.perf_counter()
-            for key, seconds in zip(self.times, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
-                self.times[key] += seconds
-            prev_small = small
-            t0 = time.perf_counter()
-        if index + 1 < count:
+        index = self._index
+        depth = self.depth(index)
+        small = rgb
+        if index == 0:
+            self.check_aspect(rgb.shape[:2], depth.shape)
+        if rgb.shape[:2] != depth.shape:
+            small = cv2.resize(rgb, depth.shape[::-1], interpolation=cv2.INTER_AREA)
+        prev, cut = self._prev, False
+        flow = None if prev is None else self.flow(prev, small)
+        if flow is not None and self._cuts is not None:
+            cut = self._cuts.check(index, prev, small, flow)
+            flow = None if cut else flow
+        self._prev, self._index = small, index + 1
+        self.times.flow_s += time.perf_counter() - t0
+        return _Prepared(small, depth, flow, cut)
+
+    def infer(self, prepared: _Prepared) -> np.ndarray:
+        t0 = time.perf_counter()
+        if prepared.cut:
+            self.stabilizer.reset()
+        result = self.stabilizer.step(prepared.depth, prepared.rgb, prepared.flow)
+        self.times.frames += 1
+        self.times.network_s += time.perf_counter() - t0
+        return result
+
+
+def _one_to_one(source, preds: PredictionList):
+    """The frames of ``source``; DataError when they do not match the maps one to one."""
+    count, seen = len(preds), 0
+    for rgb in source:
+        if seen >= count:
             raise DataError(
-                f"{self.source.path}: has {index + 1} frames, {self.preds.source} {count} "
-                "predictions; the video ends before the predictions do"
+                f"{source.path}: has more frames than the {count} predictions of "
+                f"{preds.source}; they must match one to one"
             )
+        seen += 1
+        yield rgb
+    if seen < count:
+        raise DataError(
+            f"{source.path}: has {seen} frames, {preds.source} {count} predictions; the video "
+            "ends before the predictions do"
+        )
 
 
 def stabilize(
@@ -247,42 +273,35 @@ def _stabilize(
 ) -> dict:
     from flowgru.engine.cuts import Cuts
     from flowgru.engine.sinks import write_summary
-    from flowgru.engine.stream import StreamJob
+    from flowgru.engine.stream import StreamJob, stream
     from flowgru.flow.backends import get_backend
 
     count = len(preds)
     owned.remove_orphans()
     policy = Cuts.from_option(cuts)
-    if policy is not None:
-        policy.begin(source.name)
     staging = out / STAGING
     if staging.exists():
         shutil.rmtree(staging)
     staging.mkdir(parents=True)
     job = StreamJob(
         key=source.name,
-        frames=lambda: iter(()),
+        frames=lambda: _one_to_one(source, preds),
         rel_path=lambda i: Path("depth") / f"{i:010d}.png",
         count=count,
         fps=source.fps,
     )
+    processor = Stabilizing(
+        preds, source.path, pred_kind, get_backend("dis", preset=dis_preset), params
+    )
     sinks = _sinks(staging, npy, video, source.fps)
-    flow = get_backend("dis", preset=dis_preset)
-    run = _Run(preds, source, pred_kind, flow, policy, DepthStabilizer(params), sinks, job)
-    if progress is not None:
-        run.sinks = [*sinks, _Progress(progress)]
-    completed = False
-    for sink in sinks:
-        sink.begin(job)
-    try:
-        run.run()
-        completed = True
-    finally:
-        for sink in sinks:
-            sink.end(job, completed)
-        if not completed:
-            shutil.rmtree(staging, ignore_errors=True)
-    shape = run.shape
+    try:  # one frame at a time, in order: the filter's state carries from frame to frame
+        times = stream(processor, job, sinks, progress=progress, overlap=False, cuts=policy)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    shape = processor.shape
+    seconds = {"read": times.read_s, "flow": times.flow_s, "filter": times.network_s}
+    seconds["write"] = times.write_s
     summary = {
         "pred": str(preds.source),
         "frames_input": str(source.path),
@@ -292,19 +311,9 @@ def _stabilize(
         "cuts": {"mode": cuts, "found": policy.end() if policy is not None else []},
         "flow": {"method": "dis", "preset": dis_preset},
         "params": (params or StabilizerParams()).to_dict(),
-        "ms_per_frame": {k: round(1000 * v / count, 3) for k, v in run.times.items()},
+        "ms_per_frame": {k: round(1000 * v / count, 3) for k, v in seconds.items()},
         "outputs": {"depth_png": True, "npy": npy, "video": "depth.mp4" if video else None},
     }
     write_summary(staging / "summary.json", summary)
     _move_into(staging, out)
     return summary
-
-
-class _Progress:
-    """A sink that ticks a progress bar (``update(1)`` per frame)."""
-
-    def __init__(self, bar) -> None:
-        self.bar = bar
-
-    def write(self, result) -> None:
-        self.bar.update(1)

@@ -6,7 +6,7 @@ entry per rank: python, numpy, torch CPU and, on CUDA, the rank's own GPU's stat
 ``position`` (``epoch`` 1-based, ``batch`` = batches of that epoch already done, ``step`` =
 global batches, ``updates`` = optimiser steps), ``config`` (the full training config dict)
 and ``world_size``.
-``flowgru.model.checkpoint.load_model`` reads these files too (``model`` + ``config``).
+``flowgru.weights.load_model`` reads these files too (``model`` + ``config``).
 
 Files are written atomically (temporary file + rename), so every ``ckpt_*.pt`` present is
 complete; ``latest_checkpoint`` is the one with the highest step; ``prune`` keeps the last N.

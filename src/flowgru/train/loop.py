@@ -138,7 +138,7 @@ def epoch_batches(sampler: DistributedSampler, epoch: int, per_rank: int) -> lis
 
 
 def _init_weights(model: FlowGRU, path: str) -> None:
-    from flowgru.model.checkpoint import load_model, load_state
+    from flowgru.weights import load_model, load_state
 
     source = load_model(path)
     load_state(model, source.state_dict(), path, source.config)
@@ -212,7 +212,7 @@ def _train(cfg: Config, out_dir: Path, resume: bool, info: dist_utils.DistInfo) 
     loop = _Loop(cfg, info, run, runner, log, out_dir / "checkpoints", total_steps)
     loop.run(dataset, sampler, per_rank, batches_per_epoch)
     if info.is_main:
-        from flowgru.model.checkpoint import save_weights
+        from flowgru.weights import save_weights
 
         save_weights(out_dir / "model.safetensors", run.net, {"step": run.step})
     log.event(

@@ -122,7 +122,7 @@ class TrainState:
         state = ckpt.load_checkpoint(path)
         ckpt.check_resume_config(state, cfg.model.to_dict(), Path(path))
         ckpt.check_resume_optim(state, cfg.to_dict()["optim"], Path(path))  # kept, not applied
-        from flowgru.model.checkpoint import check_state
+        from flowgru.weights import check_state
 
         check_state(self.net, state.get("model"), str(path))  # kinds, shapes, finite: no cast
         self.net.load_state_dict(state["model"])

@@ -99,7 +99,7 @@ def cam_to_world(N: np.ndarray) -> np.ndarray:
 
 def read_forward_flow(root: str | os.PathLike, scene: str, frame: int) -> np.ndarray:
     """The shipped forward flow of ``frame`` (into ``frame + 1``), H×W×2."""
-    from flowgru.flow.flo import read_flo
+    from flowgru.io.flo import read_flo
 
     return read_flo(_training(Path(root)) / "flow" / scene / f"frame_{frame:04d}.flo")
 

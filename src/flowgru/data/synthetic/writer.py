@@ -23,9 +23,9 @@ import numpy as np
 from flowgru.atomic import write_bytes, write_text
 from flowgru.data.synthetic import lidar, render
 from flowgru.data.synthetic.scene import DT, build_scene
-from flowgru.depth_io import write_depth_png
 from flowgru.errors import DataError
-from flowgru.flow.flo import write_flo
+from flowgru.io.depth_png import write_depth_png
+from flowgru.io.flo import write_flo
 
 DATE = "2000_01_01"
 GENERATOR_VERSION = "1"

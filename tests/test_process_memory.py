@@ -1,4 +1,4 @@
-"""Freed memory kept for reuse (flowgru.fast.heap): the blocks of one step serve the next."""
+"""Freed memory kept for reuse (flowgru.process): the blocks of one step serve the next."""
 
 import os
 import platform
@@ -17,7 +17,7 @@ glibc = pytest.mark.skipif(
 _FAULTS = """
 import resource, sys
 import torch
-from flowgru.fast.heap import keep_freed_memory
+from flowgru.process import keep_freed_memory
 kept = keep_freed_memory() if sys.argv[1] == "keep" else False
 def rounds(n):
     for _ in range(n):

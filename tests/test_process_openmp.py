@@ -1,11 +1,11 @@
-"""The OpenMP spin bound the commands set before torch loads (flowgru.fast.omp)."""
+"""The OpenMP spin bound the commands set before torch loads (flowgru.process)."""
 
 import subprocess
 import sys
 
 import pytest
 
-from flowgru.fast import omp
+from flowgru import process as omp
 
 
 @pytest.fixture
