@@ -315,6 +315,14 @@ def p_image_folder_that_is_also_a_root(t):
     return argv, [f"{t}/data", "both an image folder (0.png and 2 more)", "KITTI raw", "ambiguous"]
 
 
+def p_drive_folder_that_is_also_an_image_folder(t):
+    root = kitti_root(t / "data", velodyne=False)
+    drive = root / DATE / DRIVE
+    write_frames(drive, count=1)  # a stray 0.png beside image_02/
+    argv = _predict(t, "--out", str(t / "o"), frames=drive)
+    return argv, [str(drive), "both an image folder (0.png)", "a drive folder of the KITTI root"]
+
+
 def p_cuts_file_missing_inside_out(t):
     (t / "o").mkdir()
     argv = _predict(t, "--out", str(t / "o"), "--cuts", str(t / "o" / "cuts.txt"))
@@ -1002,6 +1010,7 @@ CASES = [
         p_fps_negative,
         p_image_folder_gap_strict,
         p_image_folder_that_is_also_a_root,
+        p_drive_folder_that_is_also_an_image_folder,
         p_cuts_file_missing_inside_out,
         p_cuts_key_of_no_sequence_strict,
         p_cuts_past_the_last_frame_strict,

@@ -108,7 +108,10 @@ def discover_jobs(
         has_images = any(
             p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file() for p in path.iterdir()
         )
-        found = None if has_images else _kitti_ancestor(path.resolve())
+        found = _kitti_ancestor(path.resolve())
+        if found is not None and has_images:  # a drive folder with a stray preview.png
+            level = ("date", "drive", "camera")[found[1].count("/")]
+            check_not_also_images(path, f"a {level} folder of the KITTI root {found[0]}")
         if found is not None:
             root, prefix = found
             sequences = [
