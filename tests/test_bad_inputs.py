@@ -958,6 +958,19 @@ def o_bench_json_over_a_users_file(t):
     return argv, [f"{t}/b.json", "--json already exists and was not written by flowgru bench"]
 
 
+def o_export_int8_copy_over_a_users_file(t):
+    (t / "m.int8.onnx").write_bytes(b"a user's graph")
+    argv = ["export", "--onnx", str(t / "m.onnx"), "--int8", "--size", "64x32", "--no-check"]
+    return argv, [f"{t}/m.int8.onnx", "--int8 copy already exists", "choose another path"]
+
+
+def o_evaluate_out_beside_a_damaged_marker(t):
+    (t / "res").mkdir()
+    (t / "res" / ".flowgru_outputs.json").write_text('{"created": 5}')
+    argv = _evaluate(t, "--out", str(t / "res" / "m.json"))
+    return argv, [f"{t}/res/.flowgru_outputs.json", "unreadable record"]
+
+
 def o_flow_cache_is_root(t):
     root = kitti_root(t / "data", velodyne=False)
     argv = ["flow", "--data", str(root), "--cache", str(root), "--no-progress"]
@@ -1110,6 +1123,8 @@ CASES = [
         o_export_onnx_over_a_users_file,
         o_export_json_over_a_users_file,
         o_bench_json_over_a_users_file,
+        o_export_int8_copy_over_a_users_file,
+        o_evaluate_out_beside_a_damaged_marker,
         o_flow_cache_is_root,
         o_flow_cache_among_frames,
     )

@@ -379,17 +379,18 @@ class OutputFiles:
     def claim(self) -> None:
         for label, path in self.items:
             self.before[path] = _identity(path)
+            folder = OutputFolder(path.parent, command=self.command)  # a damaged marker: error
             if self.overwrite or not os.path.lexists(path):
                 continue
-            problem = self._problem(path)
+            problem = self._problem(path, folder)
             if problem is not None:
+                other = label if label.startswith("--") and " " not in label else "path"
                 raise ConfigError(
                     f"{show(path)}: {label} {problem}; it is not replaced: move it, choose "
-                    f"another {label}, or pass {OVERWRITE} to replace it"
+                    f"another {other}, or pass {OVERWRITE} to replace it"
                 )
 
-    def _problem(self, path: Path) -> str | None:
-        folder = OutputFolder(path.parent, command=self.command)
+    def _problem(self, path: Path, folder: OutputFolder) -> str | None:
         writer = folder.entries.get(path.name)
         by = f"flowgru {self.command}".strip()
         if path.is_symlink() or not path.is_file():
