@@ -440,6 +440,18 @@ def t_resume_other_lr(t):
     return argv, ["ckpt_00000001.pt", "optim.lr=0.001 in the checkpoint (config asks 0.0005)"]
 
 
+def t_init_from_blocked_pickle(t):
+    import os
+
+    class Call:
+        def __reduce__(self):
+            return (os.system, ("touch " + str(t / "PWNED"),))
+
+    (t / "p5.pt").write_bytes(pickle.dumps({"model": Call()}, protocol=5))
+    argv = _train(t, None, "--set", f"train.init_from={t / 'p5.pt'}")
+    return argv, [f"{t}/p5.pt", "refused to load: the file asks to run code"]
+
+
 def t_duplicate_yaml_key(t):
     text = "train:\n  epochs: 1\n  epochs: 5\n"
     return _train(t, text), [f"{t}/cfg.yaml", "'epochs' given twice", "line 3"]
@@ -1042,6 +1054,7 @@ CASES = [
         t_resume_and_force,
         t_resume_other_width,
         t_resume_other_lr,
+        t_init_from_blocked_pickle,
         t_foreign_checkpoints_folder,
         t_foreign_checkpoints_folder_resume,
         t_duplicate_yaml_key,

@@ -138,3 +138,15 @@ def test_resume_with_other_optimiser_settings_is_refused(tmp_path, config, capsy
     assert _snapshot(run) == before
     assert main([*argv, "--resume", *more, "--set", "optim.grad_clip=1.0"]) == 0  # applied
     assert [step for step, _ in list_checkpoints(run / "checkpoints")][-1] == 2
+
+
+def test_a_run_refused_before_writing_leaves_no_new_out(tmp_path, config, capsys):
+    """A train.init_from that is refused (here: missing) leaves no empty --out behind."""
+    run = tmp_path / "run"
+    argv = ["train", "--config", str(config), "--out", str(run)]
+    assert main([*argv, "--set", f"train.init_from={tmp_path / 'none.pt'}"]) == 1
+    assert "none.pt" in capsys.readouterr().err and not run.exists()
+    (tmp_path / "mine").mkdir()  # a folder that was there stays
+    argv = ["train", "--config", str(config), "--out", str(tmp_path / "mine")]
+    assert main([*argv, "--set", f"train.init_from={tmp_path / 'none.pt'}"]) == 1
+    assert (tmp_path / "mine").is_dir()

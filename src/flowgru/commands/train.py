@@ -72,7 +72,12 @@ def run(args: argparse.Namespace) -> int:
     prepare_run_dir(out, args.resume, args.force, is_main=is_main)
     if is_main:
         owned.remove_orphans()  # config.yaml, log.jsonl, ... of a killed run: one pattern
-    summary = train(cfg, out, resume=args.resume)
+    try:
+        summary = train(cfg, out, resume=args.resume)
+    except BaseException:
+        if is_main:
+            owned.rollback()  # refused before writing (a bad init_from): no empty new --out
+        raise
     if is_main:
         owned.record()  # .flowgru_outputs.json: what --force may delete later
     if summary.get("rank", 0) == 0:
