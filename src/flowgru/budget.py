@@ -84,9 +84,10 @@ def check_fits(needed: int, what: str, hint: str, available: int | None = None) 
     """ConfigError when ``needed`` bytes exceed the memory available now."""
     free = available_memory() if available is None else available
     if free is not None and needed > free:
-        raise ConfigError(
-            f"{what} needs about {gib(needed)} of memory, {gib(free)} are available; {hint}"
-        )
+        need, have = gib(needed), gib(free)
+        if need == have:  # 7.4 GiB needed, 7.4 GiB available: show where they differ
+            need, have = f"{needed / 2**30:.3f} GiB", f"{free / 2**30:.3f} GiB"
+        raise ConfigError(f"{what} needs about {need} of memory, {have} are available; {hint}")
 
 
 def device_memory(device) -> int | None:

@@ -132,3 +132,8 @@ def test_a_process_memory_limit_counts_as_available(monkeypatch):
     monkeypatch.setattr(budget, "host_memory", lambda: 1 << 50)
     monkeypatch.setattr(resource, "getrlimit", limited)
     assert (1 << 40) - (64 << 30) < budget.available_memory() < 1 << 40
+
+
+def test_a_refusal_shows_where_need_and_memory_differ():
+    with pytest.raises(budget.ConfigError, match=r"needs about 7\.410 GiB .* 7\.390 GiB are av"):
+        budget.check_fits(int(7.41 * 2**30), "x", "smaller", available=int(7.39 * 2**30))
