@@ -338,7 +338,7 @@ def p_cuts_key_of_no_sequence_strict(t):
 def p_cuts_past_the_last_frame_strict(t):
     (t / "cuts.txt").write_text("frames 7\n")
     argv = _predict(t, "--out", str(t / "o"), "--cuts", str(t / "cuts.txt"), "--strict")
-    return argv, [f"{t}/cuts.txt", "line 1 (frames 7) lies past frames's last frame (2)"]
+    return argv, [f"{t}/cuts.txt", "line 1 (frames 7) lies past frames's last frame (position 2)"]
 
 
 # ------------------------------------------------------------------------------ train

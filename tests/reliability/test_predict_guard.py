@@ -217,7 +217,7 @@ def test_cut_entries_that_apply_nowhere_are_named_in_a_warning(
     assert len(lines) == 1 and lines[0].startswith("flowgru predict: warning: "), lines
     for text in ("line 3 (framez 2) names no sequence", "line 4 (frames 9) lies past", "line 5"):
         assert text in lines[0], (text, lines[0])
-    assert "line 2" not in lines[0]
+    assert "line 2" not in lines[0] and "0-based position" in lines[0]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["warnings"] == [lines[0].removeprefix("flowgru predict: warning: ")]
     assert summary["sequences"][0]["cuts"] == [1]

@@ -162,14 +162,15 @@ def unused_cuts(path: str | os.PathLike, sequences: dict[str, int | None]) -> st
         count = sequences[key] if key is not None else longest
         if count is not None and index >= count:
             what = f"{key}'s" if key is not None else "every sequence's"
-            problems.append(f"{entry} lies past {what} last frame ({count - 1})")
+            problems.append(f"{entry} lies past {what} last frame (position {count - 1})")
     if not problems:
         return None
     keys = ", ".join(sorted(sequences)[:4]) + (", ..." if len(sequences) > 4 else "")
     return (
         f"{show(path)}: {'; '.join(problems[:5])}{'; ...' if len(problems) > 5 else ''}: "
         f"{'this cut is' if len(problems) == 1 else f'these {len(problems)} cuts are'} not "
-        f"applied (the input's sequences: {keys})"
+        f"applied (the input's sequences: {keys}; INDEX is a frame's 0-based position in its "
+        "sequence, not the number in its file name)"
     )
 
 
