@@ -127,11 +127,14 @@ def _meta_model():
 
 
 def check_meta_step():
+    from flowgru.fast import inference_copy
+
     model = _meta_model().eval()
+    fast = inference_copy(model, fuse=False)  # what a stream runs
     frame = torch.empty(1, 3, 30, 42, device="meta")
     with torch.inference_mode():
         depth, state, extras = model.step(frame, check_finite=False)
-        model.step(
+        fast.step(
             frame,
             frame.clone(),
             frame[:, :2].clone(),
@@ -370,15 +373,18 @@ def check_syncs_inference():
     w, h = (960, 320) if DEV == "cuda" else SIZE
     frame = torch.rand(1, 3, h, w, device=DEV).contiguous(memory_format=torch.channels_last)
     flow = torch.zeros(1, 2, h, w, device=DEV).contiguous(memory_format=torch.channels_last)
+    from flowgru.fast import streaming_copy
+
     for precision in ("fp32", "bf16"):
+        net = streaming_copy(model, precision)  # the inference copy a stream runs
         autocast = torch.autocast(DEV, torch.bfloat16, enabled=precision == "bf16")
         with torch.inference_mode(), autocast:
-            _, state, extras = model.step(frame)  # the checked first frame
+            _, state, extras = net.step(frame)  # the checked first frame
             std = extras["standardised"]
 
-            def steady(state=state, std=std):
+            def steady(state=state, std=std, net=net):
                 for _ in range(5):
-                    _, s, e = model.step(frame, frame.clone(), flow, state, std, check_finite=False)
+                    _, s, e = net.step(frame, frame.clone(), flow, state, std, check_finite=False)
                     state, std = s.float(), e["standardised"]
 
             steady()  # warm-up: cuDNN autotuning, allocator
