@@ -191,9 +191,10 @@ class DepthStreamer:
 
     Args:
         model: a FlowGRU (moved to ``device`` and put in eval mode; with ``channels_last``
-            its weights are converted to the channels-last memory format in place). In bf16
-            the eager step runs ``self.net``, a copy made here (:mod:`flowgru.fast.fuse`):
-            build a new streamer after changing the model's weights.
+            its weights are converted to the channels-last memory format in place). The
+            eager step runs ``self.net``, the inference copy for the precision made here
+            (:func:`flowgru.fast.streaming_copy`; the same outputs): build a new streamer
+            after changing the model's weights.
         flow: a flow backend name (``dis``, ``farneback``), a ``FlowBackend`` instance, or
             ``None`` when every frame comes with its backward flow (``prepare(rgb, flow)``;
             a job's frames are then ``(rgb, flow)`` pairs, flow ``None`` for the first).
