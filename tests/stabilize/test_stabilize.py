@@ -173,3 +173,51 @@ def test_stabilize_restarts_at_a_shot_cut(tmp_path):
     assert not np.array_equal(np.load(tmp_path / "out" / "depth" / f"{3:010d}.npy"), maps[3])
     off = stabilize(tmp_path / "maps.npy", frames, tmp_path / "off", npy=True, cuts="off")
     assert off["cuts"]["found"] == []
+
+
+def _maps(folder: Path) -> list[tuple[str, bytes, bytes]]:
+    """Each output map of ``folder/depth``: its stem, PNG pixels and .npy bytes."""
+    pngs = sorted((folder / "depth").glob("*.png"))
+    return [(p.stem, read_depth_png(p).tobytes(), p.with_suffix(".npy").read_bytes()) for p in pngs]
+
+
+def test_maps_keep_their_frames_numbers_and_only_the_names_change(tmp_path):
+    """As ``flowgru predict`` names an image folder's maps, stabilize names the map of a frame
+    by the frame's number (frames 0, 5, 10 -> maps 0000000000, 0000000005, 0000000010): the
+    frames' names first, else the prediction files' names (predict's depth/0000000005.png),
+    else the position. The stabilised values are those of the run numbered by position."""
+    frames, preds, images = _sequence(tmp_path)  # 0000.png.. and 0000.npy..: numbers 0..7
+    base = stabilize(preds, frames, tmp_path / "base", npy=True)
+    assert base["map_names"] == "frames"
+    want = _maps(tmp_path / "base")
+    assert [stem for stem, _, _ in want] == [f"{i:010d}" for i in range(N)]
+    fives = [f"{5 * i:010d}" for i in range(N)]
+    # every 5th frame, unpadded (0.png, 5.png, .., 35.png: natural order), the maps by position
+    thinned = tmp_path / "thinned"
+    thinned.mkdir()
+    for i, path in enumerate(sorted(frames.glob("*.png"))):
+        (thinned / f"{5 * i}.png").write_bytes(path.read_bytes())
+    summary = stabilize(preds, thinned, tmp_path / "o1", npy=True)
+    got = _maps(tmp_path / "o1")
+    assert summary["map_names"] == "frames" and [stem for stem, _, _ in got] == fives
+    assert [m[1:] for m in got] == [m[1:] for m in want]  # the same maps, other names
+    # frames without one numbering: the prediction files' numbers (predict's depth/ layout)
+    letters = tmp_path / "letters"
+    letters.mkdir()
+    for i, path in enumerate(sorted(frames.glob("*.png"))):
+        (letters / f"f{chr(97 + i)}.png").write_bytes(path.read_bytes())
+    numbered = tmp_path / "numbered" / "depth"
+    numbered.mkdir(parents=True)
+    for i, path in enumerate(sorted(preds.glob("*.npy"))):
+        (numbered / f"{5 * i:010d}.npy").write_bytes(path.read_bytes())
+    summary = stabilize(numbered.parent, letters, tmp_path / "o2", npy=True)
+    got = _maps(tmp_path / "o2")
+    assert summary["map_names"] == "pred" and [stem for stem, _, _ in got] == fives
+    assert [m[1:] for m in got] == [m[1:] for m in want]
+    # neither numbered (a video array, lettered frames): by position from 0
+    np.save(tmp_path / "maps.npy", np.stack([np.load(p) for p in sorted(preds.glob("*.npy"))]))
+    summary = stabilize(tmp_path / "maps.npy", letters, tmp_path / "o3", npy=True)
+    assert summary["map_names"] == "position" and _maps(tmp_path / "o3") == want
+    # a video array with the thinned folder: the frames' numbers again
+    summary = stabilize(tmp_path / "maps.npy", thinned, tmp_path / "o4", npy=True)
+    assert summary["map_names"] == "frames" and _maps(tmp_path / "o4") == got

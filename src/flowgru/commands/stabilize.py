@@ -15,8 +15,9 @@ Anything). FRAMES: the video file or image folder the predictions came from (one
 prediction). Each frame: the previous output is warped by the backward DIS flow, brought to
 the new frame's scale (median ratio) and blended with the new map by a per-pixel confidence
 (photometric match x depth agreement). Shot cuts restart the filter (--cuts).
-Outputs: OUT/depth/NNNNNNNNNN.png (metres x 256), --npy, --video OUT/depth.mp4, OUT/summary.json;
-nothing is left in OUT when an input is bad.
+Outputs: OUT/depth/NNNNNNNNNN.png (metres x 256; N: the frame's number in a numbered image folder,
+else in the prediction's file name, else its position), --npy, --video OUT/depth.mp4,
+OUT/summary.json; nothing is left in OUT when an input is bad.
 """
 
 

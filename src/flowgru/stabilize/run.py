@@ -8,9 +8,13 @@ per prediction. The flow (DIS) is computed from the frames at the predictions' s
 
 Outputs, as ``flowgru predict`` writes them: ``OUT/depth/NNNNNNNNNN.png`` (uint16, metres ×
 256), optionally ``OUT/depth/NNNNNNNNNN.npy`` and ``OUT/depth.mp4``, and ``OUT/summary.json``
-(frames, cuts, timings, parameters). Everything is written into a staging folder inside OUT
-and moved into place only when the whole sequence succeeded, so a bad input (mixed sizes, a
-NaN map, fewer or more frames than predictions) leaves no partial output.
+(frames, cuts, timings, parameters). The map of a frame keeps that frame's number
+(:func:`map_names`): the number in the frame's file name where ``frames`` is an image folder
+with one numbering (as ``flowgru predict`` names its maps), else the number in the prediction
+file's name (predict's ``depth/0000000005.png``), else the position from 0. Everything is
+written into a staging folder inside OUT and moved into place only when the whole sequence
+succeeded, so a bad input (mixed sizes, a NaN map, fewer or more frames than predictions)
+leaves no partial output.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ import numpy as np
 
 from flowgru.arrays import load_npy
 from flowgru.data.naming import check_unique_frames, natural_sorted
+from flowgru.data.video import frame_numbers
 from flowgru.errors import DataError
 from flowgru.evaluate.accuracy import check_prediction
 from flowgru.evaluate.formats import FRAME_EXTENSIONS, read_map, read_video_array, to_depth
@@ -94,6 +99,23 @@ def list_predictions(pred: str | os.PathLike, png_scale: float = 256.0) -> Predi
             ".npz/.npy per video)"
         )
     return PredictionList(folder, files=files, png_scale=png_scale)
+
+
+def map_names(preds: PredictionList, source: Any) -> tuple[list[str], str]:
+    """The file stem of each stabilised map (position ``i`` -> ``names[i]``) and where the
+    numbers come from (``frames`` | ``pred`` | ``position``): the frames' own numbers when
+    ``source`` is an image folder whose names carry one numbering (``frame_numbers``: what
+    ``flowgru predict`` names its maps by), else the numbers of per-frame prediction files
+    (predict's ``depth/0000000005.png``), else the position from 0 (a video's frames with a
+    video array or unnumbered maps). Only names: the maps are paired by position either way."""
+    count = len(preds)
+    numbers = getattr(source, "numbers", None)
+    if numbers and len(numbers) == count:
+        return [f"{n:010d}" for n in numbers], "frames"
+    numbers = frame_numbers(preds.files) if preds.files else None
+    if numbers and len(numbers) == count:
+        return [f"{n:010d}" for n in numbers], "pred"
+    return [f"{i:010d}" for i in range(count)], "position"
 
 
 def _move_into(staging: Path, out: Path) -> None:
@@ -283,10 +305,11 @@ def _stabilize(
     if staging.exists():
         shutil.rmtree(staging)
     staging.mkdir(parents=True)
+    names, numbered_by = map_names(preds, source)
     job = StreamJob(
         key=source.name,
         frames=lambda: _one_to_one(source, preds),
-        rel_path=lambda i: Path("depth") / f"{i:010d}.png",
+        rel_path=lambda i: Path("depth") / f"{names[i]}.png",  # a frame's number
         count=count,
         fps=source.fps,
     )
@@ -306,6 +329,7 @@ def _stabilize(
         "pred": str(preds.source),
         "frames_input": str(source.path),
         "frames": count,
+        "map_names": numbered_by,  # frames | pred | position: where the maps' numbers came from
         "size": [int(shape[1]), int(shape[0])],
         "pred_kind": pred_kind,
         "cuts": {"mode": cuts, "found": policy.end() if policy is not None else []},
