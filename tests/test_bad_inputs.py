@@ -452,6 +452,18 @@ def t_init_from_blocked_pickle(t):
     return argv, [f"{t}/p5.pt", "refused to load: the file asks to run code"]
 
 
+def t_resume_other_batch_size(t):
+    run = t / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    cfg = {"model": {"width": 0.125}, "train": {"batch_size": 2, "seed": 0}}
+    torch.save(
+        {"model": {}, "optimizer": {}, "position": {}, "config": cfg},
+        run / "checkpoints" / "ckpt_00000001.pt",
+    )
+    argv = _train(t, None, "--resume", "--set", "train.batch_size=4")
+    return argv, ["ckpt_00000001.pt", "train.batch_size=2 in the checkpoint (config asks 4)"]
+
+
 def t_duplicate_yaml_key(t):
     text = "train:\n  epochs: 1\n  epochs: 5\n"
     return _train(t, text), [f"{t}/cfg.yaml", "'epochs' given twice", "line 3"]
@@ -1054,6 +1066,7 @@ CASES = [
         t_resume_and_force,
         t_resume_other_width,
         t_resume_other_lr,
+        t_resume_other_batch_size,
         t_init_from_blocked_pickle,
         t_foreign_checkpoints_folder,
         t_foreign_checkpoints_folder_resume,

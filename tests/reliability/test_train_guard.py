@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 import yaml
+from safetensors.torch import load_file
 
 from flowgru.cli import main
 from flowgru.train.checkpoint import checkpoint_name, list_checkpoints, prepare_run_dir
@@ -150,3 +151,82 @@ def test_a_run_refused_before_writing_leaves_no_new_out(tmp_path, config, capsys
     argv = ["train", "--config", str(config), "--out", str(tmp_path / "mine")]
     assert main([*argv, "--set", f"train.init_from={tmp_path / 'none.pt'}"]) == 1
     assert (tmp_path / "mine").is_dir()
+
+
+def _run(tmp_path, name, **sections):
+    cfg = {k: dict(v) for k, v in TINY.items()}
+    for section, values in sections.items():
+        cfg[section].update(values)
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(cfg), encoding="utf-8")
+    return ["train", "--config", str(path), "--out", str(tmp_path / name)]
+
+
+def test_resume_with_another_order_of_clips_is_refused(tmp_path, capsys):
+    """A resume goes on inside its epoch at the batch it stopped at: another train.batch_size
+    (the position counts its batches), train.seed (the shuffle, each clip's frames) or clip
+    list (data.samples) would skip or repeat clips, so each is refused in one line naming the
+    stored and the asked value, nothing changed. A setting that leaves the clips as they were
+    (data.chunk_size of toy clips, data.workers, train.max_steps) resumes, and the run ends
+    with the weights of the same run uninterrupted."""
+    data, train = {"samples": 8}, {"batch_size": 2, "max_steps": 3}
+    assert main(_run(tmp_path, "full", data=data, train=train)) == 0
+    argv = _run(tmp_path, "run", data=data, train={**train, "max_steps": 1})
+    assert main(argv) == 0
+    run = tmp_path / "run"
+    before = _snapshot(run)
+    capsys.readouterr()
+    for change, said in (
+        ("train.batch_size=4", "train.batch_size=2 in the checkpoint (config asks 4)"),
+        ("train.seed=4", "train.seed=3 in the checkpoint (config asks 4)"),
+        ("data.samples=12", "data.samples=8 in the checkpoint (config asks 12) (8 clips in"),
+    ):
+        assert main([*argv, "--resume", "--set", change]) == 1, change
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and checkpoint_name(1) in err and said in err, err
+        assert "skipped or repeated" in err
+        assert _snapshot(run) == before
+    harmless = ["--set", "data.chunk_size=5", "--set", "data.workers=1"]
+    assert main([*argv, "--resume", "--set", "train.max_steps=3", *harmless]) == 0
+    assert [step for step, _ in list_checkpoints(run / "checkpoints")][-1] == 3
+    full, resumed = (load_file(str(tmp_path / n / "model.safetensors")) for n in ("full", "run"))
+    assert full.keys() == resumed.keys()
+    assert all(torch.equal(full[k], resumed[k]) for k in full)  # no clip skipped or repeated
+
+
+def test_resume_follows_the_clips_not_the_data_root(tmp_path, capsys):
+    """The clip list is compared, not the path: a data root moved elsewhere resumes; a drive
+    added to it (the same settings, other clips behind the indices) is refused."""
+    from flowgru.data.synthetic import render, writer
+
+    root = tmp_path / "synth"
+    intr = render.Intrinsics.kitti(96, 32)
+    writer.write_calib(root, intr)
+    for drive in (1, 2):
+        writer.write_drive(root, drive, 4, intr)
+    data = {
+        "kind": "synthetic",
+        "root": str(root),
+        "flow": "gt",
+        "crop": [32, 64],
+        "frame_offset": 0,
+        "workers": 0,
+    }
+    argv = _run(tmp_path, "run", data=data, train={"batch_size": 2})
+    assert main(argv) == 0
+    run = tmp_path / "run"
+    moved = tmp_path / "moved"
+    root.rename(moved)
+    more = ["--resume", "--set", f"data.root={moved}", "--set", "train.max_steps=2"]
+    assert main([*argv, *more]) == 0  # the same clips under another path
+    assert [step for step, _ in list_checkpoints(run / "checkpoints")][-1] == 2
+    writer.write_drive(moved, 3, 4, intr)
+    before = _snapshot(run)
+    capsys.readouterr()
+    more[-1] = "train.max_steps=3"
+    assert main([*argv, *more]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and checkpoint_name(2) in err, err
+    assert f"data.root={str(moved)!r} holds other clips than when the run began" in err
+    assert "(4 clips in the checkpoint's run, 6 now)" in err
+    assert _snapshot(run) == before

@@ -214,3 +214,73 @@ def check_resume_optim(state: dict[str, Any], optim: dict[str, Any], path: Path)
             "its optimiser's: resume without the change, or start a new run from these weights "
             "(--set train.init_from=CHECKPOINT, another --out)"
         )
+
+
+# what fixes where a resumed run goes on: it continues epoch E at batch B of the epoch's
+# shuffled order of clips, so B must count batches of the same global size, the order must be
+# the same shuffle (and each clip the same frames and crop: the seed draws them), and each
+# index the same clip. The clip list is compared as a digest (flowgru.train.data.clip_list);
+# these data settings are named when it differs, and compared by name where a checkpoint holds
+# no digest. Harmless, so applied: the process count (each step's global batch is the same
+# clips whatever the split: DistributedSampler deals index i of the shuffle to rank i mod W),
+# train.epochs and max_steps (where the run ends), bptt (updates per batch, not batches),
+# data.crop, flow and workers (what a clip's frames look like, not which frames).
+RESUMED_POSITION = ("batch_size", "seed")
+CLIP_SETTINGS = (
+    "kind",
+    "root",
+    "split",
+    "gt",
+    "gt_root",
+    "clip_length",
+    "chunk_size",
+    "frame_offset",
+    "samples",
+)
+
+
+def _changed(saved: dict, asked: dict, section: str, keys) -> list[tuple[str, Any, Any]]:
+    stored = saved.get(section)
+    if not isinstance(stored, dict):
+        return []
+    now = asked.get(section, {})
+    return [
+        (f"{section}.{k}", stored[k], now.get(k))
+        for k in keys
+        if k in stored and stored[k] != now.get(k)
+    ]
+
+
+def check_resume_position(
+    state: dict[str, Any], config: dict[str, Any], clips: dict[str, Any] | None, path: Path
+) -> None:
+    """CheckpointError when the config (or the data) changes which clips the checkpoint's epoch
+    visits or how its position is counted: a resume would skip or repeat clips of the epoch.
+    ``config``: the run's ``Config.to_dict()``; ``clips``: ``clip_list`` of its dataset."""
+    saved = state.get("config")
+    saved = saved if isinstance(saved, dict) else {}
+    diff = [
+        f"{k}={a!r} in the checkpoint (config asks {b!r})"
+        for k, a, b in _changed(saved, config, "train", RESUMED_POSITION)
+    ]
+    named = _changed(saved, config, "data", CLIP_SETTINGS)
+    stored = state.get("clips")
+    if isinstance(stored, dict) and clips is not None:
+        if stored != clips:  # the same clips under other settings (a moved root) resume
+            was, now = stored.get("count"), clips["count"]
+            counts = f" ({was} clips in the checkpoint's run, {now} now)" if was != now else ""
+            if named:
+                diff += [f"{k}={a!r} in the checkpoint (config asks {b!r})" for k, a, b in named]
+                diff[-1] += counts
+            else:
+                root = config.get("data", {}).get("root")
+                diff.append(f"data.root={root!r} holds other clips than when the run began{counts}")
+    else:  # a checkpoint from before the clip list: the settings by name
+        diff += [f"{k}={a!r} in the checkpoint (config asks {b!r})" for k, a, b in named]
+    if diff:
+        raise CheckpointError(
+            f"{path}: cannot resume with another order of clips: {', '.join(diff)}; a resumed "
+            "run goes on inside its epoch at the batch it stopped at, so clips would be "
+            "skipped or repeated: resume without the change, or start a new run from these "
+            "weights (--set train.init_from=CHECKPOINT, another --out)"
+        )

@@ -10,6 +10,10 @@ ground-truth ``flow_gt`` of synthetic drives for ``gt``).
 
 from __future__ import annotations
 
+import hashlib
+import json
+from typing import Any
+
 from torch.utils.data import Dataset
 
 from flowgru.errors import ConfigError
@@ -67,3 +71,29 @@ def build_dataset(cfg: DataConfig, seed: int = 0) -> Dataset:
         crop=(width, height),
         seed=seed,
     )
+
+
+def clip_list(dataset: Dataset) -> dict[str, Any]:
+    """What decides the clip behind each index of an epoch, for a resume to compare (a resumed
+    run goes on at the batch it stopped at, so the same index must still be the same clip):
+    the clip count and a SHA-256 of, for a ``ClipDataset``, the clip length, chunk size and
+    offset, every row (sequence key, chunk) in order and each of those sequences' frame
+    numbers; for ``ToyClips``, the count and the clip length. Where the data lives is not in
+    it (a root moved elsewhere gives the same list); the seed is compared by name."""
+    from flowgru.data.clips import ClipDataset
+
+    if isinstance(dataset, ClipDataset):
+        keys = sorted({key for key, _ in dataset.rows})
+        what = {
+            "length": dataset.length,
+            "chunk": dataset.chunk,
+            "offset": dataset.offset,
+            "rows": [[key, int(chunk)] for key, chunk in dataset.rows],
+            "frames": {key: [int(f) for f in dataset.sequences[key].frames] for key in keys},
+        }
+    elif isinstance(dataset, ToyClips):
+        what = {"toy": len(dataset), "length": dataset.clip_length}
+    else:  # pragma: no cover - every kind above; a new one is compared by its count
+        what = {"count": len(dataset)}
+    digest = hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()
+    return {"count": len(dataset), "sha256": digest}

@@ -39,7 +39,7 @@ from flowgru.model import FlowGRU
 from flowgru.train import checkpoint as ckpt
 from flowgru.train import distributed as dist_utils
 from flowgru.train.config import Config, dump_config
-from flowgru.train.data import build_dataset
+from flowgru.train.data import build_dataset, clip_list
 from flowgru.train.log import Meter, RunLog
 from flowgru.train.state import TrainState, seed_everything
 
@@ -185,6 +185,7 @@ def _train(cfg: Config, out_dir: Path, resume: bool, info: dist_utils.DistInfo) 
         raise ConfigError(
             f"the dataset has {len(dataset)} clips, fewer than one batch of {t.batch_size}"
         )
+    run.clips = clip_list(dataset)  # in each checkpoint: a resume must see the same clips
     total_steps = batches_per_epoch * t.epochs
     if t.max_steps is not None:
         total_steps = min(total_steps, t.max_steps)

@@ -81,6 +81,7 @@ class TrainState:
     step: int = 0
     updates: int = 0
     settings: dict[str, Any] = field(default_factory=dict)  # device numerics, for the log
+    clips: dict[str, Any] | None = None  # the dataset's clip list (train.data.clip_list)
 
     @classmethod
     def build(cls, cfg: Config, device: torch.device) -> TrainState:
@@ -112,6 +113,7 @@ class TrainState:
                 "updates": self.updates,
             },
             "config": cfg.to_dict(),
+            "clips": self.clips,
             "world_size": info.world_size,
         }
 
@@ -122,6 +124,7 @@ class TrainState:
         state = ckpt.load_checkpoint(path)
         ckpt.check_resume_config(state, cfg.model.to_dict(), Path(path))
         ckpt.check_resume_optim(state, cfg.to_dict()["optim"], Path(path))  # kept, not applied
+        ckpt.check_resume_position(state, cfg.to_dict(), self.clips, Path(path))  # no skips
         from flowgru.weights import check_state
 
         check_state(self.net, state.get("model"), str(path))  # kinds, shapes, finite: no cast
