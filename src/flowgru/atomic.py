@@ -28,14 +28,16 @@ _UMASK = _read_umask()  # read once: os.umask is process-wide and not thread-saf
 def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path next to ``path``; on success it is renamed onto ``path``.
 
-    The temporary name is ``.NAME.part`` so that globs for the real extension never pick up a
-    half-written file; writers that infer the format from the file name (matplotlib) can pass
-    ``suffix`` (e.g. ``".png"``), otherwise prefer encoding to bytes and ``write_bytes``.
+    The temporary name is ``.NAME.flowgru-XXXXXXXX.part`` (:data:`PART_PATTERN`): globs for the
+    real extension never pick up a half-written file, and no file of the user's is taken for one
+    (only names with flowgru's tag are ever cleaned up). Writers that infer the format from the
+    file name (matplotlib) can pass ``suffix`` (e.g. ``".png"``), otherwise prefer encoding to
+    bytes and ``write_bytes``.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(
-        prefix=f".{path.name}.",
+        prefix=f".{path.name}.{PART_TAG}",
         suffix=".part" if suffix is None else f".part{suffix}",
         dir=path.parent,
     )
@@ -61,13 +63,21 @@ def write_text(path: str | os.PathLike, text: str) -> None:
     write_bytes(path, text.encode("utf-8"))
 
 
-# ``.NAME.XXXXXXXX.part`` or ``.NAME.XXXXXXXX.part.EXT``: the temporary names of atomic_path
-_PART = re.compile(r"^\..+\.[A-Za-z0-9_]{8}\.part(\.[A-Za-z0-9]+)?$")
+PART_TAG = "flowgru-"
+# ``.NAME.flowgru-XXXXXXXX.part`` or ``.NAME.flowgru-XXXXXXXX.part.EXT``: the temporary names
+# of atomic_path (XXXXXXXX: mkstemp's eight random characters)
+PART_PATTERN = re.compile(r"^\.(?P<target>.+)\.flowgru-[A-Za-z0-9_]{8}\.part(\.[A-Za-z0-9]+)?$")
 
 
 def is_part_file(path: str | os.PathLike) -> bool:
     """True for the temporary file name of an unfinished ``atomic_path`` write."""
-    return bool(_PART.match(Path(path).name))
+    return bool(PART_PATTERN.match(Path(path).name))
+
+
+def part_target(path: str | os.PathLike) -> str | None:
+    """The name of the file a temporary file of ``atomic_path`` was to become (None: not one)."""
+    match = PART_PATTERN.match(Path(path).name)
+    return match["target"] if match else None
 
 
 def remove_orphans(

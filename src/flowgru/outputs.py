@@ -14,7 +14,7 @@
    (``evaluate --table``, ``export --onnx``) is listed in its folder's marker with the SHA-256
    of what was written (:class:`OutputFiles`): one that exists is replaced only when the same
    command wrote it and it is unchanged since, or with ``--overwrite``.
-3. **One orphan pattern**: every temporary file is ``.NAME.XXXXXXXX.part[.EXT]``
+3. **One orphan pattern**: every temporary file is ``.NAME.flowgru-XXXXXXXX.part[.EXT]``
    (:mod:`flowgru.atomic`); :meth:`OutputFolder.remove_orphans` and
    :func:`remove_file_orphans` delete those of a killed run, and only under what flowgru owns.
 """
@@ -273,7 +273,7 @@ class OutputFolder:
 
     def remove_orphans(self) -> list[Path]:
         """Temporary files of a killed run, only under entries flowgru created."""
-        from flowgru.atomic import is_part_file, remove_orphans
+        from flowgru.atomic import part_target, remove_orphans
 
         removed: list[Path] = []
         if not self.folder.is_dir():
@@ -284,30 +284,25 @@ class OutputFolder:
             path = self.folder / entry
             if path.is_dir() and not path.is_symlink():
                 removed += remove_orphans(path)
-        # top-level temporary files of an owned name (.summary.json.XXXXXXXX.part)
+        # top-level temporary files of an owned name (.summary.json.flowgru-XXXXXXXX.part)
         for path in self.folder.glob(".*.part*"):
-            if is_part_file(path) and _part_target(path.name) in self.created | {MARKER}:
+            if part_target(path) in self.created | {MARKER}:
                 path.unlink(missing_ok=True)
                 removed.append(path)
         return removed
 
 
-def _part_target(name: str) -> str:
-    """``.NAME.XXXXXXXX.part[.EXT]`` → ``NAME`` (the file the temporary file was to become)."""
-    stem = name[1:].split(".part", 1)[0]
-    return stem.rsplit(".", 1)[0]
-
-
 def remove_file_orphans(path: PathLike) -> list[Path]:
-    """Delete the temporary files (``.NAME.XXXXXXXX.part*``) a killed write of ``path`` left."""
-    from flowgru.atomic import is_part_file
+    """Delete the temporary files (``.NAME.flowgru-XXXXXXXX.part*``) a killed write of ``path``
+    left."""
+    from flowgru.atomic import part_target
 
     path = Path(path)
     removed = []
     if not path.parent.is_dir():
         return removed
     for tmp in path.parent.glob(f".{_glob_escape(path.name)}.*.part*"):
-        if is_part_file(tmp) and _part_target(tmp.name) == path.name and tmp.is_file():
+        if part_target(tmp) == path.name and tmp.is_file():
             try:
                 tmp.unlink()
             except OSError:

@@ -117,10 +117,10 @@ def test_orphans_are_removed_only_under_owned_entries(tmp_path):
     owned.claim(["depth/0.png", "summary.json"])
     (tmp_path / "o" / "depth").mkdir()
     ours = [
-        tmp_path / "o" / "depth" / ".0.png.abcdefgh.part",
-        tmp_path / "o" / ".summary.json.a1b2c3d4.part",
+        tmp_path / "o" / "depth" / ".0.png.flowgru-abcdefgh.part",
+        tmp_path / "o" / ".summary.json.flowgru-a1b2c3d4.part",
     ]
-    theirs = tmp_path / "o" / ".notes.txt.a1b2c3d4.part"
+    theirs = tmp_path / "o" / ".notes.txt.flowgru-a1b2c3d4.part"
     for p in [*ours, theirs]:
         p.write_bytes(b"")
     assert sorted(owned.remove_orphans()) == sorted(ours)
@@ -129,12 +129,30 @@ def test_orphans_are_removed_only_under_owned_entries(tmp_path):
 
 def test_file_orphans_of_one_name(tmp_path):
     target = tmp_path / "m.safetensors"
-    mine = tmp_path / ".m.safetensors.abcdefgh.part.safetensors"
-    other = tmp_path / ".n.safetensors.abcdefgh.part.safetensors"
-    mine.write_bytes(b"")
-    other.write_bytes(b"")
+    mine = tmp_path / ".m.safetensors.flowgru-abcdefgh.part.safetensors"
+    other = tmp_path / ".n.safetensors.flowgru-abcdefgh.part.safetensors"
+    untagged = tmp_path / ".m.safetensors.abcdefgh.part.safetensors"  # the user's own name
+    for path in (mine, other, untagged):
+        path.write_bytes(b"")
     assert outputs.remove_file_orphans(target) == [mine]
-    assert other.exists()
+    assert other.exists() and untagged.exists()
+
+
+def test_evaluate_keeps_a_users_files_named_like_temporary_files(tmp_path):
+    """A review's case: ``--table ud/t2.md`` deleted ``ud/.t2.md.abcdefgh.part`` (a user's)."""
+    from flowgru.atomic import part_target, write_text
+
+    folder = tmp_path / "ud"
+    folder.mkdir()
+    theirs = [folder / ".t2.md.abcdefgh.part", folder / ".t2.md.ABCDEFGH.part.md"]
+    for path in theirs:
+        path.write_text("precious")
+    assert outputs.remove_file_orphans(folder / "t2.md") == []
+    write_text(folder / "t2.md", "table")
+    assert all(p.read_text() == "precious" for p in theirs)
+    assert part_target(".t2.md.flowgru-Ab_1x9Zq.part.md") == "t2.md"
+    assert part_target(".a.partial.png.flowgru-abcdefgh.part") == "a.partial.png"
+    assert part_target(".t2.md.abcdefgh.part") is None
 
 
 def test_show_escapes_control_characters():
@@ -169,8 +187,8 @@ def test_import_tf_refuses_an_out_that_is_its_checkpoint(tmp_path, release_copy,
 
 def test_import_tf_removes_its_killed_runs_temporary_files(tmp_path, release_copy):
     out = tmp_path / "m.safetensors"
-    orphan = tmp_path / ".m.safetensors.k2j4h5g6.part.safetensors"  # a killed import's
-    other = tmp_path / ".n.safetensors.k2j4h5g6.part.safetensors"  # another file's: kept
+    orphan = tmp_path / ".m.safetensors.flowgru-k2j4h5g6.part.safetensors"  # a killed import's
+    other = tmp_path / ".n.safetensors.flowgru-k2j4h5g6.part.safetensors"  # another file's: kept
     orphan.write_bytes(b"half")
     other.write_bytes(b"half")
     assert main(["import-tf", str(release_copy / "model.ckpt"), "--out", str(out)]) == 0
@@ -182,8 +200,8 @@ def test_synth_adds_drives_to_its_own_root_and_cleans_only_there(tmp_path):
     argv = ["synth", "--out", str(out), "--frames", "2", "--size", "32x24"]
     assert main(argv) == 0
     (out / MARKER).unlink()  # a root written before the marker existed: its DATE is known
-    orphan = out / "2000_01_01" / ".x.png.abcdefgh.part"
-    foreign = out / ".mine.txt.abcdefgh.part"
+    orphan = out / "2000_01_01" / ".x.png.flowgru-abcdefgh.part"
+    foreign = out / ".mine.txt.flowgru-abcdefgh.part"
     orphan.write_bytes(b"")
     foreign.write_bytes(b"theirs")
     assert main([*argv, "--seed", "1"]) == 0

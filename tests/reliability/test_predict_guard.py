@@ -48,7 +48,10 @@ def test_orphaned_part_files_are_removed(tmp_path, frames, tiny_checkpoint):
     out = tmp_path / "out"
     assert _predict(frames, "--out", out, "--checkpoint", tiny_checkpoint) == 0
     # what a run killed while writing leaves, under names flowgru wrote there
-    orphans = [out / ".summary.json.k2j4h5g6.part", out / "depth" / ".0000000000.png.abcdefgh.part"]
+    orphans = [
+        out / ".summary.json.flowgru-k2j4h5g6.part",
+        out / "depth" / ".0000000000.png.flowgru-abcdefgh.part",
+    ]
     for path in orphans:
         path.write_bytes(b"")
     keep = out / "depth" / "notes.part"  # not a temporary name: left alone
@@ -61,12 +64,30 @@ def test_part_files_in_a_foreign_folder_are_left_alone(tmp_path, frames, tiny_ch
     """An --out flowgru did not create: it writes beside the files there, deletes none."""
     out = tmp_path / "out"
     (out / "depth").mkdir(parents=True)
-    foreign = [out / ".notes.txt.k2j4h5g6.part", out / "depth" / ".0.png.abcdefgh.part"]
+    foreign = [
+        out / ".notes.txt.flowgru-k2j4h5g6.part",
+        out / "depth" / ".0.png.flowgru-abcdefgh.part",
+    ]
     for path in foreign:
         path.write_bytes(b"theirs")
     assert _predict(frames, "--out", out, "--checkpoint", tiny_checkpoint) == 0
     assert all(p.read_bytes() == b"theirs" for p in foreign)
     assert len(list((out / "depth").glob("*.png"))) == 3
+
+
+def test_files_named_like_temporary_files_without_flowgru_s_tag_are_the_user_s(
+    tmp_path, frames, tiny_checkpoint
+):
+    """Only ``.NAME.flowgru-XXXXXXXX.part`` is flowgru's; ``.summary.json.abcdefgh.part`` in a
+    folder it writes into (first run or later) is a user's file and stays."""
+    out = tmp_path / "out"
+    out.mkdir()
+    theirs = [out / ".summary.json.abcdefgh.part", out / ".depth.mp4.zzzzzzzz.part.mp4"]
+    for path in theirs:
+        path.write_bytes(b"precious")
+    for _ in range(2):
+        assert _predict(frames, "--out", out, "--checkpoint", tiny_checkpoint) == 0
+        assert all(p.read_bytes() == b"precious" for p in theirs)
 
 
 def test_frames_too_small_for_dis(tmp_path, tiny_checkpoint, capsys):

@@ -61,7 +61,7 @@ def test_force_starts_over_without_stale_checkpoints(tmp_path, config, capsys):
     (run / "checkpoints").mkdir(parents=True)
     (run / "log.jsonl").write_text('{"event": "old"}\n')
     torch.save({"x": 1}, run / "checkpoints" / checkpoint_name(500))
-    orphan = run / "checkpoints" / ".ckpt_00000600.pt.abcd1234.part"
+    orphan = run / "checkpoints" / ".ckpt_00000600.pt.flowgru-abcd1234.part"
     orphan.write_bytes(b"half")
     assert main(["train", "--config", str(config), "--out", str(run), "--force"]) == 0
     assert [step for step, _ in list_checkpoints(run / "checkpoints")] == [1]

@@ -182,7 +182,7 @@ def predict(o: PredictOptions) -> dict[str, Any]:
     _check_memory(o, jobs, settings, streamer.device)
     _resume_settings(o, settings, streamer)
     folder.record()
-    folder.remove_orphans()  # temporary files (.NAME.XXXXXXXX.part) of a killed run
+    folder.remove_orphans()  # temporary files (.NAME.flowgru-XXXXXXXX.part) of a killed run
     sinks = _sinks(o, out, jobs)
     total = None if any(j.count is None for j in jobs) else sum(j.count for j in jobs)
     bar = tqdm(total=total, unit="frame", desc="predict", disable=o.quiet, file=sys.stderr)
