@@ -345,7 +345,15 @@ def p_cuts_past_the_last_frame_strict(t):
 def t_existing_run(t):
     (t / "run").mkdir()
     (t / "run" / "config.yaml").write_text("old: run\n")
+    # a run of a flowgru from before .flowgru_outputs.json: the trainer's start event
+    (t / "run" / "log.jsonl").write_text('{"event": "start", "world_size": 1}\n')
     return _train(t), [f"{t}/run", "--resume", "--force"]
+
+
+def t_run_like_files_of_the_users(t):
+    (t / "run").mkdir()
+    (t / "run" / "config.yaml").write_text("old: run\n")  # no log of flowgru's: the user's
+    return _train(t, None, "--force"), [f"{t}/run/config.yaml", "was not written by flowgru train"]
 
 
 def t_out_is_file(t):
@@ -1052,6 +1060,7 @@ CASES = [
         p_cuts_key_of_no_sequence_strict,
         p_cuts_past_the_last_frame_strict,
         t_existing_run,
+        t_run_like_files_of_the_users,
         t_out_is_file,
         t_config_missing,
         t_invalid_yaml,

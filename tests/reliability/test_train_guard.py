@@ -45,10 +45,9 @@ def _snapshot(folder):
 
 def test_existing_run_needs_resume_or_force(tmp_path, config, capsys):
     run = tmp_path / "run"
-    (run / "checkpoints").mkdir(parents=True)
-    (run / "config.yaml").write_text("old: run\n")
-    torch.save({"x": 1}, run / "checkpoints" / checkpoint_name(500))
+    assert main(["train", "--config", str(config), "--out", str(run)]) == 0
     before = _snapshot(run)
+    capsys.readouterr()
     rc = main(["train", "--config", str(config), "--out", str(run)])
     err = capsys.readouterr().err
     assert rc == 1 and str(run) in err and "--resume" in err and "--force" in err
@@ -56,10 +55,50 @@ def test_existing_run_needs_resume_or_force(tmp_path, config, capsys):
     assert _snapshot(run) == before  # nothing written or lost
 
 
+def test_force_never_deletes_a_folder_of_run_like_files_flowgru_did_not_write(
+    tmp_path, config, capsys
+):
+    """A review's case: --out holding the user's model.safetensors, config.yaml, log.jsonl and
+    checkpoints/ckpt_00000099.pt, no record of flowgru's: --force deleted all four."""
+    run = tmp_path / "theirs"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "config.yaml").write_text("# mine\n")
+    (run / "log.jsonl").write_text('{"note": "my own log"}\n')
+    (run / "model.safetensors").write_bytes(b"my weights")
+    torch.save({"x": 1}, run / "checkpoints" / checkpoint_name(99))
+    before = _snapshot(run)
+    for flag in ("--force", "--resume"):
+        rc = main(["train", "--config", str(config), "--out", str(run), flag])
+        err = capsys.readouterr().err
+        assert rc == 1 and "was not written by flowgru train" in err and err.count("\n") == 1
+        assert _snapshot(run) == before
+
+
+def test_a_config_of_the_users_inside_out_is_never_written_over(tmp_path, config, capsys):
+    """A review's case: ``--config tru4/config.yaml --out tru4 --force`` replaced the user's
+    config (comments and all) with the resolved one."""
+    run = tmp_path / "tru4"
+    run.mkdir()
+    own = run / "config.yaml"
+    own.write_text(config.read_text() + "# precious\n")
+    before = _snapshot(run)
+    for flags in ([], ["--force"], ["--resume"]):
+        rc = main(["train", "--config", str(own), "--out", str(run), *flags])
+        err = capsys.readouterr().err
+        assert rc == 1 and "--config" in err and err.count("\n") == 1, err
+        assert _snapshot(run) == before
+    # the run's own copy, which flowgru wrote, resumes the run
+    out = tmp_path / "run"
+    assert main(["train", "--config", str(config), "--out", str(out)]) == 0
+    argv = ["train", "--config", str(out / "config.yaml"), "--out", str(out), "--resume"]
+    assert main([*argv, "--set", "train.max_steps=2"]) == 0
+
+
 def test_force_starts_over_without_stale_checkpoints(tmp_path, config, capsys):
     run = tmp_path / "run"
     (run / "checkpoints").mkdir(parents=True)
-    (run / "log.jsonl").write_text('{"event": "old"}\n')
+    # a run of a flowgru from before the record: its log's first line is the trainer's
+    (run / "log.jsonl").write_text('{"event": "start", "world_size": 1, "old": 1}\n')
     torch.save({"x": 1}, run / "checkpoints" / checkpoint_name(500))
     orphan = run / "checkpoints" / ".ckpt_00000600.pt.flowgru-abcd1234.part"
     orphan.write_bytes(b"half")
