@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import shutil
 
 import pytest
@@ -157,9 +158,12 @@ def test_a_tampered_or_shared_cache_is_never_loaded(tmp_path, monkeypatch):
     and it and its folder are this user's alone; otherwise it is rebuilt, and a folder others
     may write is not built into."""
     monkeypatch.setenv("FLOWGRU_CACHE", str(tmp_path))
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "config"))
     built = native._build()
     key = native._key()
     assert native._trusted(built, key)
+    secret = tmp_path / "config" / "flowgru" / "native.key"
+    assert secret.stat().st_mode & 0o777 == 0o600 and len(secret.read_bytes()) == 32
     original = built.read_bytes()
     built.write_bytes(original + b"\0")  # another library under the same name
     assert not native._trusted(built, key)
@@ -168,6 +172,17 @@ def test_a_tampered_or_shared_cache_is_never_loaded(tmp_path, monkeypatch):
     built.with_name(native.DIGEST).write_text(f"{key} {'0' * 64}\n")  # a forged record
     assert not native._trusted(built, key)
     assert native._build() == built and native._trusted(built, key)
+    # a review's case: a cache unpacked from elsewhere whose record holds the library's plain
+    # SHA-256 (self-attesting) is not this user's build
+    digest = hashlib.sha256(built.read_bytes()).hexdigest()
+    built.with_name(native.DIGEST).write_text(f"{key} {digest}\n")
+    assert not native._trusted(built, key)
+    assert native._build() == built and native._trusted(built, key)
+    # the same cache, signed by another user's secret: not trusted either
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "other_user"))
+    assert not native._trusted(built, key)
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "config"))
+    assert native._trusted(built, key)
     built.parent.chmod(0o777)  # a folder anyone may write: not trusted, not built into
     try:
         assert not native._trusted(built, key)
@@ -175,6 +190,24 @@ def test_a_tampered_or_shared_cache_is_never_loaded(tmp_path, monkeypatch):
         assert elsewhere.parent != built.parent and elsewhere.is_file()
     finally:
         built.parent.chmod(0o700)
+
+
+@needs_compiler
+def test_without_a_private_secret_nothing_cached_is_loaded(tmp_path, monkeypatch):
+    """A secret readable by others (or none that can be kept) signs nothing: each process
+    builds its own library in a private temporary folder."""
+    monkeypatch.setenv("FLOWGRU_CACHE", str(tmp_path))
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "config"))
+    built = native._build()
+    secret = tmp_path / "config" / "flowgru" / "native.key"
+    secret.chmod(0o644)
+    try:
+        assert not native._trusted(built, native._key())
+        elsewhere = native._build()
+        assert elsewhere.parent != built.parent and elsewhere.is_file()
+        assert not elsewhere.with_name(native.DIGEST).exists()
+    finally:
+        secret.chmod(0o600)
 
 
 @pytest.mark.parametrize("threads", [1, 2, 3])

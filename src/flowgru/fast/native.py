@@ -17,16 +17,20 @@ The C file is compiled once per machine with the system's C compiler (``$CC``, e
 OpenMP, ``-march`` for the CPU or for its ISA cap (:mod:`flowgru.fast.capability`), no fast-math,
 no contraction into fused multiply-adds) into
 ``$FLOWGRU_CACHE`` (default ``~/.cache/flowgru``)/native/<hash>/ and loaded with ctypes; it runs
-on the threads of PyTorch's own OpenMP runtime. Where there is no compiler, the build fails,
-``FLOWGRU_NATIVE=0`` is set, or an input does not fit (not on the CPU, a gradient needed,
-not a channels-last map or a channel slice of one), each function runs the PyTorch ops it
-stands for: the same values, only slower.
+on the threads of PyTorch's own OpenMP runtime. A cached library is loaded only with this
+user's signature (an HMAC-SHA256 under a secret kept outside the cache, in
+``$XDG_CONFIG_HOME`` (default ``~/.config``)/flowgru/native.key, mode 0600): a cache copied,
+unpacked or planted from elsewhere carries no valid signature and is rebuilt. Where there is
+no compiler, the build fails, ``FLOWGRU_NATIVE=0`` is set, or an input does not fit (not on
+the CPU, a gradient needed, not a channels-last map or a channel slice of one), each function
+runs the PyTorch ops it stands for: the same values, only slower.
 """
 
 from __future__ import annotations
 
 import ctypes
 import hashlib
+import hmac
 import logging
 import os
 import platform
@@ -44,7 +48,8 @@ from flowgru.fast.cat import _compiling
 _log = logging.getLogger(__name__)
 _SOURCE = Path(__file__).with_name("native.c")
 _FLAGS = ["-ffp-contract=off", "-fopenmp", "-shared", "-fPIC"]
-DIGEST = "flowgru_native.sha256"  # beside the library: the build key and the library's SHA-256
+DIGEST = "flowgru_native.sha256"  # beside the library: the build key and its signature
+SECRET_BYTES = 32
 _UNSET = object()
 _library: object = _UNSET  # ctypes.CDLL, None where unavailable, _UNSET before the first try
 
@@ -80,43 +85,82 @@ def _key() -> str:
     return hashlib.sha256(b"\0".join(parts)).hexdigest()
 
 
-def _digest(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+def _secret_path() -> Path:
+    root = os.environ.get("XDG_CONFIG_HOME") or Path.home() / ".config"
+    return Path(root, "flowgru", "native.key")
 
 
-def _private(path: Path) -> bool:
-    """``path`` belongs to this user and no one else may write it (always true without uids)."""
+def _secret() -> bytes | None:
+    """This user's signing secret (created on first use, 0600, outside the cache); None where
+    it cannot be kept private (then nothing cached is ever loaded)."""
+    path = _secret_path()
+    try:
+        if not path.exists():
+            path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
+            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".native.key.")  # mode 0600
+            try:
+                os.write(fd, os.urandom(SECRET_BYTES))
+                os.close(fd)
+                os.link(tmp, path)  # never replaces a secret another process made meanwhile
+            except FileExistsError:
+                pass
+            finally:
+                os.unlink(tmp)
+        if not (_private(path, readable=False) and _private(path.parent)):
+            return None
+        secret = path.read_bytes()
+    except OSError:
+        return None
+    return secret if len(secret) == SECRET_BYTES else None
+
+
+def _signature(path: Path, key: str, secret: bytes) -> str:
+    """HMAC-SHA256 of the build key and the library's bytes under this user's secret."""
+    return hmac.new(secret, key.encode() + b"\0" + path.read_bytes(), hashlib.sha256).hexdigest()
+
+
+def _private(path: Path, *, readable: bool = True) -> bool:
+    """``path`` belongs to this user and no one else may write it (nor read it, with
+    ``readable=False``); always true without uids."""
     if not hasattr(os, "getuid"):
         return True
     st = path.stat()
-    return st.st_uid == os.getuid() and not st.st_mode & 0o022
+    others = 0o022 if readable else 0o077
+    return st.st_uid == os.getuid() and not st.st_mode & others
 
 
 def _trusted(target: Path, key: str) -> bool:
-    """A cached library may be loaded: it and its folder are private to this user, and its
-    recorded digest (``DIGEST``, written by the build from the same key) matches its bytes.
-    Anything else in a shared or writable ``FLOWGRU_CACHE`` could hand over code."""
+    """A cached library may be loaded: it and its folder are private to this user, and the
+    record beside it (``DIGEST``) holds the build key and this user's signature of its bytes,
+    which only a build by this user could write. Anything else in a shared, copied or
+    unpacked ``FLOWGRU_CACHE`` could hand over code."""
+    secret = _secret()
+    if secret is None:
+        return False
     try:
         record = target.with_name(DIGEST).read_text(encoding="ascii").split()
-        return _private(target) and _private(target.parent) and record == [key, _digest(target)]
+        if not (_private(target) and _private(target.parent)) or len(record) != 2:
+            return False
+        return record[0] == key and hmac.compare_digest(record[1], _signature(target, key, secret))
     except (OSError, UnicodeDecodeError):
         return False
 
 
 def _build() -> Path:
     """The compiled library: the cached one where :func:`_trusted`, else built into the cache
-    (atomically: a concurrent build by another process leaves one whole file) with its digest
-    recorded; into a private temporary folder where the cache folder is not this user's
-    alone or cannot be written."""
+    (atomically: a concurrent build by another process leaves one whole file) with its
+    signature recorded; into a private temporary folder where the cache folder is not this
+    user's alone or cannot be written, or no private secret can be kept."""
     compiler = capability.c_compiler()
     key = _key()
     target = _cache_dir() / key[:16] / "flowgru_native.so"
     if target.exists() and _trusted(target, key):
         return target
     folder = target.parent
+    secret = _secret()
     try:
         folder.mkdir(parents=True, exist_ok=True, mode=0o700)
-        usable = _private(folder) and os.access(folder, os.W_OK)
+        usable = secret is not None and _private(folder) and os.access(folder, os.W_OK)
     except OSError:
         usable = False
     if not usable:  # build for this process only
@@ -133,9 +177,12 @@ def _build() -> Path:
             timeout=120,
         )
         os.chmod(partial, 0o755)
-        record = f"{key} {_digest(partial)}\n"
-        os.replace(partial, target)
-        write_text(target.with_name(DIGEST), record)
+        if usable:
+            record = f"{key} {_signature(partial, key, secret)}\n"  # type: ignore[arg-type]
+            os.replace(partial, target)
+            write_text(target.with_name(DIGEST), record)
+        else:
+            os.replace(partial, target)
     finally:
         partial.unlink(missing_ok=True)
     return target
