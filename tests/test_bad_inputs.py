@@ -415,6 +415,7 @@ def t_resume_and_force(t):
 def t_resume_other_width(t):
     run = t / "run"
     (run / "checkpoints").mkdir(parents=True)
+    (run / "log.jsonl").write_text('{"event": "start", "world_size": 1}\n')  # flowgru's run
     cfg = {"model": {"width": 0.25}}
     torch.save(
         {"model": {}, "optimizer": {}, "position": {}, "config": cfg},
@@ -439,6 +440,7 @@ def t_foreign_checkpoints_folder_resume(t):
 def t_resume_other_lr(t):
     run = t / "run"
     (run / "checkpoints").mkdir(parents=True)
+    (run / "log.jsonl").write_text('{"event": "start", "world_size": 1}\n')  # flowgru's run
     cfg = {"model": {"width": 0.125}, "optim": {"lr": 1e-3, "milestones": [100, 140, 170]}}
     torch.save(
         {"model": {}, "optimizer": {}, "position": {}, "config": cfg},
@@ -463,6 +465,7 @@ def t_init_from_blocked_pickle(t):
 def t_resume_other_batch_size(t):
     run = t / "run"
     (run / "checkpoints").mkdir(parents=True)
+    (run / "log.jsonl").write_text('{"event": "start", "world_size": 1}\n')  # flowgru's run
     cfg = {"model": {"width": 0.125}, "train": {"batch_size": 2, "seed": 0}}
     torch.save(
         {"model": {}, "optimizer": {}, "position": {}, "config": cfg},
@@ -483,6 +486,22 @@ def t_yaml_key_not_a_name(t):
 
 def t_yaml_nested_too_deeply(t):
     return _train(t, "a: " + "[" * 20000 + "]" * 20000 + "\n"), [f"{t}/cfg.yaml", "too deeply"]
+
+
+def t_yaml_alias_bomb(t):
+    # nine nested levels of ten aliases: 10⁹ values from 1 KB (it hung expanding them)
+    lines = ["a0: &a0 [x, x, x, x, x, x, x, x, x, x]"]
+    for i in range(1, 10):
+        lines.append(f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 10) + "]")
+    text = "\n".join(lines) + "\nmodel:\n  memory: *a9\n"
+    return _train(t, text), [f"{t}/cfg.yaml", "more than 100,000 values", "aliases"]
+
+
+def t_yaml_alias_inside_itself(t):
+    return _train(t, "model:\n  memory: &m [*m]\n"), [
+        f"{t}/cfg.yaml",
+        "refers to a value that holds it",
+    ]
 
 
 def t_set_duplicate_key(t):
@@ -1082,6 +1101,8 @@ CASES = [
         t_duplicate_yaml_key,
         t_yaml_key_not_a_name,
         t_yaml_nested_too_deeply,
+        t_yaml_alias_bomb,
+        t_yaml_alias_inside_itself,
         t_set_duplicate_key,
         t_workers_negative,
         t_val_every_zero,

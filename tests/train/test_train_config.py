@@ -76,6 +76,21 @@ def test_set_overrides_use_yaml_typing():
     assert config_from_dict(cfg.to_dict()) == cfg  # round trip
 
 
+@pytest.mark.parametrize(
+    "text, value", [("1e-3", 1e-3), ("2E+4", 2e4), (".5e1", 5.0), ("1.5e-4", 1.5e-4)]
+)
+def test_exponent_notation_is_a_number_in_float_fields(tmp_path, text, value):
+    """YAML 1.1 reads ``1e-3`` (no '.') as text: a float field takes it as the number."""
+    path = tmp_path / "c.yaml"
+    path.write_text(f"optim:\n  lr: {text}\n")
+    assert load_config(path).optim.lr == value
+    assert load_config(None, [f"optim.lr={text}"]).optim.lr == value
+    with pytest.raises(ConfigError, match="must be an integer"):
+        load_config(None, [f"train.bptt={text}"])  # an integer field is not rounded into
+    with pytest.raises(ConfigError, match="must be a number"):
+        load_config(None, ["optim.lr=1e-3x"])
+
+
 def test_broken_yaml_file_on_the_command_line(tmp_path):
     cfg = tiny_config()
     cfg["train"]["batchsize"] = 4

@@ -16,6 +16,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
+import reprlib
 import types
 import typing
 from dataclasses import dataclass, field
@@ -185,41 +187,55 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
         raise errors[0]
     if origin is typing.Literal:
         if value not in typing.get_args(tp):
-            raise ConfigError(f"{key} must be one of {list(typing.get_args(tp))}, got {value!r}")
+            choices = list(typing.get_args(tp))
+            raise ConfigError(f"{key} must be one of {choices}, got {_show(value)}")
         return value
     if origin in (list, tuple):
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{key} must be a list, got {value!r}")
+            raise ConfigError(f"{key} must be a list, got {_show(value)}")
         (item,) = typing.get_args(tp)[:1] or (Any,)
         return [_coerce(v, item, f"{key}[{i}]") for i, v in enumerate(value)]
     if tp is Any:
         return value
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{key} must be true or false, got {value!r}")
+            raise ConfigError(f"{key} must be true or false, got {_show(value)}")
         return value
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{key} must be an integer, got {value!r}")
+            raise ConfigError(f"{key} must be an integer, got {_show(value)}")
         return value
     if tp is float:
+        if isinstance(value, str) and _EXPONENT.match(value.strip()):
+            value = float(value)  # YAML 1.1 reads 1e-3 (no '.') as text
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{key} must be a number, got {value!r}")
+            raise ConfigError(f"{key} must be a number, got {_show(value)}")
         if not math.isfinite(value):
-            raise ConfigError(f"{key} must be a finite number, got {value!r}")
+            raise ConfigError(f"{key} must be a finite number, got {_show(value)}")
         return float(value)
     if tp is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{key} must be a string, got {value!r}")
+            raise ConfigError(f"{key} must be a string, got {_show(value)}")
         return value
     raise ConfigError(f"{key}: unsupported type {_type_name(tp)}")  # pragma: no cover
+
+
+# a number in exponent notation without a '.', which YAML 1.1 reads as a string ('1e-3')
+_EXPONENT = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$")
+_REPR = reprlib.Repr()  # keyword arguments need Python 3.12
+_REPR.maxlevel, _REPR.maxlist, _REPR.maxdict, _REPR.maxstring, _REPR.maxother = 3, 6, 6, 60, 60
+
+
+def _show(value: Any) -> str:
+    """``repr`` of a config value, shortened (a value may be large: lists of lists)."""
+    return _REPR.repr(value)
 
 
 def _build_section(name: str, cls: type, values: Any) -> Any:
     if values is None:
         values = {}
     if not isinstance(values, dict):
-        raise ConfigError(f"config section '{name}' must be a mapping, got {values!r}")
+        raise ConfigError(f"config section '{name}' must be a mapping, got {_show(values)}")
     fields = {f.name: f for f in dataclasses.fields(cls)}
     hints = typing.get_type_hints(cls)
     unknown = sorted(set(values) - set(fields))
@@ -298,7 +314,7 @@ def config_from_dict(data: dict[str, Any] | None) -> Config:
         if name == "model":
             values = data.get(name) or {}
             if not isinstance(values, dict):
-                raise ConfigError(f"config section 'model' must be a mapping, got {values!r}")
+                raise ConfigError(f"config section 'model' must be a mapping, got {_show(values)}")
             hints = typing.get_type_hints(ModelConfig)
             valid = sorted(hints)
             bad = sorted(set(values) - set(valid))
@@ -346,6 +362,54 @@ def _mapping(loader: _StrictLoader, node: yaml.MappingNode, deep: bool = False) 
 
 
 _StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _mapping)
+
+MAX_NODES = 100_000  # a config's values, counted with every alias expanded
+
+
+def _expanded_size(root: yaml.Node) -> int:
+    """The number of values the document holds with its aliases expanded (each alias is
+    the node it names again: nine nested levels of ten are 10⁹ values in 2 KB), counted
+    once per node; ConstructorError past :data:`MAX_NODES` or for a node inside itself."""
+    sizes: dict[int, int] = {}
+    active: set[int] = set()
+
+    def size(node: yaml.Node) -> int:
+        key = id(node)
+        if key in sizes:
+            return sizes[key]
+        if key in active:
+            raise yaml.constructor.ConstructorError(
+                None, None, "an alias refers to a value that holds it", node.start_mark
+            )
+        active.add(key)
+        total = 1
+        if isinstance(node, yaml.SequenceNode):
+            total += sum(size(item) for item in node.value)
+        elif isinstance(node, yaml.MappingNode):
+            total += sum(size(k) + size(v) for k, v in node.value)
+        active.discard(key)
+        if total > MAX_NODES:
+            raise yaml.constructor.ConstructorError(
+                None,
+                None,
+                f"more than {MAX_NODES:,} values once its aliases are expanded",
+                node.start_mark,
+            )
+        sizes[key] = total
+        return total
+
+    return size(root)
+
+
+def _single_data(loader: _StrictLoader) -> Any:
+    node = loader.get_single_node()
+    if node is None:
+        return None
+    _expanded_size(node)  # before anything is built from it
+    return loader.construct_document(node)
+
+
+_StrictLoader.get_single_data = _single_data  # type: ignore[method-assign]
 
 
 def load_yaml(text: str) -> Any:
