@@ -73,3 +73,47 @@ def test_tf_index_offset_beyond_the_shard_is_one_clear_error():
     ckpt.entries[name] = dataclasses.replace(ckpt.entries[name], offset=2**64 - 1)
     with pytest.raises(CheckpointError, match="damaged index"):
         ckpt.read(name)
+
+
+def _frames(folder, ext, count=3):
+    folder.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(count):
+        image = rng.integers(0, 256, (32, 64, 3), np.uint8)
+        assert cv2.imwrite(str(folder / f"{i:010d}{ext}"), image)
+    return folder
+
+
+@pytest.mark.parametrize("ext,kind", [(".jpg", "truncated JPEG"), (".png", "truncated PNG")])
+def test_truncated_frame_is_refused_in_one_line_naming_it(tmp_path, capfd, ext, kind):
+    """A JPEG cut to half its bytes decoded as half grey (libjpeg only warned on stderr) and
+    predict wrote its depth; a cut PNG was refused, with stray libpng lines on stderr."""
+    from reliability_helpers import snapshot
+
+    from flowgru.cli import main
+
+    frames = _frames(tmp_path / "f", ext)
+    cut = frames / f"0000000001{ext}"
+    cut.write_bytes(cut.read_bytes()[: cut.stat().st_size // 2])
+    with pytest.raises(DataError, match=kind) as err:
+        read_rgb(cut)
+    assert str(cut) in str(err.value)
+    before = snapshot(tmp_path)
+    capfd.readouterr()
+    argv = ["predict", str(frames), "--out", str(tmp_path / "o"), "--size", "64x32"]
+    assert main(argv + ["--quiet", "--no-video", "--device", "cpu"]) == 1
+    err = capfd.readouterr().err  # the file descriptor: OpenCV's own lines would show here
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and str(cut) in lines[0] and kind in lines[0], err
+    assert snapshot(tmp_path) == before  # no depth written, no --out left behind
+
+
+def test_jpeg_padded_after_its_end_marker_is_read(tmp_path):
+    frames = _frames(tmp_path / "f", ".jpg", count=1)
+    path = frames / "0000000000.jpg"
+    whole = read_rgb(path)
+    path.write_bytes(path.read_bytes() + b"\x00" * 7 + b"\xff" * 3)
+    np.testing.assert_array_equal(read_rgb(path), whole)
+    path.write_bytes(path.read_bytes() + b"trailer")  # anything else after it is refused
+    with pytest.raises(DataError, match="end-of-image marker FF D9"):
+        read_rgb(path)

@@ -7,6 +7,7 @@ depth comes from, and where a prediction or a cached flow of each frame belongs
 
 from __future__ import annotations
 
+import os
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -66,21 +67,85 @@ def image_size(path: Path) -> tuple[int, int]:
     return read_rgb(path).shape[:2]
 
 
-def read_rgb(path: str | Path) -> np.ndarray:
-    """Read an image as H×W×3 uint8 RGB; unreadable or truncated → DataError naming it."""
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+PNG_END = b"IEND\xaeB`\x82"  # type and CRC of the IEND chunk, the last chunk of every PNG
+JPEG_START, JPEG_END = b"\xff\xd8", b"\xff\xd9"  # SOI and EOI markers
+
+
+def _complete(start: bytes, end: bytes) -> bool:
+    """Whether a file whose first bytes are ``start`` and last bytes ``end`` is complete: a PNG
+    holds its closing IEND chunk, a JPEG ends with the end-of-image marker (0x00 / 0xFF padding
+    after it aside); other formats are left to their decoder."""
+    if start[:8] == PNG_SIGNATURE:
+        return PNG_END in end
+    if start[:2] == JPEG_START:
+        return end.rstrip(b"\x00\xff").endswith(JPEG_END)
+    return True
+
+
+def check_complete(data: bytes, path: Path) -> None:
+    """DataError naming ``path`` when ``data``, the bytes of a PNG or JPEG, are cut short:
+    OpenCV decodes a cut JPEG as partly grey (libjpeg only warns on stderr) and refuses a cut
+    PNG with stray libpng lines."""
+    if _complete(data, data):
+        return
+    if data[:8] == PNG_SIGNATURE:
+        raise DataError(f"{path}: truncated PNG (no IEND chunk: the file is cut short)")
+    raise DataError(
+        f"{path}: truncated JPEG (it does not end with the end-of-image marker FF D9: "
+        "the file is cut short, or holds data after the image)"
+    )
+
+
+def check_tail(path: Path, tail: int = 4096) -> None:
+    """:func:`check_complete` from the first and last bytes of the file (the whole file only
+    where its last ``tail`` bytes do not decide): cheap enough for every frame before any work."""
+    try:
+        with open(path, "rb") as f:
+            start = f.read(8)
+            size = f.seek(0, os.SEEK_END)
+            f.seek(max(8, size - tail))
+            end = f.read()
+    except OSError as exc:
+        raise DataError(f"{path}: image unreadable ({exc.strerror or exc})") from None
+    if not _complete(start, end):
+        check_complete(path.read_bytes(), path)
+
+
+def read_image_bytes(path: str | Path) -> bytes:
+    """The bytes of an image file, after :func:`flowgru.arrays.check_image_header`."""
     path = Path(path)
     if not path.is_file():
         raise DataError(f"{path}: image not found")
-    from flowgru.arrays import check_image_header, to_rgb8
+    from flowgru.arrays import check_image_header
 
     check_image_header(path, "frame")
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    try:
+        return path.read_bytes()
+    except OSError as exc:
+        raise DataError(f"{path}: image unreadable ({exc.strerror or exc})") from None
+
+
+def decode_rgb(data: bytes, path: str | Path) -> np.ndarray:
+    """The bytes of an image file (``path`` names it) as H×W×3 uint8 RGB; a truncated or
+    undecodable file → DataError naming it."""
+    from flowgru.arrays import to_rgb8
+
+    path = Path(path)
+    check_complete(data, path)
+    buf = np.frombuffer(data, dtype=np.uint8)
+    image = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
     if image is None:  # 32-bit float TIFFs decode only unchanged
-        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        image = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf.size else None
         if image is None:
             raise DataError(f"{path}: not a readable image (corrupt or truncated)")
         return to_rgb8(image, path)
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def read_rgb(path: str | Path) -> np.ndarray:
+    """Read an image as H×W×3 uint8 RGB; unreadable or truncated → DataError naming it."""
+    return decode_rgb(read_image_bytes(path), path)
 
 
 def check_frames(frames: list[int], paths: dict[int, Path], check_sizes: bool) -> tuple[int, int]:

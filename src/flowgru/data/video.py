@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from flowgru.data.naming import check_unique_frames, natural_sorted
-from flowgru.data.sequence import image_size, png_size, read_rgb
+from flowgru.data.sequence import check_tail, image_size, png_size, read_rgb
 from flowgru.errors import DataError
 
 VIDEO_EXTENSIONS = (".mp4", ".avi", ".mkv", ".mov", ".webm", ".m4v")
@@ -201,7 +201,10 @@ def check_not_also_images(folder: Path, reading: str) -> None:
 
 def _check_png_sizes(files: list[Path], size: tuple[int, int]) -> None:
     """DataError before any work when a PNG frame's header gives another size than the first
-    frame's (other formats are checked as they are decoded)."""
+    frame's (other formats are checked as they are decoded), or a PNG or JPEG frame is cut
+    short (:func:`flowgru.data.sequence.check_tail`)."""
+    for path in files:
+        check_tail(path)
     for path in files[1:]:
         other = png_size(path) if path.suffix.lower() == ".png" else None
         if other is not None and other != size:
