@@ -25,3 +25,21 @@ def test_demo_writes_video_plot_and_tables(tmp_path, capsys):
     assert (out / "tdt.png").stat().st_size > 1000
     pngs = sorted((out / "pred" / "flowgru").rglob("*.png"))
     assert len(pngs) == 6
+
+
+def test_demo_refuses_an_unknown_flow_before_any_work(tmp_path, capsys):
+    """``--flow evil`` rendered the 60-frame drive (~30 s), then failed naming choices that
+    included ``file``, which demo cannot use, and left ``--out/data`` behind."""
+    import pytest
+
+    out = tmp_path / "demo"
+    for bad in ("evil", "file"):
+        with pytest.raises(SystemExit) as exit_:
+            main(["demo", "--out", str(out), "--flow", bad])
+        assert exit_.value.code == 2
+        err = capsys.readouterr().err
+        assert f"argument --flow: invalid choice: '{bad}'" in err
+        choices = err.split("choose from", 1)[1]  # only what demo can use
+        assert "dis" in choices and "farneback" in choices and "file" not in choices
+        assert "Traceback" not in err
+        assert not out.exists()

@@ -16,13 +16,17 @@ import argparse
 import time
 from pathlib import Path
 
+from flowgru.choices import FLOW_METHODS
+
 
 def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     p = subparsers.add_parser(name, help=help_text, description=__doc__.split("\n\n")[1])
     p.add_argument("--out", type=Path, default=Path("flowgru_demo"), help="output folder")
     p.add_argument("--seed", type=int, default=4242, help="seed of the drive (unseen)")
     p.add_argument("--frames", type=int, default=60, help="frames of the drive")
-    p.add_argument("--flow", default="dis", help="flow backend the models see (dis)")
+    p.add_argument(  # checked by the parser, before the drive is rendered
+        "--flow", default="dis", choices=FLOW_METHODS, help="flow the models see (default dis)"
+    )
     p.add_argument(
         "--device",
         default="cpu",
