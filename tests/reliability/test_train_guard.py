@@ -180,6 +180,32 @@ def test_resume_with_other_optimiser_settings_is_refused(tmp_path, config, capsy
     assert [step for step, _ in list_checkpoints(run / "checkpoints")][-1] == 2
 
 
+def test_resume_refuses_other_loss_weights_and_records_what_it_changed(tmp_path, config, capsys):
+    """A review's case: ``--resume --set loss.flow=10`` was applied silently and config.yaml
+    rewritten as if the whole run had used it. Loss weights are the run's objective: refused
+    in one line; a change a resume may make (max_steps, epochs) is said and logged."""
+    import json
+
+    run = tmp_path / "run"
+    argv = ["train", "--config", str(config), "--out", str(run)]
+    assert main(argv) == 0
+    before = _snapshot(run)
+    capsys.readouterr()
+    more = ["--set", "train.max_steps=2", "--set", "train.epochs=2"]
+    rc = main([*argv, "--resume", *more, "--set", "loss.flow=10"])
+    err = capsys.readouterr().err
+    assert rc == 1 and err.count("\n") == 1 and checkpoint_name(1) in err, err
+    assert "loss.flow=0.05 in the checkpoint (config asks 10.0)" in err
+    assert _snapshot(run) == before
+    assert main([*argv, "--resume", *more]) == 0
+    err = capsys.readouterr().err
+    assert "resuming with changed settings: train.epochs=1 -> 2, train.max_steps=1 -> 2" in err
+    starts = [e for e in map(json.loads, (run / "log.jsonl").read_text().splitlines())]
+    starts = [e for e in starts if e["event"] == "start"]
+    assert starts[0]["changed"] is None
+    assert starts[1]["changed"] == {"train.epochs": [1, 2], "train.max_steps": [1, 2]}
+
+
 def test_a_run_refused_before_writing_leaves_no_new_out(tmp_path, config, capsys):
     """A train.init_from that is refused (here: missing) leaves no empty --out behind."""
     run = tmp_path / "run"

@@ -216,6 +216,34 @@ def check_resume_optim(state: dict[str, Any], optim: dict[str, Any], path: Path)
         )
 
 
+def check_resume_loss(state: dict[str, Any], config: dict[str, Any], path: Path) -> None:
+    """CheckpointError when the config asks for other loss weights than the checkpoint's run
+    trained with: the objective is the run's, as its optimiser settings are."""
+    saved = state.get("config")
+    diff = _changed(saved if isinstance(saved, dict) else {}, config, "loss", config["loss"])
+    if diff:
+        asked = ", ".join(f"{k}={a!r} in the checkpoint (config asks {b!r})" for k, a, b in diff)
+        raise CheckpointError(
+            f"{path}: cannot resume with other loss weights: {asked}; a resumed run keeps its "
+            "objective: resume without the change, or start a new run from these weights "
+            "(--set train.init_from=CHECKPOINT, another --out)"
+        )
+
+
+def resume_changes(state: dict[str, Any], config: dict[str, Any]) -> dict[str, list[Any]]:
+    """Every setting the resumed run takes from the config where the checkpoint's run had
+    another (those a resume may change: epochs, max_steps, bptt, workers, ...):
+    ``{"section.key": [checkpoint's, now]}``, for the log's ``start`` event."""
+    saved = state.get("config")
+    saved = saved if isinstance(saved, dict) else {}
+    changed: dict[str, list[Any]] = {}
+    for section, values in config.items():
+        if isinstance(values, dict):
+            for key, old, new in _changed(saved, config, section, values):
+                changed[key] = [old, new]
+    return changed
+
+
 # what fixes where a resumed run goes on: it continues epoch E at batch B of the epoch's
 # shuffled order of clips, so B must count batches of the same global size, the order must be
 # the same shuffle (and each clip the same frames and crop: the seed draws them), and each

@@ -198,6 +198,9 @@ def _train(cfg: Config, out_dir: Path, resume: bool, info: dist_utils.DistInfo) 
     log = RunLog(out_dir, info.is_main, t.tensorboard)
     if info.is_main and info.device_reason != "requested":
         print(f"train.device {info.device_reason}", file=sys.stderr)  # what auto chose
+    if info.is_main and run.resume_changes:  # applied from here on: said, and in the log
+        changes = ", ".join(f"{k}={a!r} -> {b!r}" for k, (a, b) in run.resume_changes.items())
+        print(f"flowgru train: resuming with changed settings: {changes}", file=sys.stderr)
     log.event(
         "start",
         step=run.step,
@@ -207,6 +210,7 @@ def _train(cfg: Config, out_dir: Path, resume: bool, info: dist_utils.DistInfo) 
         device_reason=info.device_reason,
         **run.settings,  # deterministic, cudnn_benchmark, reproducibility, tf32
         resumed_from=resumed_from,
+        changed=run.resume_changes or None,  # settings a resume changed: {key: [was, now]}
         batches_per_epoch=batches_per_epoch,
         total_steps=total_steps,
     )

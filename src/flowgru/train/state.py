@@ -82,6 +82,7 @@ class TrainState:
     updates: int = 0
     settings: dict[str, Any] = field(default_factory=dict)  # device numerics, for the log
     clips: dict[str, Any] | None = None  # the dataset's clip list (train.data.clip_list)
+    resume_changes: dict[str, list[Any]] = field(default_factory=dict)  # setting: [was, now]
 
     @classmethod
     def build(cls, cfg: Config, device: torch.device) -> TrainState:
@@ -125,6 +126,8 @@ class TrainState:
         ckpt.check_resume_config(state, cfg.model.to_dict(), Path(path))
         ckpt.check_resume_optim(state, cfg.to_dict()["optim"], Path(path))  # kept, not applied
         ckpt.check_resume_position(state, cfg.to_dict(), self.clips, Path(path))  # no skips
+        ckpt.check_resume_loss(state, cfg.to_dict(), Path(path))  # the run's objective
+        self.resume_changes = ckpt.resume_changes(state, cfg.to_dict())  # in the log
         from flowgru.weights import check_state
 
         check_state(self.net, state.get("model"), str(path))  # kinds, shapes, finite: no cast
