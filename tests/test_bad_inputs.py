@@ -192,6 +192,17 @@ def x_synth_frames_beyond_reason(t):
     return argv, ["--frames", "100000000000"]
 
 
+def x_synth_drives_beyond_reason(t):
+    argv = ["synth", "--out", str(t / "s"), "--drives", "1000000000", "--size", "64x32"]
+    return argv, ["--drives must be between 1 and 100000"]
+
+
+def x_synth_drives_beyond_the_disk(t):
+    # it rendered drive after drive until the disk was full: 10¹¹ frames need 10¹⁷ bytes
+    argv = ["synth", "--out", str(t / "s"), "--drives", "100000", "--frames", "1000000"]
+    return argv, [f"{t}/s", "need at least", "GB free"]
+
+
 def x_export_size_beyond_memory(t):
     argv = ["export", "--size", "16384x16384", "--no-check", "--onnx", str(t / "x.onnx")]
     return argv, ["--size 16384x16384", "GiB of memory"]
@@ -1058,6 +1069,8 @@ CASES = [
         p_bad_cameras,
         p_int8_on_jit,
         x_synth_frames_beyond_reason,
+        x_synth_drives_beyond_reason,
+        x_synth_drives_beyond_the_disk,
         x_export_size_beyond_memory,
         x_bench_size_beyond_memory,
         x_bench_threads_out_of_range,

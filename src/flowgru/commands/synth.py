@@ -22,13 +22,43 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     return p
 
 
+MAX_DRIVES = 100_000
+# what a frame takes on disk at least: the Velodyne scan (~2 MB measured at 416x128) and,
+# per pixel, the RGB and depth PNGs and the ground-truth flow
+FRAME_BYTES = 1_000_000
+PIXEL_BYTES = 13
+
+
+def _check_disk(out: Path, drives: int, frames: int, width: int, height: int) -> None:
+    """Refuse, before any work, drives that cannot fit on the disk of ``out`` (a lower
+    bound of what they take; drives already complete there count too, so it is strict)."""
+    import shutil
+
+    from flowgru.outputs import show
+
+    need = drives * frames * (FRAME_BYTES + PIXEL_BYTES * width * height)
+    folder = out
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    try:
+        free = shutil.disk_usage(folder).free
+    except OSError:
+        return  # the write itself will name the problem
+    if need > free:
+        raise ConfigError(
+            f"{show(out)}: {drives} drive(s) of {frames} frames at {width}x{height} need at "
+            f"least {need / 1e9:.1f} GB, and its disk has {free / 1e9:.1f} GB free: render "
+            "fewer drives or frames, or choose another --out"
+        )
+
+
 def run(args: argparse.Namespace) -> int:
     size = parse_size(args.size, minimum=16, maximum=8192, what="--size")
     if size is None:
         raise ConfigError("--size must be WIDTHxHEIGHT (e.g. 1242x375)")
     width, height = size
-    if args.drives < 1:
-        raise ConfigError(f"--drives must be at least 1, got {args.drives}")
+    if not 1 <= args.drives <= MAX_DRIVES:
+        raise ConfigError(f"--drives must be between 1 and {MAX_DRIVES}, got {args.drives}")
     if not 1 <= args.frames <= 1_000_000:  # the drive's poses are made at once
         raise ConfigError(f"--frames must be between 1 and 1000000, got {args.frames}")
     if args.seed < 0:
@@ -41,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
 
     intr = Intrinsics.kitti(width, height)
     out = Path(args.out)
+    _check_disk(out, args.drives, args.frames, width, height)
     synth_folder(out, writer.DATE)  # refuses a DATE folder flowgru did not write
     writer.write_calib(out, intr)
     written = skipped = 0
