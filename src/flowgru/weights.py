@@ -43,12 +43,19 @@ def bundled_models() -> dict[str, Path]:
 
 
 def resolve_checkpoint(name_or_path: str | os.PathLike | None) -> Path:
-    """A bundled model's name (``None`` = the default, ``flowgru``) or a file path."""
+    """A bundled model's name (``None`` = the default, ``flowgru``) or a file path. A name
+    that is also a file or TensorFlow checkpoint here is refused as ambiguous (``./NAME``
+    is the file; the bundled model wins nowhere silently)."""
     name = "flowgru" if name_or_path is None else str(name_or_path)
     bundled = bundled_models()
-    if name in bundled:
-        return bundled[name]
     path = Path(name)
+    if name in bundled:
+        if name_or_path is not None and (path.is_file() or is_tf_checkpoint(path)):
+            raise CheckpointError(
+                f"{name}: is both a bundled model and a checkpoint file here: write "
+                f"./{name} for the file, or move it to use the bundled model"
+            )
+        return bundled[name]
     if path.is_file() or is_tf_checkpoint(path):
         return path
     if name_or_path is None:

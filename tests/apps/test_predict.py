@@ -321,6 +321,21 @@ def test_default_checkpoint_message(tmp_path, capsys, monkeypatch):
     assert "no bundled default model" in capsys.readouterr().err
 
 
+def test_a_bundled_name_that_is_also_a_file_here_is_ambiguous(tmp_path, monkeypatch, checkpoint):
+    """A review's case: with a file ``per_frame`` in the current folder, ``--checkpoint
+    per_frame`` silently ran the bundled model. Now refused; ``./per_frame`` is the file."""
+    from flowgru import weights
+
+    monkeypatch.chdir(tmp_path)
+    shutil.copy(checkpoint, tmp_path / "per_frame")
+    with pytest.raises(CheckpointError, match="both a bundled model and a checkpoint file"):
+        weights.resolve_checkpoint("per_frame")
+    assert weights.resolve_checkpoint("./per_frame") == Path("per_frame")
+    assert weights.resolve_checkpoint(None) == weights.bundled_models()["flowgru"]
+    (tmp_path / "flowgru").mkdir()  # a folder of that name (a clone) is no checkpoint
+    assert weights.resolve_checkpoint("flowgru") == weights.bundled_models()["flowgru"]
+
+
 @pytest.mark.parametrize("preset", ["ultrafast", "medium"])
 def test_video_sink_writes_a_readable_video_at_each_x264_preset(checkpoint, tmp_path, preset):
     import imageio_ffmpeg
