@@ -44,6 +44,28 @@ def test_resume_recomputes_for_another_input_with_the_same_names(tmp_path, frame
     assert snapshot(out / "depth") != first
 
 
+def test_a_rerun_removes_its_own_outputs_of_a_kind_it_no_longer_writes(
+    tmp_path, frames, tiny_checkpoint
+):
+    """A review's case: ``--npy --min-depth 20``, then a rerun without ``--npy`` left the old
+    .npy maps beside the new PNGs (summary: npy false). Only flowgru's own are removed."""
+    out = tmp_path / "out"
+    argv = [frames, "--out", out, "--checkpoint", tiny_checkpoint]
+    base = ["predict", *map(str, argv), "--quiet", "--device", "cpu"]
+    assert main([*base, "--npy", "--min-depth", "20"]) == 0
+    npys = sorted((out / "depth").glob("*.npy"))
+    videos = sorted(out.glob("*.mp4"))
+    assert len(npys) == 3 and len(videos) == 1
+    assert _predict(*argv) == 0  # other settings (the default --min-depth), no --npy or video
+    assert not any(p.exists() for p in npys) and not any(p.exists() for p in videos)
+    assert len(list((out / "depth").glob("*.png"))) == 3
+    # the same settings again: the job is skipped and nothing is removed
+    assert _predict(*argv, "--npy") == 0
+    kept = snapshot(out / "depth")
+    assert _predict(*argv, "--npy") == 0 and snapshot(out / "depth") == kept
+    assert json.loads((out / "summary.json").read_text())["frames_skipped"] == 3
+
+
 def test_orphaned_part_files_are_removed(tmp_path, frames, tiny_checkpoint):
     out = tmp_path / "out"
     assert _predict(frames, "--out", out, "--checkpoint", tiny_checkpoint) == 0

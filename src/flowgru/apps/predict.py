@@ -15,7 +15,7 @@ from flowgru.choices import DEFAULT_X264_PRESET
 from flowgru.engine import jobs as job_lib
 from flowgru.engine import resume
 from flowgru.errors import DataError
-from flowgru.io.depth_png import NonFiniteDepth
+from flowgru.io.depth_png import DepthBeyondPng, NonFiniteDepth
 
 
 @dataclass
@@ -188,7 +188,8 @@ def predict(o: PredictOptions) -> dict[str, Any]:
     bar = tqdm(total=total, unit="frame", desc="predict", disable=o.quiet, file=sys.stderr)
     start = time.perf_counter()
     try:
-        times, records, warnings = _run_jobs(o, out, jobs, (streamer, sinks, settings), bar)
+        pipeline = (streamer, sinks, settings)
+        times, records, warnings = _run_jobs(o, out, jobs, pipeline, bar, folder)
     except BaseException:
         folder.rollback()  # a run that wrote nothing leaves no marker (nor a new --out)
         raise
@@ -196,6 +197,11 @@ def predict(o: PredictOptions) -> dict[str, Any]:
         bar.close()
     run = {"kind": kind, "jobs": jobs, "records": records, "times": times}
     summary = _summary(o, streamer, settings, checkpoint, run, time.perf_counter() - start)
+    png = sinks[0]  # depths beyond the 255.996 m of a PNG: written as 65535, counted, said
+    summary["depth_png_clipped"] = {"pixels": png.clipped_pixels, "maps": png.clipped_maps}
+    if png.clipped_warning():
+        print(f"flowgru predict: warning: {png.clipped_warning()}", file=sys.stderr)
+        warnings.append(png.clipped_warning())
     summary["warnings"] = said + warnings
     write_summary(out / "summary.json", summary)
     return summary
@@ -250,7 +256,23 @@ def _sinks(o: PredictOptions, out: Path, jobs: list) -> list[Any]:
     return sinks
 
 
-def _run_jobs(o: PredictOptions, out: Path, jobs: list, pipeline: tuple, bar):
+def _remove_stale(o: PredictOptions, out: Path, jobs: list, job, folder) -> None:
+    """Before ``job`` is streamed again: the outputs of a kind this run does not write that
+    an earlier run of flowgru predict left for it (``.npy`` maps without ``--npy``, the video
+    with ``--no-video``), which would no longer match its depth maps. Only flowgru's."""
+    stale: list[Path] = []
+    if not o.npy:
+        count = job.count if job.count is not None else 1 + job_lib.last_map_index(out, job)
+        stale += [Path(job.rel_path(i)).with_suffix(".npy") for i in range(count)]
+    if not o.video:
+        stale.append(video_path(out, jobs, job).relative_to(out))
+    for rel in stale:
+        path = out / rel
+        if path.is_file() and not path.is_symlink() and folder.owns(rel):
+            path.unlink()
+
+
+def _run_jobs(o: PredictOptions, out: Path, jobs: list, pipeline: tuple, bar, folder):
     """Every sequence streamed, or skipped where a previous run completed it: the stage times,
     a record per sequence and the warnings."""
     from flowgru.engine.streamer import StageTimes
@@ -265,6 +287,7 @@ def _run_jobs(o: PredictOptions, out: Path, jobs: list, pipeline: tuple, bar):
             records.append({"key": job.key, "frames": done, "skipped": True})
             continue
         resume.marker_path(out, job.key).unlink(missing_ok=True)
+        _remove_stale(o, out, jobs, job, folder)
         bar.set_postfix_str(job.key, refresh=False)
         seq_times, found = _stream_job(o, job, streamer, sinks, bar)
         times.add(seq_times)
@@ -296,6 +319,11 @@ def _stream_job(o: PredictOptions, job, streamer, sinks: list, bar):
             f"--checkpoint {o.checkpoint or 'flowgru'} at --precision "
             f"{streamer.precision} (try --precision fp32; weights trained to diverge "
             "give this too)"
+        ) from None
+    except DepthBeyondPng as exc:  # a network whose output is not metres
+        raise DepthBeyondPng(
+            f"{exc} (the network's output for {job.key}, made by --checkpoint "
+            f"{o.checkpoint or 'flowgru'})"
         ) from None
     found = cuts.end() if cuts is not None else []
     return seq_times, found

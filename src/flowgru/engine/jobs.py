@@ -168,7 +168,7 @@ def planned_outputs(
     for job, video in zip(jobs, video_paths):
         count = job.count
         if count is None:
-            count = 1 + _last_map_index(out, job) if out is not None else 1
+            count = 1 + last_map_index(out, job) if out is not None else 1
         for i in range(count):
             rel = Path(job.rel_path(i))
             planned.append(rel)
@@ -180,7 +180,7 @@ def planned_outputs(
     return planned
 
 
-def _last_map_index(out: Path, job) -> int:
+def last_map_index(out: Path, job) -> int:
     """The highest frame index of a map ``job`` would write that ``out`` already holds."""
     folder = out / Path(job.rel_path(0)).parent
     if not folder.is_dir():
