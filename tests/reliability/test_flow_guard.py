@@ -65,3 +65,79 @@ def test_file_backend_names_a_nan_flow(tmp_path):
     with pytest.raises(DataError, match="NaN") as err:
         get_backend("file", folder=folder).frame_flow(seq, 1, None, None)
     assert str(path) in str(err.value)
+
+
+def _frame_flows(root, backend):
+    """The backend's flow of frames 1..3 of ``root``'s sequence, computed afresh."""
+    seq = list_sequences(root, gt="none")[0]
+    return [backend(seq.read_image(f - 1), seq.read_image(f)) for f in (1, 2, 3)]
+
+
+def test_a_frame_changed_since_its_flow_was_cached_is_recomputed(tmp_path, capsys):
+    """A frame overwritten with other pixels of the same size kept its cached flows: the key
+    was the method and the frame numbers only, so training read the flow of the old frames."""
+    import os
+
+    import cv2
+
+    from flowgru.flow.cache import record_path
+
+    root = kitti_root(tmp_path / "root", velodyne=False)
+    cache = tmp_path / "cache"
+    assert main(_flow_args(root, cache)) == 0
+    seq = list_sequences(root, gt="none")[0]
+    backend = get_backend("dis", preset="medium")
+    paths = [cache_path(cache, backend, seq, f) for f in (1, 2, 3)]
+    assert all(record_path(p).is_file() for p in paths)
+    frame = seq.image_path(2)
+    stat = frame.stat()
+    other = cv2.flip(cv2.imread(str(frame)), 1)  # same size, other content
+    assert cv2.imwrite(str(frame), other)
+    os.utime(frame, ns=(stat.st_atime_ns, stat.st_mtime_ns))  # even with its old mtime
+    capsys.readouterr()
+    assert main(_flow_args(root, cache)) == 0
+    out = capsys.readouterr().out
+    assert "computed 2 of 2" in out and "skipped 1 already cached" in out  # flows 2 and 3
+    fresh = _frame_flows(root, backend)
+    for path, expected in zip(paths, fresh):
+        np.testing.assert_array_equal(read_flo(path), expected)
+    # the training side's reader: a stale entry is recomputed, never used
+    assert cv2.imwrite(str(frame), cv2.flip(other, 0))
+    fresh = _frame_flows(root, backend)
+    provider = FlowProvider(root, backend, cache)
+    for f, expected in zip((1, 2, 3), fresh):
+        np.testing.assert_array_equal(provider.flow(seq, f), expected)
+    assert provider.computed == 2
+    again = FlowProvider(root, backend, cache)
+    assert all(again.flow(seq, f) is not None for f in (1, 2, 3)) and again.computed == 0
+
+
+def test_cache_entries_without_a_record_or_of_another_writer_are_recomputed(tmp_path, capsys):
+    """Entries of a flowgru without records (a cache a running trainer reads now) are read
+    without error and recomputed once; a damaged record or a .flo another writer replaced
+    after the record was written is stale too. The .flo files keep the Middlebury layout."""
+    from flowgru.flow.cache import record_path
+
+    root = kitti_root(tmp_path / "root", velodyne=False)
+    cache = tmp_path / "cache"
+    assert main(_flow_args(root, cache)) == 0
+    seq = list_sequences(root, gt="none")[0]
+    backend = get_backend("dis", preset="medium")
+    paths = [cache_path(cache, backend, seq, f) for f in (1, 2, 3)]
+    good = [read_flo(p) for p in paths]
+    record_path(paths[0]).unlink()  # as an older flowgru left it
+    record_path(paths[1]).write_text("{not json")
+    paths[2].write_bytes(encode_flo(good[2] + 0.5))  # a sane .flo, not the recorded one
+    provider = FlowProvider(root, backend, cache)
+    for f, expected in zip((1, 2, 3), good):
+        np.testing.assert_array_equal(provider.flow(seq, f), expected)
+    assert provider.computed == 3 and all(record_path(p).is_file() for p in paths)
+    capsys.readouterr()
+    assert main(_flow_args(root, cache)) == 0
+    assert "computed 0 of 0" in capsys.readouterr().out
+    record_path(paths[0]).unlink()
+    assert main(_flow_args(root, cache)) == 0
+    assert "computed 1 of 1 missing or stale" in capsys.readouterr().out
+    for path, expected in zip(paths, good):
+        assert path.stat().st_size == 12 + expected.size * 4
+        np.testing.assert_array_equal(read_flo(path), expected)

@@ -1,15 +1,18 @@
 """``flowgru flow``: precompute and cache backward optical flow for a data root.
 
 Every frame that has a previous frame gets ``CACHE/<backend>-<paramhash>/<relative path>.flo``
-(layout in ``flowgru.flow.cache``; CACHE defaults to ``ROOT/flow_cache``). Files are written
-atomically; a run skips every file already present, complete and sane (finite values of
-plausible magnitude; others are recomputed), so an interrupted run resumes where it stopped.
+(layout in ``flowgru.flow.cache``; CACHE defaults to ``ROOT/flow_cache``), with its record
+``.flo.json`` (the SHA-256 of both frame files and of the flow). Files are written atomically; a
+run skips every file already present, complete, sane (finite values of plausible magnitude) and
+recorded for the frames as they are now; others (and those of a flowgru without records) are
+recomputed, so an interrupted run resumes where it stopped and a changed frame is never missed.
 Workers are processes, each with OpenCV limited to one thread.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import multiprocessing as mp
 import os
 import sys
@@ -48,12 +51,11 @@ def _init_worker(method: str, params: dict[str, Any]) -> None:
 
 
 def _compute(task: tuple[Any, int, str]) -> float:
-    from flowgru.flow.cache import compute_flow
-    from flowgru.io.flo import write_flo
+    from flowgru.flow.cache import compute_and_store
 
     sequence, frame, out = task
     t0 = time.perf_counter()
-    write_flo(out, compute_flow(_WORKER["backend"], sequence, frame))
+    compute_and_store(_WORKER["backend"], sequence, frame, Path(out))
     return time.perf_counter() - t0
 
 
@@ -63,7 +65,13 @@ def run(args: argparse.Namespace) -> int:
     from flowgru.atomic import remove_orphans
     from flowgru.data.groundtruth import list_sequences
     from flowgru.flow.backends import check_dis_size, get_backend
-    from flowgru.flow.cache import cache_folder, cache_path, read_cached_flo, write_params
+    from flowgru.flow.cache import (
+        cache_folder,
+        cache_path,
+        cached_flow,
+        file_digest,
+        write_params,
+    )
     from flowgru.numbers import check_number
 
     check_number(args.workers, "--workers", low=1, high=256, integer=True)
@@ -83,10 +91,11 @@ def run(args: argparse.Namespace) -> int:
         for s in sequences:
             check_dis_size(*s.size, what=f"{s.image_path(s.frames[0])}: frames")
     tasks, skipped = [], 0
+    digest = functools.lru_cache(maxsize=None)(file_digest)  # each frame hashed once
     for s in sequences:
         for frame in s.frames[1:]:
             out = cache_path(cache_dir, backend, s, frame)
-            if read_cached_flo(out, *s.size) is not None:
+            if cached_flow(out, s, frame, digest) is not None:
                 skipped += 1
             else:
                 tasks.append((s, frame, str(out)))
@@ -124,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
         per = f", {1000 * busy / done:.1f} ms/frame per worker" if done else ""
         print(
             f"flowgru flow: {len(sequences)} sequences, computed {done} of {len(tasks)} "
-            f"missing flows, skipped {skipped} already cached, {wall:.1f} s{per} -> "
+            f"missing or stale flows, skipped {skipped} already cached, {wall:.1f} s{per} -> "
             f"{cache_folder(cache_dir, backend)}"
         )
     return 0

@@ -7,6 +7,7 @@ depth comes from, and where a prediction or a cached flow of each frame belongs
 
 from __future__ import annotations
 
+import hashlib
 import os
 import struct
 from dataclasses import dataclass, field
@@ -218,7 +219,16 @@ class Sequence:
 
     def read_image(self, frame: int) -> np.ndarray:
         """H×W×3 uint8 RGB."""
-        image = read_rgb(self.image_path(frame))
+        return self._of_size(frame, read_rgb(self.image_path(frame)))
+
+    def read_image_and_digest(self, frame: int) -> tuple[np.ndarray, str]:
+        """The frame (as ``read_image``) and the SHA-256 of the very bytes it was decoded from
+        (the flow cache records it: ``flowgru.flow.cache``)."""
+        path = self.image_path(frame)
+        data = read_image_bytes(path)
+        return self._of_size(frame, decode_rgb(data, path)), hashlib.sha256(data).hexdigest()
+
+    def _of_size(self, frame: int, image: np.ndarray) -> np.ndarray:
         if image.shape[:2] != self.size:
             raise DataError(
                 f"{self.images[frame]}: frame is {image.shape[1]}x{image.shape[0]}, "

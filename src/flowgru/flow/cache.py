@@ -15,6 +15,17 @@ every file present is complete; a file whose header or size does not fit the fra
 holds NaN, infinite or implausibly large values (a corrupt file with a valid header), is
 recomputed.
 
+Beside each ``NNNNNNNNNN.flo`` lies its record ``NNNNNNNNNN.flo.json``: the SHA-256 of the
+bytes of the two frame files it was computed from (frame N−1 and N) and of the ``.flo`` itself.
+A cached flow is used only while all three still match (hashing two PNGs and the flow costs a
+few milliseconds at 1242×375, DIS ``medium`` ~50 ms): a frame overwritten since, even with the
+same size, or a ``.flo`` replaced by another writer, makes the entry stale, and it is
+recomputed. The ``.flo`` is written first and its record after it, both atomically, so a run
+killed between the two leaves an entry without a matching record, which is recomputed. An entry
+without a record (written by a flowgru before records existed) is recomputed the first time it
+is asked for and recorded then; a reader of that older flowgru ignores the records and still
+reads every ``.flo``, which keeps the Middlebury layout.
+
 The ``file`` backend is not cached (it reads files already). Synthetic drives carry ground
 truth flow in ``ROOT/DATE/DRIVE/flow_gt/image_0X/NNNNNNNNNN.flo`` (occlusion masks in
 ``flow_gt/image_0X/occlusion/NNNNNNNNNN.png``); use ``get_backend("file")`` to read it.
@@ -25,17 +36,19 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-from flowgru.atomic import write_text
+from flowgru.atomic import write_bytes, write_text
 from flowgru.data.sequence import Sequence
 from flowgru.errors import DataError
 from flowgru.flow.backends import FlowBackend
-from flowgru.io.flo import FLO_MAGIC, check_plausible, read_flo, write_flo
+from flowgru.io.flo import FLO_MAGIC, check_plausible, encode_flo
 
-CACHE_VERSION = 1
+CACHE_VERSION = 1  # part of the folder name: unchanged, so the caches already there stay in use
+RECORD_VERSION = 1  # of the NNNNNNNNNN.flo.json records
 
 
 def backend_tag(backend: FlowBackend) -> str:
@@ -58,32 +71,70 @@ def cache_path(
     return cache_folder(cache_dir, backend) / sequence.relative_path(frame, ".flo")
 
 
-def is_valid_flo(path: Path, height: int, width: int) -> bool:
-    """Cheap check that ``path`` is a complete ``.flo`` of H×W (header and file size)."""
+def record_path(path: Path) -> Path:
+    """The record of the cached flow ``NNNNNNNNNN.flo``: ``NNNNNNNNNN.flo.json`` beside it."""
+    return path.with_name(path.name + ".json")
+
+
+def file_digest(path: Path) -> str | None:
+    """SHA-256 of the bytes of ``path``; None when it cannot be read (the reader names it)."""
     try:
-        size = path.stat().st_size
-        with open(path, "rb") as f:
-            head = f.read(12)
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
     except OSError:
-        return False
-    if len(head) < 12 or size != 12 + height * width * 8:
-        return False
-    magic = np.frombuffer(head, "<f4", 1)[0]
-    w, h = (int(v) for v in np.frombuffer(head, "<i4", 2, 4))
-    return magic == FLO_MAGIC and (h, w) == (height, width)
-
-
-def read_cached_flo(path: Path, height: int, width: int) -> np.ndarray | None:
-    """The cached flow at ``path`` when it is complete, of H×W, finite and of plausible
-    magnitude (``flo.check_plausible``); None when it must be (re)computed."""
-    if not is_valid_flo(path, height, width):
         return None
+
+
+def _read_record(path: Path) -> dict | None:
     try:
-        flow = read_flo(path)
+        record = json.loads(record_path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None
+    if not isinstance(record, dict) or record.get("version") != RECORD_VERSION:
+        return None
+    return record
+
+
+def _flow_of_bytes(data: bytes, path: Path, height: int, width: int) -> np.ndarray | None:
+    """The H×W×2 flow held by the bytes ``data`` of a ``.flo``, when complete, of H×W, finite
+    and plausible; else None."""
+    if len(data) != 12 + height * width * 8 or np.frombuffer(data, "<f4", 1)[0] != FLO_MAGIC:
+        return None
+    if tuple(int(v) for v in np.frombuffer(data, "<i4", 2, 4)) != (width, height):
+        return None
+    flow = np.frombuffer(data, "<f4", offset=12).reshape(height, width, 2).astype(np.float32)
+    try:
         check_plausible(flow, path)
     except DataError:
         return None
     return flow
+
+
+def cached_flow(
+    path: Path, sequence: Sequence, frame: int, digest: Callable[[Path], str | None] = file_digest
+) -> np.ndarray | None:
+    """The cached flow of ``frame`` at ``path`` when it is complete, of the frames' size,
+    finite and of plausible magnitude (``flo.check_plausible``), and its record matches the
+    ``.flo``'s bytes and the bytes of both frame files as they are now (``digest``: SHA-256 of
+    a file; a memoised one where a caller hashes each frame once); None when it must be
+    (re)computed: missing, damaged, unrecorded or stale."""
+    record = _read_record(path)
+    prev = sequence.previous(frame)
+    if record is None or prev is None:
+        return None
+    height, width = sequence.size
+    try:
+        if path.stat().st_size != 12 + height * width * 8:
+            return None
+        data = path.read_bytes()
+    except OSError:
+        return None
+    if hashlib.sha256(data).hexdigest() != record.get("flo_sha256"):
+        return None  # another writer's .flo, or the record of another one
+    if digest(sequence.image_path(frame)) != record.get("frame_sha256"):
+        return None  # the frame changed since
+    if digest(sequence.image_path(prev)) != record.get("prev_sha256"):
+        return None
+    return _flow_of_bytes(data, path, *sequence.size)
 
 
 def write_params(cache_dir: str | os.PathLike, backend: FlowBackend) -> None:
@@ -111,6 +162,30 @@ def compute_flow(backend: FlowBackend, sequence: Sequence, frame: int) -> np.nda
             sequence, frame, sequence.read_image(prev), sequence.read_image(frame)
         )
     return backend.frame_flow(sequence, frame, None, None)
+
+
+def compute_and_store(
+    backend: FlowBackend, sequence: Sequence, frame: int, path: Path
+) -> np.ndarray:
+    """The backend's flow of ``frame`` (which has a previous frame), written to ``path`` with
+    its record: the digests of the very bytes the two frames were decoded from."""
+    prev = sequence.previous(frame)
+    if prev is None:
+        raise ValueError(f"{sequence.key}: frame {frame} is the first one and has no flow")
+    prev_rgb, prev_sha = sequence.read_image_and_digest(prev)
+    rgb, sha = sequence.read_image_and_digest(frame)
+    data = encode_flo(backend.frame_flow(sequence, frame, prev_rgb, rgb))
+    record = {
+        "version": RECORD_VERSION,
+        "flo_sha256": hashlib.sha256(data).hexdigest(),
+        "frame": sequence.image_path(frame).name,
+        "frame_sha256": sha,
+        "prev": sequence.image_path(prev).name,
+        "prev_sha256": prev_sha,
+    }
+    write_bytes(path, data)  # the .flo first: a stop between the two leaves no matching record
+    write_text(record_path(path), json.dumps(record, indent=1, sort_keys=True) + "\n")
+    return np.frombuffer(data, "<f4", offset=12).reshape(*sequence.size, 2).copy()
 
 
 class FlowProvider:
@@ -142,11 +217,10 @@ class FlowProvider:
         if not self.cached:
             return compute_flow(self.backend, sequence, frame)
         path = self.path(sequence, frame)
-        cached = read_cached_flo(path, *sequence.size)
+        cached = cached_flow(path, sequence, frame)
         if cached is not None:
             return cached
-        flow = compute_flow(self.backend, sequence, frame)
-        self.computed += 1
         write_params(self.cache_dir, self.backend)
-        write_flo(path, flow)
+        flow = compute_and_store(self.backend, sequence, frame, path)
+        self.computed += 1
         return flow
