@@ -66,6 +66,22 @@ def test_a_rerun_removes_its_own_outputs_of_a_kind_it_no_longer_writes(
     assert json.loads((out / "summary.json").read_text())["frames_skipped"] == 3
 
 
+def test_a_size_that_stretches_the_frames_is_said(tmp_path, frames, tiny_checkpoint, capsys):
+    """A review's case: ``--size 16x128`` on 64x32 frames ran without a word. A warning line
+    (in summary.json), an error under --strict; the frames' own aspect says nothing."""
+    argv = [frames, "--checkpoint", tiny_checkpoint]
+    h, w = cv2.imread(str(sorted(frames.glob("*.png"))[0])).shape[:2]
+    assert _predict(*argv, "--out", tmp_path / "a", "--size", f"{w // 2}x{h // 2}") == 0
+    assert "stretches" not in capsys.readouterr().err
+    assert _predict(*argv, "--out", tmp_path / "b", "--size", f"{w // 4}x{h}") == 0
+    err = capsys.readouterr().err
+    assert "stretches its" in err and "by 4.00x" in err and err.count("\n") == 1
+    warnings = json.loads((tmp_path / "b" / "summary.json").read_text())["warnings"]
+    assert any("stretches" in text for text in warnings)
+    assert _predict(*argv, "--out", tmp_path / "c", "--size", f"{w // 4}x{h}", "--strict") == 1
+    assert "(--strict)" in capsys.readouterr().err and not (tmp_path / "c").exists()
+
+
 def test_orphaned_part_files_are_removed(tmp_path, frames, tiny_checkpoint):
     out = tmp_path / "out"
     assert _predict(frames, "--out", out, "--checkpoint", tiny_checkpoint) == 0

@@ -143,9 +143,11 @@ def short_video(job, decoded: int) -> str | None:
 
 def input_warnings(o: PredictOptions, jobs: list) -> list[str]:
     """What of the input will not be used as asked, found before any work: gaps in an image
-    folder's frame numbers, ``--cuts`` entries that apply to no frame. Each is a warning line
+    folder's frame numbers, a ``--size`` that stretches the frames, ``--cuts`` entries that
+    apply to no frame. Each is a warning line
     (and in ``summary.json``), an error under ``--strict``."""
     found = [j.info.get("gap") for j in jobs]
+    found += [_stretched(o.size, job) for job in jobs]
     if o.cuts not in ("auto", "off"):
         from flowgru.engine.cuts import unused_cuts
 
@@ -161,6 +163,28 @@ def input_warnings(o: PredictOptions, jobs: list) -> list[str]:
             raise DataError(f"{text} (--strict)")
         print(f"flowgru predict: warning: {text}", file=sys.stderr)
     return found
+
+
+ASPECT_SLACK = 0.10  # a --size whose aspect differs more from the frames' stretches them
+
+
+def _stretched(size_option: str | None, job) -> str | None:
+    """A warning when ``--size`` stretches ``job``'s frames: the network sees the scene
+    distorted by more than :data:`ASPECT_SLACK` (its depth is resized back to the frames)."""
+    from flowgru.size import parse_size
+
+    size, frames = parse_size(size_option, what="--size"), job.info.get("size")
+    if size is None or not frames:
+        return None
+    (w, h), (fh, fw) = size, frames
+    stretch = (w / h) / (fw / fh)
+    if abs(stretch - 1) <= ASPECT_SLACK:
+        return None
+    return (
+        f"{job.key}: --size {w}x{h} (aspect {w / h:.2f}) stretches its {fw}x{fh} frames "
+        f"(aspect {fw / fh:.2f}) by {max(stretch, 1 / stretch):.2f}x; the network sees the "
+        "scene distorted: give a --size of the frames' aspect"
+    )
 
 
 def _legacy_predict_folder(folder: Path) -> bool:
