@@ -737,6 +737,90 @@ def s_png_scale_zero(t):
     return _stab(t, t / "o") + ["--png-scale", "0"], ["--png-scale", "> 0", "got 0"]
 
 
+def s_png_scale_huge(t):
+    return _stab(t, t / "o") + ["--png-scale", "1e300"], ["--png-scale", "1e+06]", "1e+300"]
+
+
+def _stab_maps(t: Path, maps) -> Path:
+    """A folder of .npy maps 0000.npy.. for ``_stab``'s three frames."""
+    pred = t / "maps"
+    pred.mkdir()
+    for i, m in enumerate(maps):
+        np.save(pred / f"{i:04d}.npy", np.asarray(m, np.float32))
+    return pred
+
+
+def s_millimetre_maps(t):
+    # maps in millimetres (1.6 m .. 28 m): every PNG pixel was written as 65535, exit 0
+    mm = np.linspace(1.6e3, 2.8e4, 32 * 48, dtype=np.float32).reshape(32, 48)
+    pred = _stab_maps(t, [mm] * 3)
+    return _stab(t, t / "o", pred=pred), [
+        f"{t}/maps/0000.npy",
+        "1,536 of the 1,536 pixels with depth are beyond the 255.996 m",
+        "largest depth 28000",
+        "millimetres?",
+    ]
+
+
+def s_negative_depth(t):
+    # the left half negative: written as PNG value 1 (0.0039 m), exit 0
+    depth = np.full((32, 48), 5.0, np.float32)
+    depth[:, :24] = -5.0
+    pred = _stab_maps(t, [depth] * 3)
+    return _stab(t, t / "o", pred=pred), [f"{t}/maps/0000.npy", "768 of 1,536 pixels", "negative"]
+
+
+def s_all_zero_maps(t):
+    pred = _stab_maps(t, [np.zeros((32, 48))] * 3)
+    return _stab(t, t / "o", pred=pred), [f"{t}/maps/0000.npy", "no depth to stabilise"]
+
+
+def s_all_zero_disparity(t):
+    pred = _stab_maps(t, [np.zeros((32, 48))] * 3)
+    argv = _stab(t, t / "o", pred=pred) + ["--pred-kind", "disparity"]
+    return argv, [f"{t}/maps/0000.npy", "all zero or negative", "no depth to stabilise"]
+
+
+def s_disparity_too_small_for_float32(t):
+    disp = np.full((32, 48), 0.5, np.float32)
+    disp[0, :3] = 1e-40  # 1/x is inf in float32: was a NaN/Inf error blamed on an output
+    pred = _stab_maps(t, [disp] * 3)
+    argv = _stab(t, t / "o", pred=pred) + ["--pred-kind", "disparity"]
+    return argv, [f"{t}/maps/0000.npy", "3 disparity value(s)", "1/disparity is infinite"]
+
+
+def forged_npz(path: Path, shape: tuple[int, ...], key: str = "depth") -> Path:
+    """An .npz whose member's header claims ``shape`` (float32) and whose zip directory
+    claims the bytes to match, with 4 KiB of data: as a 40 MB file of deflated zeros would
+    be read, without writing gigabytes."""
+    import io
+    import zipfile
+
+    head = io.BytesIO()
+    np.lib.format.write_array_header_1_0(
+        head, {"descr": "<f4", "fortran_order": False, "shape": shape}
+    )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
+        with z.open(f"{key}.npy", "w", force_zip64=True) as f:
+            f.write(head.getvalue() + b"\0" * 4096)
+        claimed = 4 * int(np.prod(shape, dtype=np.int64))
+        z.getinfo(f"{key}.npy").file_size = len(head.getvalue()) + claimed  # the directory's
+    return path
+
+
+def s_npz_of_16000x32000_maps(t):
+    # 4 x 16000 x 32000 float32 (7.6 GiB) was inflated: _ArrayMemoryError, a traceback
+    npz = forged_npz(t / "v.npz", (4, 16000, 32000))
+    return _stab(t, t / "o", pred=npz), [f"{npz} [depth]", "32000x16000", "268,435,456"]
+
+
+def s_npz_of_more_maps_than_frames(t):
+    # refused from the header: the member holds 4 KiB, so reading it would fail otherwise
+    npz = forged_npz(t / "v.npz", (300, 32, 48))
+    return _stab(t, t / "o", pred=npz), [f"{t}/frames", "3 frames", f"{npz} 300 predictions"]
+
+
 # ------------------------------------------------------------------------------ flow
 def f_workers_zero(t):
     root = kitti_root(t / "data", velodyne=False)
@@ -804,6 +888,23 @@ def m_evaluate_png_scale_zero(t):
     return _evaluate(t, "--png-scale", "0"), ["--png-scale", "> 0"]
 
 
+def m_evaluate_png_scale_huge(t):
+    # numpy's overflow warnings, then "prediction is all zero" blamed on a prediction
+    return _evaluate(t, "--png-scale", "1e300"), ["--png-scale", "[1e-06, 1e+06]", "1e+300"]
+
+
+def e_npz_of_16000x32000_maps(t):
+    pred = t / "pred"
+    npz = forged_npz(pred / f"{SEQ}.npz", (4, 16000, 32000))
+    return _evaluate(t, pred=pred), [f"{npz} [depth]", "32000x16000", "268,435,456"]
+
+
+def e_npz_of_more_maps_than_frames(t):
+    pred = t / "pred"
+    npz = forged_npz(pred / f"{SEQ}.npz", (300, 32, 48))
+    return _evaluate(t, pred=pred), [f"{npz}: holds 300 depth maps", "has 4 frames"]
+
+
 def m_demo_frames_zero(t):
     return ["demo", "--out", str(t / "d"), "--frames", "0"], ["--frames", "[2, 100000]", "got 0"]
 
@@ -834,6 +935,16 @@ def _stab(tmp: Path, out: Path, pred: Path | None = None, frames: Path | None = 
             np.save(pred / f"{i:04d}.npy", np.full((32, 48), 5.0 + i, np.float32))
     argv = ["stabilize", "--pred", str(pred), "--frames", str(frames), "--out", str(out)]
     return argv + ["--quiet"]
+
+
+def o_predict_out_dangling_symlink(t):
+    (t / "dang").symlink_to(t / "nowhere" / "deep")
+    argv = _predict(t, "--out", str(t / "dang"))
+    return argv, [f"{t}/dang", "symbolic link to", "does not exist"]
+
+
+def x_bench_width_zero(t):
+    return ["bench", "--size", "64x32", "--width", "0"], ["--width", "not a channel multiplier"]
 
 
 def o_predict_depth_symlink_to_input(t):
@@ -1070,6 +1181,8 @@ CASES = [
         p_int8_on_jit,
         x_synth_frames_beyond_reason,
         x_synth_drives_beyond_reason,
+        x_bench_width_zero,
+        o_predict_out_dangling_symlink,
         x_synth_drives_beyond_the_disk,
         x_export_size_beyond_memory,
         x_bench_size_beyond_memory,
@@ -1149,6 +1262,14 @@ CASES = [
         s_string_array,
         s_frames_of_another_aspect,
         s_png_scale_zero,
+        s_png_scale_huge,
+        s_millimetre_maps,
+        s_negative_depth,
+        s_all_zero_maps,
+        s_all_zero_disparity,
+        s_disparity_too_small_for_float32,
+        s_npz_of_16000x32000_maps,
+        s_npz_of_more_maps_than_frames,
         s_cuts_file_missing_inside_out,
         s_missing_frames_no_empty_bar,
         f_workers_zero,
@@ -1161,6 +1282,9 @@ CASES = [
         m_checkpoint_is_a_folder,
         m_cap_inf,
         m_evaluate_png_scale_zero,
+        m_evaluate_png_scale_huge,
+        e_npz_of_16000x32000_maps,
+        e_npz_of_more_maps_than_frames,
         m_demo_frames_zero,
         m_flow_workers_huge,
         m_export_opset_too_high,
@@ -1260,3 +1384,22 @@ def test_full_or_read_only_disk_is_one_line_and_leaves_no_part_file(
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and hint in err and "Traceback" not in err
     assert snapshot(tmp_path) == before  # no metrics.json, no .part left
+
+
+def test_an_npz_member_is_refused_from_its_header_without_allocating(tmp_path):
+    """The 7.6 GiB member of a forged .npz is refused before anything of it is inflated:
+    Python's allocations stay under 64 MiB (np.load would ask for 7.6 GiB)."""
+    import tracemalloc
+
+    from flowgru.errors import DataError
+    from flowgru.evaluate.formats import read_video_array
+
+    npz = forged_npz(tmp_path / "v.npz", (4, 16000, 32000))
+    tracemalloc.start()
+    try:
+        with pytest.raises(DataError, match="more than the 268,435,456 flowgru reads"):
+            read_video_array(npz)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 64 * 2**20, peak

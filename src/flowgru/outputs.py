@@ -150,6 +150,12 @@ class OutputFolder:
         self.folder = Path(folder)
         self.flag = flag
         self.command = command
+        if self.folder.is_symlink() and not self.folder.exists():
+            raise ConfigError(
+                f"{show(self.folder)}: {flag} is a symbolic link to "
+                f"{show(os.readlink(self.folder))}, which does not exist: create that folder "
+                f"or choose another {flag}"
+            )
         self.existed = self.folder.exists()
         self.entries: dict[str, str] = {}  # every entry flowgru created here -> its command
         self.digests: dict[str, str] = {}  # a named output file -> SHA-256 of what was written

@@ -36,6 +36,7 @@ Here: the options, their checks and the run (:func:`run_bench`). The measurement
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 from dataclasses import dataclass
@@ -53,6 +54,7 @@ from flowgru.apps.bench_rows import (
 )
 from flowgru.apps.bench_stream import synthetic_video_job, time_stream
 from flowgru.choices import DEFAULT_X264_PRESET
+from flowgru.model.config import MAX_WIDTH
 
 # the names benchmarks/ and tests/engine import from here, under their former names
 _model, _NetworkCase, _report_network = random_model, NetworkCase, report_network
@@ -124,6 +126,9 @@ def check_options(o: BenchOptions) -> BenchPlan:
     if size is None:
         raise ConfigError("bench needs --size WxH")
     widths = _list(o.width, float, "--width")
+    for w in widths:
+        if not (math.isfinite(w) and 0 < w <= MAX_WIDTH):
+            raise ConfigError(f"--width: {w!r} is not a channel multiplier in (0, {MAX_WIDTH}]")
     precisions = _list(o.precision, str, "--precision")
     for p in precisions:
         if p not in PRECISION_CHOICES:

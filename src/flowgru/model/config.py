@@ -103,6 +103,9 @@ def channels(base: int, width: float) -> int:
     return max(1, int(round(base * width)))
 
 
+MAX_WIDTH = 4  # the largest channel multiplier a config may ask
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     """Hyper-parameters of a FlowGRU network.
@@ -153,8 +156,10 @@ class ModelConfig:
             raise ConfigError(
                 f"model.memory must be 'flowgru', 'convgru' or 'none', got {self.memory!r}"
             )
-        if not _is_number(self.width) or not 0 < float(self.width) <= 4:
-            raise ConfigError(f"model.width must be a number in (0, 4], got {self.width!r}")
+        if not _is_number(self.width) or not 0 < float(self.width) <= MAX_WIDTH:
+            raise ConfigError(
+                f"model.width must be a number in (0, {MAX_WIDTH}], got {self.width!r}"
+            )
         for name in ("confidence", "refine"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"model.{name} must be true or false")
