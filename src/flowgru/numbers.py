@@ -10,6 +10,18 @@ from flowgru.errors import ConfigError
 
 # the largest depth a uint16 PNG at metres x 256 can hold
 PNG_MAX_DEPTH = 65535 / 256.0
+# --png-scale (PNG value per unit: 256 KITTI metres, 1000 millimetres, 5000 TUM): values
+# 0..65535 read at a scale in this range stay ordinary float32 numbers, their squares and
+# reciprocals too (1e300 made every map 0 and blamed the prediction)
+PNG_SCALE_RANGE = (1e-6, 1e6)
+# the largest depth an option in metres takes (--cap, --min-depth): 1000 km
+MAX_METRES = 1e6
+
+
+def check_png_scale(value: Any, name: str = "--png-scale") -> float:
+    """``value`` when a finite number > 0 within ``PNG_SCALE_RANGE``; else a ConfigError."""
+    check_number(value, name, low=0, low_open=True)
+    return check_number(value, name, low=PNG_SCALE_RANGE[0], high=PNG_SCALE_RANGE[1])
 
 
 def check_number(

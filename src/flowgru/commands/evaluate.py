@@ -172,12 +172,12 @@ def _report_skipped(summary: dict) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flowgru.numbers import check_number
+    from flowgru.numbers import MAX_METRES, check_number, check_png_scale
     from flowgru.outputs import prepare_files
 
-    check_number(args.cap, "--cap", low=0, low_open=True, optional=True)
-    check_number(args.min_depth, "--min-depth", low=0, optional=True)
-    check_number(args.png_scale, "--png-scale", low=0, low_open=True)
+    check_number(args.cap, "--cap", low=0, low_open=True, high=MAX_METRES, optional=True)
+    check_number(args.min_depth, "--min-depth", low=0, high=MAX_METRES, optional=True)
+    check_png_scale(args.png_scale, "--png-scale")
     methods = _methods(args.pred, args.label)
     if len(methods) > 1 and (args.per_frame or args.plot):
         raise ConfigError("--per-frame and --plot take one --pred; drop them to compare methods")
