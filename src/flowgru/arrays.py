@@ -1,8 +1,9 @@
 """Reading arrays and images only after their headers were checked (docs/reliability.md).
 
 A ``.npy`` header (or that of an ``.npz`` member) says dtype and shape before any data: the
-array must be real numbers (no strings, bools, complex or objects), and the bytes it claims
-must be present in the file and fit in memory; a PNG header says the size, which must be
+array must be real numbers (no strings, bools, complex or objects), the bytes it claims
+must be present in the file and fit in memory, and each of its maps (the last two
+dimensions) must be at most ``MAX_PIXELS``; a PNG header says the size, which must be
 at most ``MAX_PIXELS``. Each refusal is a :class:`~flowgru.errors.DataError` naming the file,
 raised before anything is allocated.
 """
@@ -74,6 +75,11 @@ def _check(shape, dtype: np.dtype, present: int, path: str, in_memory: bool) -> 
             f"{path}: its header claims shape {tuple(shape)} ({claimed:,} bytes of {dtype}) "
             f"but {present:,} bytes of data follow (truncated or damaged)"
         )
+    if len(shape) >= 2 and int(shape[-2]) * int(shape[-1]) > MAX_PIXELS:
+        raise DataError(
+            f"{path}: array of shape {tuple(shape)} holds maps of {shape[-1]}x{shape[-2]} "
+            f"pixels, more than the {MAX_PIXELS:,} flowgru reads"
+        )
     free = available_memory() if in_memory else None
     if free is not None and claimed > free // 2:
         raise DataError(
@@ -100,8 +106,12 @@ def load_npy(path: str | os.PathLike, mmap: bool = False) -> np.ndarray:
         raise DataError(f"{path}: not a readable .npy array ({_short(exc)})") from None
 
 
-def load_npz_member(path: str | os.PathLike, keys: tuple[str, ...]) -> np.ndarray:
-    """The first of ``keys`` (or the only member) of an ``.npz`` file, header checked."""
+def load_npz_member(
+    path: str | os.PathLike, keys: tuple[str, ...], check_shape: Any = None
+) -> np.ndarray:
+    """The first of ``keys`` (or the only member) of an ``.npz`` file, header checked (and
+    given to ``check_shape(shape)``, which raises DataError to refuse it) before the member
+    is inflated."""
     path = Path(path)
     try:
         with zipfile.ZipFile(path) as z:
@@ -120,6 +130,8 @@ def load_npz_member(path: str | os.PathLike, keys: tuple[str, ...]) -> np.ndarra
                 header = f.tell()
             where = f"{path} [{key}]"
             _check(shape, dtype, info.file_size - header, where, in_memory=True)
+            if check_shape is not None:
+                check_shape(tuple(int(n) for n in shape))
     except (zipfile.BadZipFile, OSError, EOFError, KeyError) as exc:
         raise DataError(f"{path}: not a readable array file ({_short(exc)})") from None
     try:

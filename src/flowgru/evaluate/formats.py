@@ -103,13 +103,18 @@ def read_map(path: Path, png_scale: float = 256.0) -> np.ndarray:
     return np.asarray(array, dtype=np.float32)
 
 
-def read_video_array(path: Path) -> np.ndarray:
-    """The T×H×W array of a per-video file (``.npy`` memory-mapped, ``.npz`` loaded)."""
+def read_video_array(path: Path, check_shape=None) -> np.ndarray:
+    """The T×H×W array of a per-video file (``.npy`` memory-mapped, ``.npz`` loaded).
+    ``check_shape(shape)`` sees the array's shape from its header first (before an ``.npz``
+    member is inflated) and raises DataError to refuse it, e.g. for a count of maps that is
+    not the sequence's."""
     path = Path(path)
     if path.suffix.lower() == ".npy":
         array = load_npy(path, mmap=True)
+        if check_shape is not None:
+            check_shape(tuple(array.shape))
     else:
-        array = load_npz_member(path, VIDEO_KEYS)
+        array = load_npz_member(path, VIDEO_KEYS, check_shape)
     check_real(array.dtype, str(path))
     if array.ndim == 4 and array.shape[1] == 1:
         array = array[:, 0]
@@ -223,14 +228,16 @@ class SequencePredictions:
 
     def _video_array(self) -> np.ndarray:
         if self._array is None:
-            array = read_video_array(self.video)
             count = len(self.sequence.frames)
-            if array.shape[0] != count:
-                raise DataError(
-                    f"{self.video}: holds {array.shape[0]} depth maps, sequence "
-                    f"{self.sequence.key} has {count} frames; they must match one to one"
-                )
-            self._array = array
+
+            def check_count(shape: tuple[int, ...]) -> None:  # from the header, before data
+                if len(shape) in (3, 4) and shape[0] != count:  # else: not T×H×W, said next
+                    raise DataError(
+                        f"{self.video}: holds {shape[0]} depth maps, sequence "
+                        f"{self.sequence.key} has {count} frames; they must match one to one"
+                    )
+
+            self._array = read_video_array(self.video, check_count)
         return self._array
 
     def release(self) -> None:
