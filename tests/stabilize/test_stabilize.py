@@ -221,3 +221,82 @@ def test_maps_keep_their_frames_numbers_and_only_the_names_change(tmp_path):
     # a video array with the thinned folder: the frames' numbers again
     summary = stabilize(tmp_path / "maps.npy", thinned, tmp_path / "o4", npy=True)
     assert summary["map_names"] == "frames" and _maps(tmp_path / "o4") == got
+
+
+def test_filter_keeps_pixels_without_depth_at_zero():
+    """A pixel without depth (0) in the new map stays 0 out of the blend, also where the
+    history had none either (a 1e-6 floor once made it a positive, nearest depth there)."""
+    rgb = np.full((H, W, 3), 100, np.uint8)
+    zero = np.zeros((H, W, 2), np.float32)
+    f = DepthStabilizer()
+    first = np.full((H, W), 10.0, np.float32)
+    first[:8] = 0.0  # the sky: no depth
+    np.testing.assert_array_equal(f.step(first, rgb, None), first)
+    second = first.copy()
+    second[8:16] = 0.0  # more sky: no depth where the history has some
+    out = f.step(second, rgb, zero)
+    assert np.count_nonzero(out[:16]) == 0
+    np.testing.assert_allclose(out[16:], 10.0, rtol=1e-6)  # the rest: the scale kept
+
+
+def _run_maps(tmp_path: Path, maps: np.ndarray, *extra: str):
+    """stabilize over ``maps`` (T×H×W .npy per frame) and ``_sequence``'s frames: the exit
+    status, stderr, the summary and the output PNGs (metres)."""
+    frames, _, _ = _sequence(tmp_path, len(maps))
+    pred = tmp_path / "maps"
+    pred.mkdir()
+    for i, m in enumerate(maps):
+        np.save(pred / f"{i:04d}.npy", m.astype(np.float32))
+    out = tmp_path / "out"
+    argv = ["stabilize", "--pred", str(pred), "--frames", str(frames), "--out", str(out)]
+    rc = main(argv + ["--quiet", *extra])
+    if rc:
+        return rc, None, None
+    summary = json.loads((out / "summary.json").read_text())
+    pngs = [read_depth_png(p) for p in sorted((out / "depth").glob("*.png"))]
+    return rc, summary, pngs
+
+
+def test_zero_disparity_is_no_depth_and_is_said(tmp_path, capsys):
+    """Disparity 0 (the sky of a relative model) is written as PNG 0, "no depth" (it was
+    1/256 m, the nearest depth), counted in summary.json and said in one warning line."""
+    disp = np.full((3, H, W), 0.1, np.float32)
+    disp[:, :10] = 0.0  # 10 rows of sky in each map
+    disp[1, 10:12] = -0.01  # and 2 rows of a negative disparity in one: no depth too
+    rc, summary, pngs = _run_maps(tmp_path, disp, "--pred-kind", "disparity")
+    assert rc == 0
+    for i, png in enumerate(pngs):
+        rows = 12 if i == 1 else 10
+        assert np.count_nonzero(png[:rows]) == 0
+        np.testing.assert_allclose(png[rows:], 10.0, atol=1 / 256)
+    assert summary["no_depth"] == {"pixels": (3 * 10 + 2) * W, "maps": 3}
+    assert summary["depth_png_clipped"] == {"pixels": 0, "maps": 0}
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{(3 * 10 + 2) * W:,} pixel(s) in 3 map(s)" in err[0], err
+    assert "disparity <= 0" in err[0] and err[0].startswith("flowgru stabilize: warning: ")
+
+
+def test_far_pixels_are_clipped_counted_and_said(tmp_path, capsys):
+    """A few pixels beyond the 255.996 m of a PNG (sky at 400 m) are written as 65535,
+    counted and said; the rest of the map is kept."""
+    depth = np.full((3, H, W), 10.0, np.float32)
+    depth[:, :4] = 400.0
+    rc, summary, pngs = _run_maps(tmp_path, depth)
+    assert rc == 0
+    top = np.float32(65535 / 256)
+    for png in pngs:  # the filter blends the edge of the sky along the motion: rows 4-7
+        assert (png[:4] == top).all() and (png[8:] == 10.0).all()
+    clipped = sum(int((png == top).sum()) for png in pngs)
+    assert 3 * 4 * W <= clipped < 3 * 8 * W
+    assert summary["depth_png_clipped"] == {"pixels": clipped, "maps": 3}
+    assert summary["no_depth"] == {"pixels": 0, "maps": 0}
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{clipped:,} pixel(s) in 3 depth map(s)" in err[0], err
+    assert "written as 255.996 m (65535)" in err[0]
+
+
+def test_all_zero_maps_are_refused_in_stabilize_s_words(tmp_path, capsys):
+    rc, _, _ = _run_maps(tmp_path, np.zeros((3, H, W)))
+    err = capsys.readouterr().err.strip()
+    assert rc == 1 and "prediction is all zero; no depth to stabilise" in err, err
+    assert "evaluate" not in err  # evaluate's words ("nothing to evaluate") were said here

@@ -17,7 +17,9 @@ the new frame's scale (median ratio) and blended with the new map by a per-pixel
 (photometric match x depth agreement). Shot cuts restart the filter (--cuts).
 Outputs: OUT/depth/NNNNNNNNNN.png (metres x 256; N: the frame's number in a numbered image folder,
 else in the prediction's file name, else its position), --npy, --video OUT/depth.mp4,
-OUT/summary.json; nothing is left in OUT when an input is bad.
+OUT/summary.json; nothing is left in OUT when an input is bad. Maps are metres: a negative depth,
+or a map mostly beyond the 255.996 m a PNG holds (millimetres?), is refused; an input pixel
+without depth (0, or disparity <= 0) is written as 0 (no depth); both are counted and said.
 """
 
 
@@ -47,10 +49,10 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from flowgru.numbers import check_number
+    from flowgru.numbers import check_number, check_png_scale
     from flowgru.stabilize import StabilizerParams, stabilize
 
-    check_number(args.png_scale, "--png-scale", low=0, low_open=True)
+    check_png_scale(args.png_scale, "--png-scale")
     _check_cuts(args.cuts, args.frames)
     params = StabilizerParams()
     if args.strength is not None:
@@ -73,6 +75,8 @@ def run(args: argparse.Namespace) -> int:
         )
     finally:
         bar.close()
+    for warning in summary["warnings"]:  # pixels clipped or without depth: said, not silent
+        print(f"flowgru stabilize: warning: {warning}", file=sys.stderr)
     if not args.quiet:
         print(json.dumps({k: summary[k] for k in ("frames", "cuts", "ms_per_frame")}))
     return 0

@@ -20,7 +20,7 @@ from flowgru.atomic import atomic_path, write_bytes, write_text
 from flowgru.choices import DEFAULT_X264_PRESET, X264_PRESETS
 from flowgru.engine.stream import FrameResult, StreamJob
 from flowgru.errors import ConfigError, DataError
-from flowgru.io.depth_png import DEPTH_SCALE, write_depth_png
+from flowgru.io.depth_png import DEPTH_SCALE, MAX_DEPTH_PNG, write_depth_png
 from flowgru.viz import DepthColouriser
 
 # the smallest positive depth a PNG holds: a prediction is never written as 0 (= "no depth")
@@ -30,17 +30,39 @@ MIN_PNG_DEPTH = 1.0 / DEPTH_SCALE
 class DepthPngSink:
     """``ROOT/<rel_path>``: uint16 PNG, metres × 256, at the frame's size (KITTI convention).
 
-    Depths below 1/256 m are written as 1/256 m so that every pixel stays a valid prediction.
+    Depths below 1/256 m are written as 1/256 m so that every pixel stays a valid prediction;
+    with ``keep_no_depth`` a depth of 0 (or less) stays 0, "no depth" (``stabilize``: pixels
+    its input had no depth at). Depths beyond the 255.996 m a PNG holds are written as 65535
+    and counted (``clipped_pixels``, ``clipped_maps``, ``clipped_warning``); a map mostly
+    beyond is refused (``write_depth_png``).
     """
 
-    def __init__(self, root: str | os.PathLike) -> None:
+    def __init__(self, root: str | os.PathLike, keep_no_depth: bool = False) -> None:
         self.root = Path(root)
+        self.keep_no_depth = keep_no_depth
+        self.clipped_pixels = self.clipped_maps = 0
 
     def begin(self, job: StreamJob) -> None:
         pass
 
     def write(self, result: FrameResult) -> None:
-        write_depth_png(self.root / result.rel_path, np.maximum(result.depth, MIN_PNG_DEPTH))
+        depth = np.maximum(result.depth, MIN_PNG_DEPTH)
+        if self.keep_no_depth:  # NaN is no "<= 0": it stays NaN, and is refused
+            depth = np.where(result.depth <= 0, np.float32(0), depth)
+        beyond = write_depth_png(self.root / result.rel_path, depth)
+        if beyond:
+            self.clipped_pixels += beyond
+            self.clipped_maps += 1
+
+    def clipped_warning(self) -> str | None:
+        """What was clipped, in words (None when nothing was)."""
+        if not self.clipped_pixels:
+            return None
+        return (
+            f"{self.clipped_pixels:,} pixel(s) in {self.clipped_maps} depth map(s) lay beyond "
+            f"{MAX_DEPTH_PNG:.3f} m, the most a depth PNG holds, and were written as "
+            f"{MAX_DEPTH_PNG:.3f} m (65535)"
+        )
 
     def end(self, job: StreamJob, completed: bool) -> None:
         pass

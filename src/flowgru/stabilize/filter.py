@@ -12,7 +12,8 @@ For frame t with the method's depth D^t, the frame I^t and the backward flow O o
        M = exp(−‖I^t − Ī‖₁ / σ_I)  (RGB in [0, 255], channel sum)
        A = exp(−(log D^t − log S̄)² / σ_D²)
    and 0 where the flow leaves the image;
-4. blend: S^t = w·S̄ + (1 − w)·D^t with w = w_max · M · A.
+4. blend: S^t = w·S̄ + (1 − w)·D^t with w = w_max · M · A; a pixel without depth in D^t
+   (0: a method's invalid pixel, a zero disparity) stays 0, "no depth", in S^t.
 
 Where the history agrees with the new frame (static, well-tracked, similar depth) the output
 is a running average along the flow's trajectories, which removes flicker; where it does not
@@ -102,10 +103,16 @@ class DepthStabilizer:
         photo = cv2.exp(diff * np.float32(-1.0 / p.sigma_photo))
         inside = (xs >= 0) & (xs <= w - 1) & (ys >= 0) & (ys <= h - 1)
         photo *= inside
+        if not self._prev.all():  # no blend where the warp reads a history without depth
+            holes = (self._prev <= 0).astype(np.float32)
+            photo *= (
+                cv2.remap(holes, xs, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE) == 0
+            )
         safe_prev = np.maximum(warped, np.float32(1e-6))
         safe_depth = np.maximum(depth, np.float32(1e-6))
         n = max(1, int(p.scale_sample))
-        sel = photo[::n, ::n] > 0.5
+        sel = photo[::n, ::n] > 0.5  # pixels without depth (0) in either map tell no scale
+        sel &= (depth[::n, ::n] > 0) & (warped[::n, ::n] > 0)
         if sel.sum() >= 16:
             scale = float(np.median(safe_depth[::n, ::n][sel] / safe_prev[::n, ::n][sel]))
         else:
@@ -114,4 +121,5 @@ class DepthStabilizer:
         log_ratio = cv2.log(safe_depth / aligned)
         agree = cv2.exp(log_ratio * log_ratio * np.float32(-1.0 / (p.sigma_depth**2)))
         weight = np.float32(p.w_max) * photo * agree
-        return depth + weight * (aligned - depth)
+        blended = depth + weight * (aligned - depth)
+        return np.where(depth > 0, blended, np.float32(0))  # no depth in, no depth out

@@ -33,8 +33,8 @@ from flowgru.arrays import load_npy
 from flowgru.data.naming import check_unique_frames, natural_sorted
 from flowgru.data.video import frame_numbers
 from flowgru.errors import DataError
-from flowgru.evaluate.accuracy import check_prediction
 from flowgru.evaluate.formats import FRAME_EXTENSIONS, read_map, read_video_array, to_depth
+from flowgru.io.depth_png import DEPTH_SCALE, MAX_DEPTH_PNG, pixels_beyond_png
 from flowgru.stabilize.filter import DepthStabilizer, StabilizerParams
 
 STAGING = ".stabilize.partial"
@@ -73,12 +73,16 @@ class PredictionList:
         return np.asarray(self.array[i], dtype=np.float32)
 
 
-def list_predictions(pred: str | os.PathLike, png_scale: float = 256.0) -> PredictionList:
+def list_predictions(
+    pred: str | os.PathLike, png_scale: float = 256.0, check_shape: Any = None
+) -> PredictionList:
+    """The maps of ``pred``; ``check_shape(shape)`` is given a per-video array's shape from
+    its header, before an ``.npz`` member is inflated (DataError to refuse it)."""
     pred = Path(pred)
     if pred.is_file():
         if pred.suffix.lower() not in (".npz", ".npy"):
             raise DataError(f"{pred}: a prediction file must be a T×H×W .npz or .npy array")
-        return PredictionList(pred, array=read_video_array(pred))
+        return PredictionList(pred, array=read_video_array(pred, check_shape))
     if not pred.is_dir():
         raise DataError(f"{pred}: predictions not found")
     folder = pred / "depth" if (pred / "depth").is_dir() else pred
@@ -88,7 +92,7 @@ def list_predictions(pred: str | os.PathLike, png_scale: float = 256.0) -> Predi
     check_unique_frames(files)
     arrays = [p for p in folder.iterdir() if p.suffix.lower() == ".npz"]
     if not files and len(arrays) == 1:
-        return PredictionList(arrays[0], array=read_video_array(arrays[0]))
+        return PredictionList(arrays[0], array=read_video_array(arrays[0], check_shape))
     if len(files) == 1 and files[0].suffix.lower() == ".npy":
         array = load_npy(files[0], mmap=True)
         if array.ndim == 3 and array.shape[0] > 1:
@@ -134,21 +138,29 @@ def _open_inputs(pred, frames, out: Path, png_scale: float):
 
     outputs = [("--out", out)] + [(f"--out's {name}", out / name) for name in OUTPUTS]
     check_disjoint(outputs, [("--pred", Path(pred)), ("--frames", Path(frames))])
-    preds = list_predictions(pred, png_scale)
     source = open_frames(frames)
-    count = len(preds)
-    if source.frame_count is not None and source.path.is_dir() and source.frame_count != count:
-        raise DataError(
-            f"{source.path}: holds {source.frame_count} frames, {preds.source} {count} "
-            "predictions; they must match one to one"
-        )
+    known = source.frame_count if source.path.is_dir() else None  # a video's is a guess
+
+    def check_count(where, count: int) -> None:
+        if known is not None and known != count:
+            raise DataError(
+                f"{source.path}: holds {known} frames, {where} {count} predictions; they "
+                "must match one to one"
+            )
+
+    def check_shape(shape: tuple[int, ...]) -> None:  # a video array's header, before data
+        if len(shape) in (3, 4):
+            check_count(pred, int(shape[0]))
+
+    preds = list_predictions(pred, png_scale, check_shape)
+    check_count(preds.source, len(preds))
     return preds, source
 
 
 def _sinks(staging: Path, npy: bool, video: bool, fps: float | None) -> list[Any]:
     from flowgru.engine.sinks import DepthPngSink, NpySink, VideoSink
 
-    sinks: list[Any] = [DepthPngSink(staging)]
+    sinks: list[Any] = [DepthPngSink(staging, keep_no_depth=True)]  # 0: "no depth", as read
     if npy:
         sinks.append(NpySink(staging))
     if video:
@@ -180,6 +192,7 @@ class Stabilizing:
         self.stabilizer = DepthStabilizer(params)
         self.times = StageTimes()
         self.shape: tuple[int, int] | None = None
+        self.no_depth_pixels = self.no_depth_maps = 0  # 0 in (or disparity <= 0): 0 out
         self.reset()
 
     def reset(self, cuts: Any = None) -> None:
@@ -189,7 +202,11 @@ class Stabilizing:
 
     def depth(self, index: int) -> np.ndarray:
         preds = self.preds
-        depth = to_depth(check_prediction(preds.read(index), preds.name(index)), self.pred_kind)
+        depth = input_depth(preds.read(index), preds.name(index), self.pred_kind)
+        no_depth = int(np.count_nonzero(depth == 0))
+        if no_depth:
+            self.no_depth_pixels += no_depth
+            self.no_depth_maps += 1
         if self.shape is None:
             self.shape = depth.shape
         elif depth.shape != self.shape:
@@ -237,6 +254,43 @@ class Stabilizing:
         self.times.frames += 1
         self.times.network_s += time.perf_counter() - t0
         return result
+
+
+def input_depth(raw: np.ndarray, name: str, kind: str) -> np.ndarray:
+    """The depth of one input map, checked: finite; no negative depth (``depth``); some
+    depth at all; most of it within the 255.996 m the output PNGs hold. 0, and a disparity
+    or inverse depth <= 0, is "no depth" (0). DataError naming the map otherwise."""
+    values = np.asarray(raw, dtype=np.float32)
+    if not np.isfinite(values).all():
+        bad = int(np.count_nonzero(~np.isfinite(values)))
+        raise DataError(f"{name}: prediction contains {bad} NaN/Inf values")
+    if kind == "depth" and (values < 0).any():
+        negative = int(np.count_nonzero(values < 0))
+        raise DataError(
+            f"{name}: {negative:,} of {values.size:,} pixels hold a negative depth (smallest "
+            f"{float(values.min()):g}); depth is metres >= 0 (0 marks no depth)"
+        )
+    if not (values > 0).any():
+        what = "zero" if kind == "depth" else "zero or negative"
+        raise DataError(f"{name}: prediction is all {what}; no depth to stabilise")
+    with np.errstate(over="ignore"):  # said below, in one line
+        depth = to_depth(values, kind)
+    if not np.isfinite(depth).all():  # 1/x of a disparity below float32's smallest normal
+        bad = int(np.count_nonzero(~np.isfinite(depth)))
+        raise DataError(f"{name}: {bad} {kind} value(s) so small that 1/{kind} is infinite")
+    beyond = pixels_beyond_png(depth)
+    with_depth = int(np.count_nonzero(depth > 0))
+    if 2 * beyond > with_depth:
+        unit = "depth" if kind == "depth" else f"depth (1/{kind})"
+        hint = "millimetres? stabilize reads depth in metres"
+        if kind != "depth":
+            hint = f"stabilize writes 1/{kind} as metres: scale the {kind}"
+        raise DataError(
+            f"{name}: {beyond:,} of the {with_depth:,} pixels with depth are beyond the "
+            f"{MAX_DEPTH_PNG:.3f} m a depth PNG holds (0..65535 at {DEPTH_SCALE:g} per metre; "
+            f"largest {unit} {float(depth.max()):g}): {hint}"
+        )
+    return depth
 
 
 def _one_to_one(source, preds: PredictionList):
@@ -323,6 +377,14 @@ def _stabilize(
         shutil.rmtree(staging, ignore_errors=True)
         raise
     shape = processor.shape
+    png = sinks[0]
+    warnings = [png.clipped_warning()] if png.clipped_warning() else []
+    if processor.no_depth_pixels:
+        zero = "0" if pred_kind == "depth" else f"{pred_kind} <= 0"
+        warnings.append(
+            f"{processor.no_depth_pixels:,} pixel(s) in {processor.no_depth_maps} map(s) of "
+            f"{preds.source} had no depth ({zero}) and were written as 0 (no depth)"
+        )
     seconds = {"read": times.read_s, "flow": times.flow_s, "filter": times.network_s}
     seconds["write"] = times.write_s
     summary = {
@@ -337,6 +399,9 @@ def _stabilize(
         "params": (params or StabilizerParams()).to_dict(),
         "ms_per_frame": {k: round(1000 * v / count, 3) for k, v in seconds.items()},
         "outputs": {"depth_png": True, "npy": npy, "video": "depth.mp4" if video else None},
+        "no_depth": {"pixels": processor.no_depth_pixels, "maps": processor.no_depth_maps},
+        "depth_png_clipped": {"pixels": png.clipped_pixels, "maps": png.clipped_maps},
+        "warnings": warnings,
     }
     write_summary(staging / "summary.json", summary)
     _move_into(staging, out)
