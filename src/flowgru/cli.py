@@ -101,3 +101,15 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"flowgru {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # an allocation that failed past the memory estimate
+        from flowgru.errors import out_of_memory
+
+        detail = out_of_memory(exc)
+        if detail is None:
+            raise
+        print(
+            f"flowgru {args.command}: error: ran out of memory ({one_line(detail)}): the run "
+            "needs more than this process may allocate: give smaller sizes, batch or crop",
+            file=sys.stderr,
+        )
+        return 1

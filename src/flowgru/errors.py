@@ -19,3 +19,23 @@ class CheckpointError(FlowGRUError, ValueError):
 
 class InputError(FlowGRUError, ValueError):
     """A tensor passed to the model has the wrong shape, device, dtype or non-finite values."""
+
+
+def out_of_memory(exc: BaseException) -> str | None:
+    """The one line of an allocation failure (OpenCV's ``Insufficient memory``, NumPy's or
+    Python's MemoryError, PyTorch's CPU allocator), else None."""
+    if isinstance(exc, MemoryError):
+        return str(exc).splitlines()[0][:160] if str(exc) else "MemoryError"
+    text = str(exc)
+    import cv2
+
+    allocation = "Insufficient memory" in text or "Failed to allocate" in text
+    if isinstance(exc, cv2.error) and allocation:
+        import re
+
+        found = re.search(r"Failed to allocate (\d+) bytes", text)
+        size = f"{int(found.group(1)) / (1 << 30):.1f} GiB" if found else "memory"
+        return f"OpenCV failed to allocate {size}"
+    if isinstance(exc, RuntimeError) and "can't allocate memory" in text:
+        return text.splitlines()[0][:160]
+    return None

@@ -134,6 +134,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         run_bench(options)
     except Exception as exc:  # an allocation that failed past the estimate: one line
+        from flowgru.errors import out_of_memory
+
         detail = out_of_memory(exc)
         if detail is None:
             raise
@@ -146,24 +148,3 @@ def run(args: argparse.Namespace) -> int:
     finally:
         files.record()  # --json written by this run: its re-run may replace it
     return 0
-
-
-def out_of_memory(exc: BaseException) -> str | None:
-    """The one line of an allocation failure (OpenCV's ``Insufficient memory``, NumPy's or
-    Python's MemoryError, PyTorch's CPU allocator), else None."""
-    if isinstance(exc, MemoryError):
-        return str(exc).splitlines()[0][:160] if str(exc) else "MemoryError"
-    text = str(exc)
-    import cv2
-
-    allocation = "Insufficient memory" in text or "Failed to allocate" in text
-    if isinstance(exc, cv2.error) and allocation:
-        import re
-
-        from flowgru.arrays import gib
-
-        found = re.search(r"Failed to allocate (\d+) bytes", text)
-        return "OpenCV failed to allocate " + (gib(int(found.group(1))) if found else "memory")
-    if isinstance(exc, RuntimeError) and "can't allocate memory" in text:
-        return text.splitlines()[0][:160]
-    return None

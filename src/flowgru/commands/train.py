@@ -58,9 +58,9 @@ def run(args: argparse.Namespace) -> int:
     if args.print_config:
         print(dump_config(cfg), end="")
         return 0
-    from flowgru.outputs import train_run_folder
     from flowgru.train.checkpoint import prepare_run_dir
     from flowgru.train.loop import train
+    from flowgru.train.run_folder import train_run_folder
 
     stem = Path(str(args.config)).name.removesuffix(".yaml").removesuffix(".yml")
     out = Path(args.out) if args.out else Path("runs") / stem
