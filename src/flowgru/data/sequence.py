@@ -91,10 +91,12 @@ def check_complete(data: bytes, path: Path) -> None:
     if _complete(data, data):
         return
     if data[:8] == PNG_SIGNATURE:
-        raise DataError(f"{path}: truncated PNG (no IEND chunk: the file is cut short)")
+        raise DataError(
+            f"{path}: not a readable image: truncated PNG (no IEND chunk: the file is cut short)"
+        )
     raise DataError(
-        f"{path}: truncated JPEG (it does not end with the end-of-image marker FF D9: "
-        "the file is cut short, or holds data after the image)"
+        f"{path}: not a readable image: truncated JPEG (it does not end with the end-of-image "
+        "marker FF D9: the file is cut short, or holds data after the image)"
     )
 
 
