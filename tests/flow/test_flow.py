@@ -166,3 +166,65 @@ def test_flow_command_writes_and_resumes(tmp_path, capsys):
     assert cli_main(args) == 0
     out = capsys.readouterr().out
     assert "computed 1 of 1" in out and "skipped 2" in out
+
+
+def _set_writable(root: Path, writable: bool) -> None:
+    for folder in [root, *(p for p in root.rglob("*") if p.is_dir())]:
+        folder.chmod(0o755 if writable else 0o555)
+
+
+def test_a_read_only_data_root_needs_a_cache_folder(tmp_path, capsys):
+    """``flowgru flow --data`` a read-only input created ``flow_cache/`` inside it (root may
+    write anywhere): the default cache lies inside the root, so a root that is read-only is
+    refused in one line naming --cache (data.flow_cache in training), with nothing written."""
+    import yaml
+
+    from flowgru.flow.cache import FlowProvider
+
+    root = shifted_root(tmp_path / "data")
+    s = list_sequences(root)[0]
+    backend = get_backend("dis", preset="medium")
+    expected = [backend(s.read_image(f - 1), s.read_image(f)) for f in (1, 2)]
+    data = {"kind": "kitti", "root": str(root), "gt": "none", "crop": [32, 48], "flow": "dis"}
+    data.update(clip_length=2, chunk_size=3, frame_offset=0)
+    train = {"epochs": 1, "batch_size": 1, "max_steps": 1, "progress": False}
+    cfg = {"model": {"width": 0.125}, "data": data, "train": train}
+    (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(cfg))
+    before = {p: p.is_file() and p.read_bytes() for p in sorted(tmp_path.rglob("*"))}
+    _set_writable(root, False)
+    try:
+        runs = {
+            "flow": (["flow", "--data", str(root)], [f"{root}:", "(the default", "--cache"]),
+            "flow --cache": (
+                ["flow", "--data", str(root), "--cache", str(root / "c")],
+                [f"{root}: is read-only", f"written to {root}/c;", "with --cache"],
+            ),
+            "train": (
+                ["train", "--config", str(tmp_path / "cfg.yaml"), "--out", str(tmp_path / "r")],
+                [f"{root}: is read-only", "with data.flow_cache"],
+            ),
+        }
+        for argv, texts in runs.values():
+            capsys.readouterr()
+            assert cli_main(argv + (["--no-progress"] if argv[0] == "flow" else [])) == 1
+            lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+            assert len(lines) == 1 and lines[0].startswith(f"flowgru {argv[0]}: error: ")
+            assert all(text in lines[0] for text in texts), (texts, lines[0])
+        with pytest.raises(
+            ConfigError, match="choose a writable cache folder with data.flow_cache"
+        ):
+            FlowProvider(root, backend, option="data.flow_cache")
+        uncached = FlowProvider(root, backend)  # validation (val.root): computed, not cached
+        for f, flow in zip((1, 2), expected):
+            np.testing.assert_array_equal(uncached.flow(s, f), flow)
+        after = {p: p.is_file() and p.read_bytes() for p in sorted(tmp_path.rglob("*"))}
+        assert after == before  # no file or folder written anywhere, no --out left behind
+        cache = tmp_path / "cache"  # a cache folder elsewhere: the root is only read
+        assert cli_main(["flow", "--data", str(root), "--cache", str(cache), "--no-progress"]) == 0
+        provider = FlowProvider(root, backend, cache, option="data.flow_cache")
+        for f, flow in zip((1, 2), expected):
+            np.testing.assert_array_equal(provider.flow(s, f), flow)
+        assert provider.computed == 0
+    finally:
+        _set_writable(root, True)
+    assert not (root / "flow_cache").exists()

@@ -6,7 +6,8 @@ Every frame that has a previous frame gets ``CACHE/<backend>-<paramhash>/<relati
 run skips every file already present, complete, sane (finite values of plausible magnitude) and
 recorded for the frames as they are now; others (and those of a flowgru without records) are
 recomputed, so an interrupted run resumes where it stopped and a changed frame is never missed.
-Workers are processes, each with OpenCV limited to one thread.
+A cache folder that cannot be written (the default one of a read-only ROOT) is refused before
+any work, naming --cache. Workers are processes, each with OpenCV limited to one thread.
 """
 
 from __future__ import annotations
@@ -34,7 +35,10 @@ def register(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentPar
     p.add_argument("--preset", default="medium", choices=DIS_PRESETS, help="DIS preset")
     p.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 1) // 2))
     p.add_argument(
-        "--cache", type=Path, default=None, help="cache folder (default ROOT/flow_cache)"
+        "--cache",
+        type=Path,
+        default=None,
+        help="cache folder (default ROOT/flow_cache; a read-only ROOT needs one elsewhere)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -64,10 +68,12 @@ def run(args: argparse.Namespace) -> int:
 
     from flowgru.atomic import remove_orphans
     from flowgru.data.groundtruth import list_sequences
+    from flowgru.errors import ConfigError
     from flowgru.flow.backends import check_dis_size, get_backend
     from flowgru.flow.cache import (
         cache_folder,
         cache_path,
+        cache_write_problem,
         cached_flow,
         file_digest,
         write_params,
@@ -87,6 +93,9 @@ def run(args: argparse.Namespace) -> int:
         [("--data", args.data)] + [("frames folder", f) for f in sorted(folders)],
         allow_inside=[("--cache", "--data")],
     )
+    problem = cache_write_problem(cache_dir, backend, default=args.cache is None)
+    if problem is not None:  # a read-only data root: nothing written, the option named
+        raise ConfigError(f"{problem}; choose a writable cache folder with --cache")
     if args.method == "dis":  # before anything is written
         for s in sequences:
             check_dis_size(*s.size, what=f"{s.image_path(s.frames[0])}: frames")

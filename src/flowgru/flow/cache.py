@@ -7,13 +7,16 @@ Layout::
 
 that is ``CACHE/dis-1a2b3c4d5e/DATE/DRIVE/image_0X/NNNNNNNNNN.flo`` for KITTI raw and synthetic
 roots and ``CACHE/dis-.../SPLIT/CITY/CITY_SEQ_FRAME.flo`` for Cityscapes (the prediction layout).
-``CACHE`` defaults to ``ROOT/flow_cache``. ``<paramhash>`` is the first 10 hex digits of the
-SHA-1 of the canonical JSON of ``{"backend", "params", "version"}``: another backend, preset or
-parameter gets another folder, never a stale file. File N holds the backward flow of frame N
-(into frame N−1); the first frame of a sequence has no file. Files are written atomically, so
-every file present is complete; a file whose header or size does not fit the frames, or that
-holds NaN, infinite or implausibly large values (a corrupt file with a valid header), is
-recomputed.
+``CACHE`` defaults to ``ROOT/flow_cache`` (the contract, docs/contracts.md); where that place
+(or another ``CACHE``) cannot be written, nothing is written and the provider is refused before
+any work naming the option that chooses another (``--cache``, ``data.flow_cache``), or, given no
+option (validation), computes its flows without caching them. ``<paramhash>`` is the first 10
+hex digits of the SHA-1 of the canonical JSON of ``{"backend", "params", "version"}``: another
+backend, preset or parameter gets another folder, never a stale file. File N holds the backward
+flow of frame N (into frame N−1); the first frame of a sequence has no file. Files are written
+atomically, so every file present is complete; a file whose header or size does not fit the
+frames, or that holds NaN, infinite or implausibly large values (a corrupt file with a valid
+header), is recomputed.
 
 Beside each ``NNNNNNNNNN.flo`` lies its record ``NNNNNNNNNN.flo.json``: the SHA-256 of the
 bytes of the two frame files it was computed from (frame N−1 and N) and of the ``.flo`` itself.
@@ -43,7 +46,7 @@ import numpy as np
 
 from flowgru.atomic import write_bytes, write_text
 from flowgru.data.sequence import Sequence
-from flowgru.errors import DataError
+from flowgru.errors import ConfigError, DataError
 from flowgru.flow.backends import FlowBackend
 from flowgru.io.flo import FLO_MAGIC, check_plausible, encode_flo
 
@@ -69,6 +72,32 @@ def cache_path(
     cache_dir: str | os.PathLike, backend: FlowBackend, sequence: Sequence, frame: int
 ) -> Path:
     return cache_folder(cache_dir, backend) / sequence.relative_path(frame, ".flo")
+
+
+def unwritable_folder(folder: Path) -> Path | None:
+    """The existing folder (or the file) that keeps ``folder`` from being created or written
+    in, or None when it can be: the nearest existing path at or above ``folder`` is a file, or a
+    folder this process may not write (read-only file system, no permission) or that no one may
+    write (no write bit: root may write anywhere, but a folder marked read-only is an input)."""
+    path = Path(folder).absolute()
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    if not path.is_dir() or not os.access(path, os.W_OK | os.X_OK):
+        return path
+    if hasattr(os, "geteuid") and os.geteuid() == 0 and not path.stat().st_mode & 0o222:
+        return path
+    return None
+
+
+def cache_write_problem(cache_dir: Path, backend: FlowBackend, default: bool) -> str | None:
+    """Why the flow cache of ``backend`` cannot be written under ``cache_dir`` (the start of a
+    one-line error: the folder in the way and the cache it keeps out), or None when it can."""
+    blocker = unwritable_folder(cache_folder(cache_dir, backend))
+    if blocker is None:
+        return None
+    what = "is a file" if blocker.exists() and not blocker.is_dir() else "is read-only"
+    where = " (the default: inside the data root)" if default else ""
+    return f"{blocker}: {what}, so the flow cache cannot be written to {cache_dir}{where}"
 
 
 def record_path(path: Path) -> Path:
@@ -201,12 +230,21 @@ class FlowProvider:
         root: str | os.PathLike,
         backend: FlowBackend,
         cache_dir: str | os.PathLike | None = None,
+        option: str | None = None,
     ) -> None:
+        """``option``: the setting that chooses ``cache_dir``, named in the ConfigError raised
+        here when the cache cannot be written there (:func:`cache_write_problem`); None: such a
+        provider computes every flow and writes nothing."""
         self.root = Path(root)
         self.backend = backend
         self.cache_dir = Path(cache_dir) if cache_dir is not None else self.root / "flow_cache"
         self.computed = 0
         self.cached = backend.needs_images  # the file backend reads files already
+        if self.cached:
+            problem = cache_write_problem(self.cache_dir, backend, default=cache_dir is None)
+            if problem is not None and option is not None:
+                raise ConfigError(f"{problem}; choose a writable cache folder with {option}")
+            self.cached = problem is None
 
     def path(self, sequence: Sequence, frame: int) -> Path:
         return cache_path(self.cache_dir, self.backend, sequence, frame)

@@ -21,12 +21,15 @@ from flowgru.train.config import DataConfig
 from flowgru.train.toy import ToyClips
 
 
-def flow_provider(root: str, method: str, cache_dir: str | None):
+def flow_provider(root: str, method: str, cache_dir: str | None, option: str | None = None):
+    """``option`` names the setting of ``cache_dir`` when the cache cannot be written there
+    (refused before any work); None (validation: ``val.root`` has no such setting) computes
+    the flows without caching them there."""
     from flowgru.flow.backends import get_backend
     from flowgru.flow.cache import FlowProvider
 
     backend = get_backend("file") if method == "gt" else get_backend(method)
-    return FlowProvider(root, backend, cache_dir)
+    return FlowProvider(root, backend, cache_dir, option)
 
 
 def build_dataset(cfg: DataConfig, seed: int = 0) -> Dataset:
@@ -37,7 +40,7 @@ def build_dataset(cfg: DataConfig, seed: int = 0) -> Dataset:
         )
     from flowgru.data.clips import ClipDataset, cityscapes_clips
 
-    flow = flow_provider(cfg.root, cfg.flow, cfg.flow_cache)
+    flow = flow_provider(cfg.root, cfg.flow, cfg.flow_cache, "data.flow_cache")
     if cfg.kind == "cityscapes":
         from flowgru.data.cityscapes import list_cityscapes_sequences
 
