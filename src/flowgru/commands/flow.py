@@ -63,28 +63,13 @@ def _compute(task: tuple[Any, int, str]) -> float:
     return time.perf_counter() - t0
 
 
-def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
-    from flowgru.atomic import remove_orphans
-    from flowgru.data.groundtruth import list_sequences
+def _check_before_work(args: argparse.Namespace, backend, cache_dir: Path, sequences) -> None:
+    """Refuse, before anything is written, a cache among the frames, a cache folder that
+    cannot be written (a read-only data root: the option named) and frames too small for
+    DIS."""
     from flowgru.errors import ConfigError
-    from flowgru.flow.backends import check_dis_size, get_backend
-    from flowgru.flow.cache import (
-        cache_folder,
-        cache_path,
-        cache_write_problem,
-        cached_flow,
-        file_digest,
-        write_params,
-    )
-    from flowgru.numbers import check_number
-
-    check_number(args.workers, "--workers", low=1, high=256, integer=True)
-    params = {"preset": args.preset} if args.method == "dis" else {}
-    backend = get_backend(args.method, **params)
-    cache_dir = args.cache if args.cache is not None else args.data / "flow_cache"
-    sequences = list_sequences(args.data, gt="none")
+    from flowgru.flow.backends import check_dis_size
+    from flowgru.flow.cache import cache_write_problem
     from flowgru.outputs import check_disjoint
 
     folders = {s.image_path(s.frames[0]).parent for s in sequences if s.frames}
@@ -94,11 +79,28 @@ def run(args: argparse.Namespace) -> int:
         allow_inside=[("--cache", "--data")],
     )
     problem = cache_write_problem(cache_dir, backend, default=args.cache is None)
-    if problem is not None:  # a read-only data root: nothing written, the option named
+    if problem is not None:
         raise ConfigError(f"{problem}; choose a writable cache folder with --cache")
-    if args.method == "dis":  # before anything is written
+    if args.method == "dis":
         for s in sequences:
             check_dis_size(*s.size, what=f"{s.image_path(s.frames[0])}: frames")
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from flowgru.atomic import remove_orphans
+    from flowgru.data.groundtruth import list_sequences
+    from flowgru.flow.backends import get_backend
+    from flowgru.flow.cache import cache_folder, cache_path, cached_flow, file_digest, write_params
+    from flowgru.numbers import check_number
+
+    check_number(args.workers, "--workers", low=1, high=256, integer=True)
+    params = {"preset": args.preset} if args.method == "dis" else {}
+    backend = get_backend(args.method, **params)
+    cache_dir = args.cache if args.cache is not None else args.data / "flow_cache"
+    sequences = list_sequences(args.data, gt="none")
+    _check_before_work(args, backend, cache_dir, sequences)
     tasks, skipped = [], 0
     digest = functools.lru_cache(maxsize=None)(file_digest)  # each frame hashed once
     for s in sequences:
