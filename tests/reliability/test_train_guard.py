@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+
 import pytest
 import torch
 import yaml
@@ -72,6 +74,29 @@ def test_force_never_deletes_a_folder_of_run_like_files_flowgru_did_not_write(
         err = capsys.readouterr().err
         assert rc == 1 and "was not written by flowgru train" in err and err.count("\n") == 1
         assert _snapshot(run) == before
+
+
+@pytest.mark.parametrize("entry", ["checkpoints", "tb"])
+def test_force_never_deletes_through_a_symlinked_run_entry(tmp_path, config, capsys, entry):
+    """A review's case: a run whose ``checkpoints`` (or ``tb``) became a symbolic link to a
+    folder of the user's: --force deleted the ckpt_*.pt there (tb: a message without a path
+    after the log and weights were already gone)."""
+    run = tmp_path / "run"
+    argv = ["train", "--config", str(config), "--out", str(run)]
+    assert main(argv) == 0
+    theirs = tmp_path / "theirs"
+    theirs.mkdir()
+    torch.save({"x": 1}, theirs / checkpoint_name(99))
+    if (run / entry).exists():
+        shutil.rmtree(run / entry)
+    (run / entry).symlink_to(theirs)
+    before, kept = _snapshot(run), _snapshot(theirs)
+    capsys.readouterr()
+    for flag in ("--force", "--resume"):
+        rc = main([*argv, flag])
+        err = capsys.readouterr().err
+        assert rc == 1 and f"{run / entry}: is a symbolic link" in err and err.count("\n") == 1
+        assert _snapshot(run) == before and _snapshot(theirs) == kept
 
 
 def test_a_config_of_the_users_inside_out_is_never_written_over(tmp_path, config, capsys):

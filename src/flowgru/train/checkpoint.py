@@ -150,6 +150,13 @@ def prepare_run_dir(
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError(f"{out_dir}: --out exists and is not a folder")
     present = run_entries(out_dir)
+    linked = [name for name in RUN_ENTRIES if (out_dir / name).is_symlink()]
+    if linked:  # --force would delete, and a run write, through it into the folder it names
+        raise ConfigError(
+            f"{out_dir / linked[0]}: is a symbolic link; a run's entries are never written or "
+            "deleted through one: replace it with a folder or file of its own, or choose "
+            "another --out"
+        )
     if present and not (resume or force):
         raise ConfigError(
             f"{out_dir}: already holds a run ({', '.join(present)}); pass --resume to continue "
