@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from reliability_helpers import snapshot, write_frames
+from reliability_helpers import SEQ, kitti_root, snapshot, write_frames, write_predictions
 
 from flowgru import outputs
 from flowgru.cli import main
@@ -321,3 +321,22 @@ def test_output_files_without_a_command_record(tmp_path):
     with pytest.raises(ConfigError, match="not written by flowgru demo"):
         outputs.OutputFiles([("--y", tmp_path / "y.txt")], "demo").claim()
     outputs.OutputFiles([("--y", tmp_path / "y.txt")], "demo", overwrite=True).claim()
+
+
+def test_predictions_in_another_unit_are_said_without_median_scaling(tmp_path, caplog):
+    """A review's case: .npy predictions in millimetres scored with ``--align none`` gave
+    metrics and exit 0 without a word (every pixel at the 80 m cap). A warning names the
+    folder; metre predictions say nothing."""
+    root = kitti_root(tmp_path / "data")
+    metres = write_predictions(tmp_path / "m")
+    argv = ["evaluate", "--data", str(root), "--no-tdt", "--quiet", "--align", "none"]
+    assert main([*argv, "--pred", str(metres)]) == 0
+    assert "clamp" not in caplog.text
+    mm = tmp_path / "mm" / SEQ
+    mm.mkdir(parents=True)
+    for f in range(4):
+        np.save(mm / f"{f:010d}.npy", np.full((32, 48), 10_000.0, np.float32))
+    assert main([*argv, "--pred", str(tmp_path / "mm")]) == 0
+    said = [r.getMessage() for r in caplog.records if "clamp" in r.getMessage()]
+    assert len(said) == 1 and "millimetres?" in said[0]
+    assert said[0].startswith(f"{tmp_path / 'mm'}: 100 % of the valid pixels lie at the")

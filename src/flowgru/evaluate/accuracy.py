@@ -213,6 +213,10 @@ def frame_accuracy(
     metrics = compute_errors(np.asarray(gt, dtype=np.float32)[mask], scaled[mask])
     metrics["scale"] = ratio
     metrics["pixels"] = int(mask.sum())
+    s = as_settings(settings, options)
+    low, high = OFFICIAL_CLAMP if s.official else (s.min_depth, s.cap)
+    values = scaled[mask]  # the share of valid pixels the clamp holds: another unit (mm)?
+    metrics["clamped"] = float(np.mean((values >= high) | (values <= low)))
     return metrics
 
 

@@ -39,6 +39,8 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from flowgru.errors import DataError
 from flowgru.evaluate import consistency
 from flowgru.evaluate.accuracy import ACCURACY_KEYS, frame_accuracy
@@ -302,6 +304,26 @@ def _score(s: EvalSettings, plan, backend, extra, progress: bool) -> tuple[list,
     return records, no_valid
 
 
+CLAMPED_WARNING = 0.5  # the share of valid pixels held by the clamp that means another unit
+
+
+def _warn_if_clamped(records: list[dict], s: EvalSettings, pred_dir: Path) -> None:
+    """A warning when the depth range's clamp holds most valid pixels of the frames: without
+    per-frame median scaling, predictions in another unit than metres (millimetres: all at
+    the cap) score without an error."""
+    shares = [r["clamped"] for r in records if r.get("clamped") is not None]
+    if not shares or float(np.mean(shares)) <= CLAMPED_WARNING:
+        return
+    log.warning(
+        "%s: %.0f %% of the valid pixels lie at the depth range's clamp [%g, %g] m: are the "
+        "predictions in metres (millimetres? disparity? see --pred-kind, --png-scale)?",
+        pred_dir,
+        100 * float(np.mean(shares)),
+        s.min_depth,
+        s.cap,
+    )
+
+
 def evaluate_detailed(
     pred_dir: str | os.PathLike,
     data_root: str | os.PathLike,
@@ -329,6 +351,7 @@ def evaluate_detailed(
             len(no_valid),
             no_valid[0],
         )
+    _warn_if_clamped(records, s, pred_dir)
     settings_out = _settings_dict(s, pred_dir, data_root)
     if backend is not None:
         settings_out["tdt_flow_params"] = dict(backend.params)
