@@ -27,10 +27,10 @@ def test_predict_size_that_cannot_fit_is_refused_first(
     monkeypatch.setattr(budget, "available_memory", lambda: EIGHT_GIB)
     before = snapshot(tmp_path)
     argv = ["predict", str(frames), "--out", str(tmp_path / "o"), "--quiet", "--device", "cpu"]
-    argv += ["--checkpoint", str(tiny_checkpoint), "--size", "16384x16384"]
+    argv += ["--checkpoint", str(tiny_checkpoint), "--size", "16383x10922"]  # the frames' 3:2
     assert main(argv) == 1
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "--size 16384x16384" in err
+    assert err.count("\n") == 1 and "--size 16383x10922" in err
     assert "GiB of memory, 8.0 GiB are available" in err and "smaller --size" in err
     assert snapshot(tmp_path) == before
 
