@@ -340,3 +340,26 @@ def test_predictions_in_another_unit_are_said_without_median_scaling(tmp_path, c
     said = [r.getMessage() for r in caplog.records if "clamp" in r.getMessage()]
     assert len(said) == 1 and "millimetres?" in said[0]
     assert said[0].startswith(f"{tmp_path / 'mm'}: 100 % of the valid pixels lie at the")
+
+
+def test_negative_depths_are_said_not_scored_quietly(tmp_path, caplog):
+    """A review's case: predictions negative over part of each frame (a sign error, a signed
+    output) were clipped to --min-depth and scored with exit 0. A warning names the folder
+    and counts the frames; with median scaling too, since the ratio stays positive."""
+    root = kitti_root(tmp_path / "data")
+    top = tmp_path / "signed"
+    pred = top / SEQ
+    pred.mkdir(parents=True)
+    for f in range(4):
+        depth = np.full((32, 48), 10.0, np.float32)
+        if f % 2:
+            depth[:, :12] = -5.0  # a quarter of the frame
+        np.save(pred / f"{f:010d}.npy", depth)
+    argv = ["evaluate", "--data", str(root), "--no-tdt", "--quiet", "--pred", str(top)]
+    assert main(argv) == 0
+    said = [r.getMessage() for r in caplog.records if "negative" in r.getMessage()]
+    assert len(said) == 1 and said[0].startswith(f"{top}: 2 of 4 frames hold negative")
+    assert "--min-depth" in said[0]
+    caplog.clear()
+    assert main([*argv[:-1], str(write_predictions(tmp_path / "m"))]) == 0
+    assert "negative" not in caplog.text

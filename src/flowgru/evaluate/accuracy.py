@@ -201,7 +201,8 @@ def frame_accuracy(
     name: str = "prediction",
     **options,
 ) -> dict[str, float] | None:
-    """Eigen metrics of one frame, plus ``scale`` (the median ratio) and ``pixels``.
+    """Eigen metrics of one frame, plus ``scale`` (the median ratio), ``pixels``, ``clamped``
+    (the share of valid pixels at the clamp) and ``negative`` (the share below zero before it).
 
     ``pred`` is an H'×W' depth map in metres at any size, ``gt`` H×W metres with 0 (or any value
     outside ``(min_depth, cap)``) for missing depth. Returns None when no pixel is valid.
@@ -217,6 +218,10 @@ def frame_accuracy(
     low, high = OFFICIAL_CLAMP if s.official else (s.min_depth, s.cap)
     values = scaled[mask]  # the share of valid pixels the clamp holds: another unit (mm)?
     metrics["clamped"] = float(np.mean((values >= high) | (values <= low)))
+    metrics["negative"] = 0.0  # the share scored as min_depth for being < 0: not metres?
+    if np.any(np.asarray(pred) < 0):
+        raw = resize_depth(check_prediction(pred, name), mask.shape[0], mask.shape[1])
+        metrics["negative"] = float(np.mean(raw[mask] < 0))
     return metrics
 
 

@@ -324,6 +324,22 @@ def _warn_if_clamped(records: list[dict], s: EvalSettings, pred_dir: Path) -> No
     )
 
 
+def _warn_if_negative(records: list[dict], pred_dir: Path) -> None:
+    """A warning when some frames' predictions are negative at valid pixels: the clamp scores
+    them as ``min_depth``, so a disparity, a signed output or a sign error would score quietly."""
+    shares = [r["negative"] for r in records if r.get("negative")]
+    if not shares:
+        return
+    log.warning(
+        "%s: %d of %d frames hold negative depths (%.2g %% of their valid pixels), scored as "
+        "--min-depth: are the predictions depths in metres (see --pred-kind)?",
+        pred_dir,
+        len(shares),
+        len(records),
+        100 * float(np.mean(shares)),
+    )
+
+
 def evaluate_detailed(
     pred_dir: str | os.PathLike,
     data_root: str | os.PathLike,
@@ -352,6 +368,7 @@ def evaluate_detailed(
             no_valid[0],
         )
     _warn_if_clamped(records, s, pred_dir)
+    _warn_if_negative(records, pred_dir)
     settings_out = _settings_dict(s, pred_dir, data_root)
     if backend is not None:
         settings_out["tdt_flow_params"] = dict(backend.params)
