@@ -8,7 +8,7 @@ from reliability_helpers import SEQ, kitti_root
 
 from flowgru.cli import main
 from flowgru.data.groundtruth import list_sequences
-from flowgru.errors import DataError
+from flowgru.errors import ConfigError, DataError
 from flowgru.flow.backends import get_backend
 from flowgru.flow.cache import FlowProvider, cache_path
 from flowgru.io.flo import encode_flo, read_flo
@@ -141,3 +141,35 @@ def test_cache_entries_without_a_record_or_of_another_writer_are_recomputed(tmp_
     for path, expected in zip(paths, good):
         assert path.stat().st_size == 12 + expected.size * 4
         np.testing.assert_array_equal(read_flo(path), expected)
+
+
+def test_a_cache_folder_flowgru_did_not_write_is_not_written_into(tmp_path, capsys):
+    """A review's case (data loss): a folder named as the cache's backend folder, holding a
+    user's file at a ``.flo`` path but no params.json, had that file replaced by ``flowgru
+    flow --cache``. It is refused in one line, for train's provider too, and nothing changes;
+    validation's provider (no option) computes without caching."""
+    from flowgru.flow.cache import backend_tag, cache_folder
+
+    root = kitti_root(tmp_path / "root", velodyne=False)
+    seq = list_sequences(root, gt="none")[0]
+    backend = get_backend("dis", preset="medium")
+    cache = tmp_path / "cache"
+    mine = cache_path(cache, backend, seq, 3)
+    mine.parent.mkdir(parents=True)
+    mine.write_text("mine\n")
+    capsys.readouterr()
+    assert main(_flow_args(root, cache)) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(cache / backend_tag(backend)) in err
+    assert "no params.json" in err and "--cache" in err
+    assert mine.read_text() == "mine\n"
+    with pytest.raises(ConfigError, match="data.flow_cache"):
+        FlowProvider(root, backend, cache, option="data.flow_cache")
+    provider = FlowProvider(root, backend, cache)
+    assert provider.flow(seq, 3).shape == (*seq.size, 2) and mine.read_text() == "mine\n"
+    files = [p for p in cache_folder(cache, backend).rglob("*") if p.is_file()]
+    assert files == [mine]  # no params.json, .flo or record written beside it
+    # flowgru's own cache folder (params.json written before the first .flo) is reused
+    own = tmp_path / "own"
+    assert main(_flow_args(root, own)) == 0
+    assert main(_flow_args(root, own)) == 0 and "skipped" in capsys.readouterr().out

@@ -69,7 +69,7 @@ def _check_before_work(args: argparse.Namespace, backend, cache_dir: Path, seque
     DIS."""
     from flowgru.errors import ConfigError
     from flowgru.flow.backends import check_dis_size
-    from flowgru.flow.cache import cache_write_problem
+    from flowgru.flow.cache import cache_write_problem, foreign_cache_problem
     from flowgru.outputs import check_disjoint
 
     folders = {s.image_path(s.frames[0]).parent for s in sequences if s.frames}
@@ -81,6 +81,9 @@ def _check_before_work(args: argparse.Namespace, backend, cache_dir: Path, seque
     problem = cache_write_problem(cache_dir, backend, default=args.cache is None)
     if problem is not None:
         raise ConfigError(f"{problem}; choose a writable cache folder with --cache")
+    problem = foreign_cache_problem(cache_dir, backend)
+    if problem is not None:
+        raise ConfigError(f"{problem}; choose another cache folder with --cache")
     if args.method == "dis":
         for s in sequences:
             check_dis_size(*s.size, what=f"{s.image_path(s.frames[0])}: frames")

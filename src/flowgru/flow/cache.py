@@ -100,6 +100,27 @@ def cache_write_problem(cache_dir: Path, backend: FlowBackend, default: bool) ->
     return f"{blocker}: {what}, so the flow cache cannot be written to {cache_dir}{where}"
 
 
+def foreign_cache_problem(cache_dir: Path, backend: FlowBackend) -> str | None:
+    """Why the cache folder of ``backend`` under ``cache_dir`` is not flowgru's to write (the
+    start of a one-line error), or None: a folder of that name holding files but no
+    ``params.json`` of this backend (flowgru writes it before its first ``.flo``) is someone
+    else's, and writing the cache would replace their files."""
+    folder = cache_folder(cache_dir, backend)
+    if not folder.is_dir() or not any(folder.iterdir()):
+        return None
+    try:
+        params = json.loads((folder / "params.json").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        params = None
+    expected = {"backend": backend.name, "params": backend.params, "version": CACHE_VERSION}
+    if params == json.loads(json.dumps(expected)):
+        return None
+    return (
+        f"{folder}: holds files but no params.json of the {backend.name} flow cache, so "
+        "flowgru did not write it and will not replace its files"
+    )
+
+
 def record_path(path: Path) -> Path:
     """The record of the cached flow ``NNNNNNNNNN.flo``: ``NNNNNNNNNN.flo.json`` beside it."""
     return path.with_name(path.name + ".json")
@@ -244,7 +265,10 @@ class FlowProvider:
             problem = cache_write_problem(self.cache_dir, backend, default=cache_dir is None)
             if problem is not None and option is not None:
                 raise ConfigError(f"{problem}; choose a writable cache folder with {option}")
-            self.cached = problem is None
+            foreign = foreign_cache_problem(self.cache_dir, backend)
+            if foreign is not None and option is not None:
+                raise ConfigError(f"{foreign}; choose another cache folder with {option}")
+            self.cached = problem is None and foreign is None
 
     def path(self, sequence: Sequence, frame: int) -> Path:
         return cache_path(self.cache_dir, self.backend, sequence, frame)
