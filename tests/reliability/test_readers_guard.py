@@ -117,3 +117,59 @@ def test_jpeg_padded_after_its_end_marker_is_read(tmp_path):
     path.write_bytes(path.read_bytes() + b"trailer")  # anything else after it is refused
     with pytest.raises(DataError, match="end-of-image marker FF D9"):
         read_rgb(path)
+
+
+def _damage_png(path, at=100):
+    data = bytearray(path.read_bytes())
+    data[data.index(b"IDAT") + at] ^= 0xFF  # inside the image data: its chunk's CRC fails
+    path.write_bytes(bytes(data))
+
+
+def test_damaged_png_is_one_line_without_libpng_lines(tmp_path, capfd):
+    """A review's case: a complete PNG with damaged bytes was refused after two 'libpng error:
+    IDAT: CRC error' lines on stderr. The chunks' CRCs are checked before decoding: one line
+    naming the file, for a frame and for a depth map."""
+    from flowgru.cli import main
+    from flowgru.io.depth_png import read_depth_png, write_depth_png
+
+    frames = _frames(tmp_path / "f", ".png")
+    bad = frames / "0000000001.png"
+    _damage_png(bad)
+    with pytest.raises(DataError, match="corrupt PNG \\(chunk IDAT at byte 33 fails its CRC"):
+        read_rgb(bad)
+    capfd.readouterr()
+    argv = ["predict", str(frames), "--out", str(tmp_path / "o"), "--size", "64x32"]
+    assert main(argv + ["--quiet", "--no-video", "--device", "cpu"]) == 1
+    lines = [line for line in capfd.readouterr().err.splitlines() if line.strip()]
+    assert len(lines) == 1 and str(bad) in lines[0] and "fails its CRC" in lines[0], lines
+    depth = tmp_path / "d.png"
+    write_depth_png(depth, np.full((32, 64), 10.0, np.float32))
+    _damage_png(depth, at=8)
+    with pytest.raises(DataError, match="not a readable PNG: corrupt PNG") as err:
+        read_depth_png(depth)
+    assert str(depth) in str(err.value)
+    assert "libpng" not in capfd.readouterr().err
+    cut = tmp_path / "cut.png"
+    write_depth_png(cut, np.full((32, 64), 10.0, np.float32))
+    cut.write_bytes(cut.read_bytes()[:-20])
+    with pytest.raises(DataError, match="truncated PNG"):
+        read_depth_png(cut)
+
+
+@pytest.mark.parametrize("content,said", [(b"", "empty"), (b"notpng\n", "no image format")])
+def test_empty_or_non_image_frame_is_refused_before_any_work(tmp_path, capfd, content, said):
+    """A review's case: an empty or non-image file among the frames was refused only when the
+    stream reached it, after --out and the maps before it were written."""
+    from reliability_helpers import snapshot
+
+    from flowgru.cli import main
+
+    frames = _frames(tmp_path / "f", ".png", count=4)
+    (frames / "0000000003.png").write_bytes(content)
+    before = snapshot(tmp_path)
+    capfd.readouterr()
+    argv = ["predict", str(frames), "--out", str(tmp_path / "o"), "--size", "64x32"]
+    assert main(argv + ["--quiet", "--no-video", "--device", "cpu"]) == 1
+    lines = [line for line in capfd.readouterr().err.splitlines() if line.strip()]
+    assert len(lines) == 1 and "0000000003.png" in lines[0] and said in lines[0], lines
+    assert snapshot(tmp_path) == before  # nothing written, no --out

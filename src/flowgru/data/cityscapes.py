@@ -23,12 +23,12 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from flowgru.data.naming import natural_key, natural_sorted
 from flowgru.data.sequence import Sequence, check_frames
 from flowgru.errors import DataError
+from flowgru.io.png_check import read_png_unchanged
 
 _NAME = re.compile(r"^(?P<city>.+)_(?P<seq>\d{6})_(?P<frame>\d{6})_leftImg8bit\.png$")
 
@@ -63,9 +63,7 @@ def disparity_to_depth(raw: np.ndarray, baseline: float, fx: float) -> np.ndarra
 
 
 def read_disparity(path: Path) -> np.ndarray:
-    raw = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_UNCHANGED)
-    if raw is None:
-        raise DataError(f"{path}: not a readable disparity PNG (corrupt or truncated)")
+    raw = read_png_unchanged(path, "disparity PNG")
     if raw.ndim != 2 or raw.dtype != np.uint16:
         raise DataError(
             f"{path}: expected a uint16 single-channel disparity PNG, got {raw.dtype} {raw.shape}"

@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from flowgru.errors import DataError
+from flowgru.io.png_check import png_problem
 
 
 class DepthSource(Protocol):
@@ -71,6 +72,19 @@ def image_size(path: Path) -> tuple[int, int]:
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 PNG_END = b"IEND\xaeB`\x82"  # type and CRC of the IEND chunk, the last chunk of every PNG
 JPEG_START, JPEG_END = b"\xff\xd8", b"\xff\xd9"  # SOI and EOI markers
+# the first bytes of the formats an image folder's frames may have (OpenCV reads by content,
+# so a JPEG named .png is read as one): PNG, JPEG, BMP, TIFF and BigTIFF (both byte orders),
+# PBM/PGM/PPM, WebP
+IMAGE_SIGNATURES = (
+    PNG_SIGNATURE,
+    JPEG_START,
+    b"BM",
+    b"II*\x00",
+    b"MM\x00*",
+    b"II+\x00",
+    b"MM\x00+",
+)
+IMAGE_SIGNATURES += tuple(f"P{n}".encode() for n in range(1, 7)) + (b"RIFF",)  # PNM, WebP
 
 
 def _complete(start: bytes, end: bytes) -> bool:
@@ -85,15 +99,16 @@ def _complete(start: bytes, end: bytes) -> bool:
 
 
 def check_complete(data: bytes, path: Path) -> None:
-    """DataError naming ``path`` when ``data``, the bytes of a PNG or JPEG, are cut short:
-    OpenCV decodes a cut JPEG as partly grey (libjpeg only warns on stderr) and refuses a cut
-    PNG with stray libpng lines."""
+    """DataError naming ``path`` when ``data``, the bytes of a PNG or JPEG, are cut short (or,
+    for a PNG, a chunk fails its CRC): OpenCV decodes a cut JPEG as partly grey (libjpeg only
+    warns on stderr) and refuses a damaged PNG with stray libpng lines."""
+    if data[:8] == PNG_SIGNATURE:
+        problem = png_problem(data)  # cut short, or damaged bytes (libpng's stderr lines)
+        if problem is not None:
+            raise DataError(f"{path}: not a readable image: {problem}")
+        return
     if _complete(data, data):
         return
-    if data[:8] == PNG_SIGNATURE:
-        raise DataError(
-            f"{path}: not a readable image: truncated PNG (no IEND chunk: the file is cut short)"
-        )
     raise DataError(
         f"{path}: not a readable image: truncated JPEG (it does not end with the end-of-image "
         "marker FF D9: the file is cut short, or holds data after the image)"
@@ -102,7 +117,8 @@ def check_complete(data: bytes, path: Path) -> None:
 
 def check_tail(path: Path, tail: int = 4096) -> None:
     """:func:`check_complete` from the first and last bytes of the file (the whole file only
-    where its last ``tail`` bytes do not decide): cheap enough for every frame before any work."""
+    where its last ``tail`` bytes do not decide), and the file neither empty nor of no image
+    format by its first bytes: cheap enough for every frame before any work."""
     try:
         with open(path, "rb") as f:
             start = f.read(8)
@@ -111,6 +127,13 @@ def check_tail(path: Path, tail: int = 4096) -> None:
             end = f.read()
     except OSError as exc:
         raise DataError(f"{path}: image unreadable ({exc.strerror or exc})") from None
+    if not start:
+        raise DataError(f"{path}: not a readable image: the file is empty (0 bytes)")
+    if not start.startswith(IMAGE_SIGNATURES):
+        raise DataError(
+            f"{path}: not a readable image: its first bytes are those of no image format "
+            "(PNG, JPEG, BMP, TIFF, PBM/PGM/PPM, WebP)"
+        )
     if not _complete(start, end):
         check_complete(path.read_bytes(), path)
 

@@ -37,6 +37,7 @@ import numpy as np
 
 from flowgru.arrays import check_image_header, check_real, load_npy, load_npz_member
 from flowgru.errors import ConfigError, DataError
+from flowgru.io.png_check import read_png_unchanged
 
 PRED_KINDS = ("depth", "disparity", "inverse-depth")
 FRAME_EXTENSIONS = (".png", ".npy", ".tif", ".tiff")
@@ -84,7 +85,10 @@ def read_map(path: Path, png_scale: float = 256.0) -> np.ndarray:
             array = array[0]
     elif ext in (".png", ".tif", ".tiff"):
         check_image_header(path, "prediction")
-        array = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_UNCHANGED)
+        if ext == ".png":
+            array = read_png_unchanged(path, "PNG")  # chunks checked: one line, no libpng's
+        else:
+            array = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_UNCHANGED)
         if array is None:
             what = "PNG" if ext == ".png" else "TIFF"
             raise DataError(f"{path}: not a readable {what} (corrupt or truncated)")

@@ -10,6 +10,7 @@ import numpy as np
 
 from flowgru.atomic import write_bytes
 from flowgru.errors import DataError
+from flowgru.io.png_check import read_png_unchanged
 
 DEPTH_SCALE = 256.0
 MAX_DEPTH_PNG = 65535 / DEPTH_SCALE  # 255.996 m, the largest depth a PNG can hold
@@ -23,9 +24,7 @@ def read_depth_png(path: str | os.PathLike) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise DataError(f"{path}: depth map not found")
-    raw = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_UNCHANGED)
-    if raw is None:
-        raise DataError(f"{path}: not a readable PNG (corrupt or truncated)")
+    raw = read_png_unchanged(path, "PNG")
     if raw.ndim != 2 or raw.dtype != np.uint16:
         raise DataError(
             f"{path}: expected a single-channel uint16 depth PNG (metres × 256), got "

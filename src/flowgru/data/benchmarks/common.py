@@ -6,10 +6,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from flowgru.errors import DataError
+from flowgru.io.png_check import read_png_unchanged
 
 
 def read_depth_png(path: Path, scale: float) -> np.ndarray:
@@ -17,9 +17,7 @@ def read_depth_png(path: Path, scale: float) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise DataError(f"{path}: depth map not found")
-    array = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_UNCHANGED)
-    if array is None:
-        raise DataError(f"{path}: not a readable PNG (corrupt or truncated)")
+    array = read_png_unchanged(path, "PNG")
     if array.ndim != 2 or array.dtype != np.uint16:
         raise DataError(
             f"{path}: expected a single-channel uint16 depth PNG, got {array.dtype} with shape "
