@@ -363,3 +363,50 @@ def test_negative_depths_are_said_not_scored_quietly(tmp_path, caplog):
     caplog.clear()
     assert main([*argv[:-1], str(write_predictions(tmp_path / "m"))]) == 0
     assert "negative" not in caplog.text
+
+
+def _png_and_npy(folder: Path, frames: int = 4, size=(32, 48)) -> Path:
+    """Maps as ``flowgru predict --npy`` writes them: NNNNNNNNNN.png and .npy of each frame."""
+    from flowgru.io.depth_png import write_depth_png
+
+    folder.mkdir(parents=True)
+    rng = np.random.default_rng(1)
+    for f in range(frames):
+        depth = (8 + 4 * rng.random(size)).astype(np.float32)
+        np.save(folder / f"{f:010d}.npy", depth)
+        write_depth_png(folder / f"{f:010d}.png", depth)
+    return folder
+
+
+def test_predict_npy_pair_is_read_as_npy_and_differing_pairs_are_refused(tmp_path, capsys):
+    """A review's cases: ``evaluate`` refused predict --npy's own folder (two formats, no way
+    to choose), and ``stabilize`` read its PNGs without a word even where the .npy beside
+    them held other maps (x3). The pair of the same maps is read as the exact .npy by both;
+    a pair that differs is refused by both in one line."""
+    root = kitti_root(tmp_path / "data")
+    both = tmp_path / "both"
+    _png_and_npy(both / SEQ)
+    only = tmp_path / "only" / SEQ
+    only.mkdir(parents=True)
+    for npy in (both / SEQ).glob("*.npy"):
+        (only / npy.name).write_bytes(npy.read_bytes())
+    argv = ["evaluate", "--data", str(root), "--no-tdt", "--quiet", "--out"]
+    assert main([*argv, str(tmp_path / "a.json"), "--pred", str(both)]) == 0
+    assert main([*argv, str(tmp_path / "b.json"), "--pred", str(tmp_path / "only")]) == 0
+    a, b = (json.loads((tmp_path / n).read_text()) for n in ("a.json", "b.json"))
+    assert a["abs_rel"] == b["abs_rel"]  # the .npy maps, not their PNG rounding
+    frames = write_frames(tmp_path / "frames", count=4)
+    stab = ["stabilize", "--frames", str(frames), "--quiet", "--npy"]
+    assert main([*stab, "--pred", str(both / SEQ), "--out", str(tmp_path / "s1")]) == 0
+    assert main([*stab, "--pred", str(only), "--out", str(tmp_path / "s2")]) == 0
+    for f in range(4):
+        s1, s2 = (np.load(tmp_path / s / "depth" / f"{f:010d}.npy") for s in ("s1", "s2"))
+        np.testing.assert_array_equal(s1, s2)
+    npy = both / SEQ / "0000000000.npy"
+    np.save(npy, 3 * np.load(npy))
+    capsys.readouterr()
+    assert main([*argv, str(tmp_path / "c.json"), "--pred", str(both)]) == 1
+    assert main([*stab, "--pred", str(both / SEQ), "--out", str(tmp_path / "s3")]) == 1
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 2 and all("the .png and .npy maps of" in line for line in err), err
+    assert not (tmp_path / "c.json").exists() and not (tmp_path / "s3").exists()

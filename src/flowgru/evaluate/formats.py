@@ -17,9 +17,12 @@ is a per-frame map); an ``.npz`` holds it under the key ``depths`` (or ``depth``
 array must have exactly as many maps as the sequence frames.
 
 A sequence's predictions are in one place and one format: two per-video files (``X.npz`` and
-``X.npy``), a per-video file next to per-frame maps, or per-frame maps in two formats (``.png``
-and ``.npy``) are refused with one line naming both, never resolved by a precedence that
-would silently ignore one of them.
+``X.npy``), a per-video file next to per-frame maps, or per-frame maps in two formats are
+refused with one line naming both, never resolved by a precedence that would silently ignore
+one of them. The one pair read is ``flowgru predict --npy``'s: ``.png`` and ``.npy`` of the
+same frames that hold the same maps (the PNG the ``.npy`` rounded to 1/``png_scale``; first
+and last frames compared), read as the exact ``.npy`` (:func:`pick_format`); a pair that
+differs is refused.
 
 Values are what the method outputs (``pred_kind``): ``depth``, ``disparity`` or
 ``inverse-depth`` (both the latter are proportional to 1/depth); ``to_depth`` converts.
@@ -180,7 +183,46 @@ def _video_files(pred_dir: Path, sequence) -> list[Path]:
     return found
 
 
-def _find_predictions(pred_dir: Path, sequence) -> tuple[Path | None, str]:
+def same_maps(png: Path, npy: Path, png_scale: float = 256.0) -> bool:
+    """Whether a depth PNG and an ``.npy`` hold the same map, the PNG as ``flowgru predict
+    --npy`` writes it beside the ``.npy``: the float32 map rounded to 1/``png_scale`` and
+    clipped to what 16 bits hold."""
+    a, b = read_map(png, png_scale), read_map(npy, png_scale)
+    if a.shape != b.shape:
+        return False
+    top = 65535 / png_scale
+    expected = np.clip(b, 0, top)
+    return bool(np.all(np.abs(a - expected) <= 0.5 / png_scale + 1e-6 * np.abs(expected)))
+
+
+def pick_format(found: dict[str, list[Path]], png_scale: float, where: str) -> str:
+    """The extension to read among per-frame maps in several formats: only ``flowgru predict
+    --npy``'s pair, ``.png`` and ``.npy`` of the same frames holding the same maps (the first
+    and last frames compared, :func:`same_maps`), is read, as the exact ``.npy``; any other
+    mix is a DataError naming two of the files."""
+    if len(found) == 1:
+        return next(iter(found))
+    (ext_a, paths_a), (ext_b, paths_b) = list(found.items())[:2]
+    if set(found) == {".png", ".npy"}:
+        png, npy = found[".png"], found[".npy"]
+        if [p.stem for p in png] == [p.stem for p in npy]:
+            ends = {0, len(png) - 1}
+            if all(same_maps(png[i], npy[i], png_scale) for i in ends):
+                return ".npy"
+            raise DataError(
+                f"{png[0].parent}: the .png and .npy maps of {where} differ (e.g. "
+                f"{png[0].name} and {npy[0].name}, beyond the PNG's rounding), so either could "
+                "be meant; keep one format in the folder"
+            )
+    raise DataError(
+        f"{paths_a[0].parent}: per-frame predictions in two formats, {ext_a} and {ext_b} (e.g. "
+        f"{paths_a[0].name} and {paths_b[0].name}), for {where}; keep one"
+    )
+
+
+def _find_predictions(
+    pred_dir: Path, sequence, png_scale: float = 256.0
+) -> tuple[Path | None, str]:
     """``(per-video file or None, per-frame extension)`` of ``sequence``'s predictions;
     DataError (one line, naming both) when they are in two places or formats."""
     frames = _frame_files(pred_dir, sequence)
@@ -196,13 +238,9 @@ def _find_predictions(pred_dir: Path, sequence) -> tuple[Path | None, str]:
             f"{videos[0]} and {len(paths)} per-frame {ext} map(s) (first: {paths[0]}): two "
             f"predictions for {where}; keep one"
         )
-    if len(frames) > 1:
-        (ext_a, (a, *_)), (ext_b, (b, *_)) = list(frames.items())[:2]
-        raise DataError(
-            f"{a.parent}: per-frame predictions in two formats, {ext_a} and {ext_b} (e.g. "
-            f"{a.name} and {b.name}), for {where}; keep one"
-        )
-    return (videos[0] if videos else None), next(iter(frames), ".png")
+    if not frames:
+        return (videos[0] if videos else None), ".png"
+    return None, pick_format(frames, png_scale, where)
 
 
 class SequencePredictions:
@@ -212,7 +250,7 @@ class SequencePredictions:
         self.pred_dir = Path(pred_dir)
         self.sequence = sequence
         self.png_scale = float(png_scale)
-        self.video, self.ext = _find_predictions(self.pred_dir, sequence)
+        self.video, self.ext = _find_predictions(self.pred_dir, sequence, self.png_scale)
         self._array: np.ndarray | None = None
         self._shape: tuple[int, int] | None = None
         self._shape_path: Path | None = None

@@ -1,7 +1,8 @@
 """``stabilize``: stream a per-frame method's depth through ``DepthStabilizer`` into files.
 
 Predictions (``pred``): a folder of per-frame maps (``.png`` uint16 at ``png_scale``, ``.npy``,
-float ``.tif``) in natural name order, or ``flowgru predict``'s output folder (its ``depth/``),
+float ``.tif``) in natural name order, or ``flowgru predict``'s output folder (its ``depth/``;
+with ``--npy``, its ``.npy`` maps, as ``evaluate`` reads them: ``formats.pick_format``),
 or one T×H×W ``.npz`` / ``.npy`` array per video (Video Depth Anything's ``NAME_depths.npz``).
 Frames (``frames``): the video file or image folder the predictions were made from, one frame
 per prediction. The flow (DIS) is computed from the frames at the predictions' size.
@@ -33,7 +34,13 @@ from flowgru.arrays import load_npy
 from flowgru.data.naming import check_unique_frames, natural_sorted
 from flowgru.data.video import frame_numbers
 from flowgru.errors import DataError
-from flowgru.evaluate.formats import FRAME_EXTENSIONS, read_map, read_video_array, to_depth
+from flowgru.evaluate.formats import (
+    FRAME_EXTENSIONS,
+    pick_format,
+    read_map,
+    read_video_array,
+    to_depth,
+)
 from flowgru.io.depth_png import DEPTH_SCALE, MAX_DEPTH_PNG, pixels_beyond_png
 from flowgru.stabilize.filter import DepthStabilizer, StabilizerParams
 
@@ -86,9 +93,12 @@ def list_predictions(
     if not pred.is_dir():
         raise DataError(f"{pred}: predictions not found")
     folder = pred / "depth" if (pred / "depth").is_dir() else pred
-    files = [p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in FRAME_EXTENSIONS]
-    pngs = [p for p in files if p.suffix.lower() == ".png"]
-    files = natural_sorted(pngs or files)  # predict's folder holds .png and .npy: take one
+    found: dict[str, list[Path]] = {}
+    for p in natural_sorted(folder.iterdir()):
+        if p.is_file() and p.suffix.lower() in FRAME_EXTENSIONS:
+            found.setdefault(p.suffix.lower(), []).append(p)
+    # predict --npy's folder holds .png and .npy of the same maps: the exact .npy; other mixes
+    files = found[pick_format(found, png_scale, "its frames")] if found else []
     check_unique_frames(files)
     arrays = [p for p in folder.iterdir() if p.suffix.lower() == ".npz"]
     if not files and len(arrays) == 1:
