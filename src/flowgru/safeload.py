@@ -71,6 +71,12 @@ def load_torch_file(path: str | os.PathLike) -> Any:
             f"{path}: is a safetensors file without the .safetensors extension; rename it to "
             f"{path.with_suffix('.safetensors').name}"
         )
+    foreign = _foreign_format(head)  # its bytes would read as pickle opcodes "asking for code"
+    if foreign is not None:
+        raise CheckpointError(
+            f"{path}: not a readable checkpoint: it is {foreign}, not a PyTorch file (a zip "
+            "archive or a pickle of tensors)"
+        )
     try:
         with torch.serialization.safe_globals(_numpy_globals()), warnings.catch_warnings():
             # torch warns of a pickle protocol above 2 before refusing or loading the file:
@@ -87,6 +93,24 @@ def load_torch_file(path: str | os.PathLike) -> Any:
         raise CheckpointError(f"{path}: not a readable checkpoint ({detail})") from None
     except Exception as exc:  # torch raises many types for corrupt or truncated files
         raise CheckpointError(f"{path}: not a readable checkpoint ({_first_line(exc)})") from None
+
+
+_SIGNATURES = {
+    b"\x89PNG": "a PNG image",
+    b"\xff\xd8": "a JPEG image",
+    b"\x93NUMPY": "a NumPy .npy array",
+    b"\x1f\x8b": "a gzip file",
+    b"\x89HDF": "an HDF5 file (Keras?)",
+}
+
+
+def _foreign_format(head: bytes) -> str | None:
+    """What the file is where its first bytes are another format's signature (None: maybe a
+    PyTorch file; a protocol-0 pickle starts with any ASCII opcode, so text is not foreign)."""
+    for start, what in _SIGNATURES.items():
+        if head.startswith(start):
+            return what
+    return None
 
 
 # what torch's weights-only unpickler says when a pickle asks for more than data: a global

@@ -153,3 +153,32 @@ def test_a_folder_without_a_checkpoint_is_named_as_a_folder(tmp_path):
     message = str(err.value)
     assert str(tmp_path / "weights") in message and "is a folder" in message
     assert "TensorFlow checkpoint" in message and "no such checkpoint file" not in message
+
+
+@pytest.mark.parametrize(
+    "suffix,what",
+    [(".png", "a PNG image"), (".npy", "a NumPy .npy array"), (".jpg", "a JPEG image")],
+)
+def test_another_format_given_as_a_checkpoint_is_named_not_called_code(tmp_path, suffix, what):
+    """A review's case: a PNG or .npy given as --checkpoint read as "the file asks to run
+    code" (its bytes as pickle opcodes: Unsupported operand 80 / 147): it is named as what it
+    is, and a real code-asking pickle is still refused as code."""
+    from flowgru.safeload import load_torch_file
+
+    path = tmp_path / f"x{suffix}"
+    if suffix == ".npy":
+        np.save(path, np.zeros(3))
+    else:
+        cv2.imwrite(str(path), np.zeros((8, 8, 3), np.uint8))
+    with pytest.raises(CheckpointError) as err:
+        load_torch_file(path)
+    assert str(err.value) == (
+        f"{path}: not a readable checkpoint: it is {what}, not a PyTorch file (a zip archive or "
+        "a pickle of tensors)"
+    )
+    assert "run code" not in str(err.value)
+    code = tmp_path / "code.pt"
+    code.write_bytes(pickle.dumps(_Exploit(tmp_path / "marker"), protocol=0))
+    with pytest.raises(CheckpointError, match="asks to run code"):
+        load_torch_file(code)
+    assert not (tmp_path / "marker").exists()
