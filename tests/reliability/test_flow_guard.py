@@ -173,3 +173,19 @@ def test_a_cache_folder_flowgru_did_not_write_is_not_written_into(tmp_path, caps
     own = tmp_path / "own"
     assert main(_flow_args(root, own)) == 0
     assert main(_flow_args(root, own)) == 0 and "skipped" in capsys.readouterr().out
+
+
+def test_a_dis_preset_with_another_flow_method_is_refused(tmp_path, capsys):
+    """A review's case: ``--preset ultrafast`` with ``--method farneback`` ran (exit 0) as if
+    it meant something; predict's ``--dis-preset`` with ``--flow farneback`` alike."""
+    root = kitti_root(tmp_path / "root", velodyne=False)
+    argv = [*_flow_args(root, tmp_path / "cache"), "--method", "farneback", "--preset", "fast"]
+    assert main(argv) == 1
+    assert capsys.readouterr().err == (
+        "flowgru flow: error: --preset is a DIS setting: --method farneback has none\n"
+    )
+    argv = ["predict", str(root), "--out", str(tmp_path / "o"), "--flow", "farneback"]
+    assert main([*argv, "--dis-preset", "fast", "--quiet"]) == 1
+    assert "--dis-preset is a DIS setting" in capsys.readouterr().err
+    assert not (tmp_path / "cache").exists() and not (tmp_path / "o").exists()
+    assert main(_flow_args(root, tmp_path / "cache") + ["--method", "farneback"]) == 0

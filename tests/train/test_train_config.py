@@ -156,3 +156,16 @@ def test_shipped_configs_load_from_the_package(name):
 def test_every_shipped_config_is_listed():
     package = sorted(p.stem for p in PACKAGE_CONFIGS.glob("*.yaml"))
     assert available_configs() == package and set(SHIPPED) <= set(package)
+
+
+def test_a_config_that_is_a_folder_is_named_as_a_folder(tmp_path, monkeypatch):
+    """A review's case: ``--config DIR`` read "no such config file"; a shipped name stays
+    itself beside a folder of that name (a run's --out in the working folder)."""
+    from flowgru.errors import ConfigError
+
+    (tmp_path / "cfgdir").mkdir()
+    with pytest.raises(ConfigError, match="cfgdir: is a folder, not a config file"):
+        resolve_config(tmp_path / "cfgdir")
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / SHIPPED[0]).mkdir()
+    assert resolve_config(SHIPPED[0]) == PACKAGE_CONFIGS / f"{SHIPPED[0]}.yaml"

@@ -32,7 +32,9 @@ def register(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentPar
         "--data", required=True, type=Path, help="KITTI raw, synthetic or Cityscapes root"
     )
     p.add_argument("--method", default="dis", choices=FLOW_METHODS, help="flow backend")
-    p.add_argument("--preset", default="medium", choices=DIS_PRESETS, help="DIS preset")
+    p.add_argument(
+        "--preset", default=None, choices=DIS_PRESETS, help="DIS preset (default medium)"
+    )
     p.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 1) // 2))
     p.add_argument(
         "--cache",
@@ -94,12 +96,15 @@ def run(args: argparse.Namespace) -> int:
 
     from flowgru.atomic import remove_orphans
     from flowgru.data.groundtruth import list_sequences
+    from flowgru.errors import ConfigError
     from flowgru.flow.backends import get_backend
     from flowgru.flow.cache import cache_folder, cache_path, cached_flow, file_digest, write_params
     from flowgru.numbers import check_number
 
     check_number(args.workers, "--workers", low=1, high=256, integer=True)
-    params = {"preset": args.preset} if args.method == "dis" else {}
+    if args.preset is not None and args.method != "dis":
+        raise ConfigError(f"--preset is a DIS setting: --method {args.method} has none")
+    params = {"preset": args.preset or "medium"} if args.method == "dis" else {}
     backend = get_backend(args.method, **params)
     cache_dir = args.cache if args.cache is not None else args.data / "flow_cache"
     sequences = list_sequences(args.data, gt="none")

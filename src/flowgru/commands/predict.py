@@ -86,8 +86,8 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     p.add_argument(
         "--dis-preset",
         choices=DIS_PRESETS,
-        default="medium",
-        help="DIS preset (medium, as the authors)",
+        default=None,
+        help="DIS preset (default medium, as the authors)",
     )
     p.add_argument(
         "--cameras",
@@ -143,6 +143,10 @@ def run(args: argparse.Namespace) -> int:
     from flowgru.engine.cuts import check_cut_option
 
     check_cut_option(args.cuts)  # a missing --cuts file is named, before --out is checked
+    if args.dis_preset is not None and args.flow != "dis":
+        from flowgru.errors import ConfigError
+
+        raise ConfigError(f"--dis-preset is a DIS setting: --flow {args.flow} has none")
 
     options = PredictOptions(
         input=args.input,
@@ -155,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
         backend=args.backend,
         overlap=not args.no_overlap,
         flow=args.flow,
-        dis_preset=args.dis_preset,
+        dis_preset=args.dis_preset or "medium",
         cameras=args.cameras,
         npy=args.npy,
         video=not args.no_video,

@@ -384,7 +384,9 @@ def resolve_config(name_or_path: str | os.PathLike) -> Path:
     if path.parent == Path("."):
         candidate = PACKAGE_CONFIGS / f"{stem}.yaml"
         if candidate.is_file():
-            return candidate
+            return candidate  # a shipped name, even beside a folder of that name (a run's --out)
+    if path.is_dir():
+        raise ConfigError(f"{name_or_path}: is a folder, not a config file (a .yaml file)")
     raise ConfigError(
         f"{name_or_path}: no such config file or shipped config (shipped: "
         f"{', '.join(available_configs()) or 'none'})"
