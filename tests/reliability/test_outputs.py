@@ -410,3 +410,25 @@ def test_predict_npy_pair_is_read_as_npy_and_differing_pairs_are_refused(tmp_pat
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 2 and all("the .png and .npy maps of" in line for line in err), err
     assert not (tmp_path / "c.json").exists() and not (tmp_path / "s3").exists()
+
+
+def test_an_out_that_is_a_data_root_is_refused(tmp_path, capsys):
+    """A review's case: ``demo --out ROOT`` wrote tdt.png and the rest among a synthetic
+    root's drives, after which ``predict ROOT`` refused the root as "both an image folder and
+    a KITTI raw root"; stabilize wrote depth/ and summary.json there. demo, stabilize and
+    predict refuse such an --out in one line before any work."""
+    root = kitti_root(tmp_path / "root")
+    frames = write_frames(tmp_path / "frames", count=3)
+    maps = write_predictions(tmp_path / "maps", frames=3) / SEQ
+    before = snapshot(tmp_path)
+    runs = [
+        ["demo", "--out", str(root), "--frames", "3"],
+        ["stabilize", "--pred", str(maps), "--frames", str(frames), "--out", str(root)],
+        ["predict", str(frames), "--out", str(root), "--quiet", "--device", "cpu"],
+    ]
+    for argv in runs:
+        capsys.readouterr()
+        assert main(argv) == 1, argv
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "--out is a data root" in err and str(root) in err
+    assert snapshot(tmp_path) == before

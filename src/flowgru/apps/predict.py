@@ -234,6 +234,7 @@ def predict(o: PredictOptions) -> dict[str, Any]:
 def _claim(o: PredictOptions, out: Path):
     """The input's kind and sequences, and ``--out`` claimed for the planned outputs: refused
     before any work where an output would replace what flowgru did not write."""
+    from flowgru.data.groundtruth import check_not_a_data_root
     from flowgru.outputs import OutputFolder
     from flowgru.weights import resolve_checkpoint
 
@@ -245,6 +246,7 @@ def _claim(o: PredictOptions, out: Path):
     if o.cuts not in ("auto", "off"):
         extra.append(("--cuts file", Path(o.cuts)))
     job_lib.check_output_safe(out, Path(o.input), jobs, planned, extra)
+    check_not_a_data_root(out)  # predict's outputs among another root's drives: read as data
     folder = OutputFolder(out, "--out", "predict", legacy=_legacy_predict_folder)
     folder.claim(planned, write=False)  # nothing there that flowgru did not write is replaced
     if o.flow == "dis":

@@ -41,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
     from flowgru.process import setup_process
 
     setup_process(openmp=False)  # freed memory kept: a step reuses the step before's blocks
+    from flowgru.data.groundtruth import check_not_a_data_root
     from flowgru.engine.streamer import resolve_device
     from flowgru.numbers import check_number
     from flowgru.outputs import demo_folder
@@ -51,6 +52,7 @@ def run(args: argparse.Namespace) -> int:
     resolve_device(args.device)  # a device that is not there: refused before any work
     start = time.perf_counter()
     out: Path = args.out
+    check_not_a_data_root(out)
     owned = demo_folder(
         out, bundled_models().values()
     )  # refuses a foreign metrics.json, pred/, ... before any work

@@ -14,9 +14,9 @@ from pathlib import Path
 from flowgru.data.cityscapes import is_cityscapes_root, list_cityscapes_sequences
 from flowgru.data.kitti import is_kitti_root, list_kitti_sequences
 from flowgru.data.sequence import Sequence
-from flowgru.errors import DataError
+from flowgru.errors import ConfigError, DataError
 
-__all__ = ["Sequence", "list_sequences", "detect_layout"]
+__all__ = ["Sequence", "check_not_a_data_root", "detect_layout", "list_sequences"]
 
 
 def detect_layout(root: str | os.PathLike) -> str:
@@ -32,6 +32,24 @@ def detect_layout(root: str | os.PathLike) -> str:
         f"{root}: neither a KITTI raw layout (DATE/DRIVE/image_0X/data/*.png) nor Cityscapes "
         "(leftImg8bit_sequence/)"
     )
+
+
+def check_not_a_data_root(folder: str | os.PathLike, flag: str = "--out") -> None:
+    """ConfigError (before any work) when the output folder ``folder`` is a data root (KITTI
+    raw, synthetic or Cityscapes layout): a command's outputs among its drives (demo's
+    ``tdt.png``, stabilize's ``depth/``) would make the root unreadable as an input (an image
+    folder and a root at once) or be taken for its data."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return
+    layout = "Cityscapes" if is_cityscapes_root(folder) else "KITTI raw / synthetic"
+    if layout == "Cityscapes" or is_kitti_root(folder):
+        from flowgru.outputs import show
+
+        raise ConfigError(
+            f"{show(folder)}: {flag} is a data root ({layout} layout): outputs written among "
+            f"its drives would be read as data; choose another {flag} (e.g. a folder beside it)"
+        )
 
 
 def list_sequences(

@@ -337,12 +337,14 @@ def stabilize(
 ) -> dict:
     """Stabilise ``pred`` (one sequence) with ``frames`` into ``out``; returns the summary."""
 
+    from flowgru.data.groundtruth import check_not_a_data_root
     from flowgru.outputs import OutputFolder, check_disjoint
 
     out = Path(out)
     if cuts not in ("auto", "off", None):
         check_disjoint([("--out", out)], [("--cuts file", Path(cuts))])
     preds, source = _open_inputs(pred, frames, out, png_scale)
+    check_not_a_data_root(out)
     owned = OutputFolder(out, "--out", "stabilize", legacy=_legacy_output)
     owned.claim([STAGING, "depth", "summary.json"] + (["depth.mp4"] if video else []))
     try:
