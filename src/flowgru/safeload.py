@@ -155,5 +155,13 @@ def _unpickler_detail(message: str) -> str:
 
 
 def _first_line(exc: BaseException) -> str:
+    """The first line of a library's error, to its first sentence's end where that line is
+    long (torch's zip errors run on into advice)."""
     lines = [line.strip() for line in str(exc).strip().splitlines() if line.strip()]
-    return (lines[0] if lines else type(exc).__name__)[:200]
+    line = lines[0] if lines else type(exc).__name__
+    if "failed finding central directory" in line:  # the end of the zip archive is missing
+        return "its zip archive has no central directory: the file is cut short or damaged"
+    if len(line) > 200:
+        end = line.find(". ", 0, 200)
+        line = line[: end + 1] if end > 0 else line[:200] + "…"
+    return line

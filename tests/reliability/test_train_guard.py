@@ -320,3 +320,40 @@ def test_resume_follows_the_clips_not_the_data_root(tmp_path, capsys):
     assert f"data.root={str(moved)!r} holds other clips than when the run began" in err
     assert "(4 clips in the checkpoint's run, 6 now)" in err
     assert _snapshot(run) == before
+
+
+def test_a_cut_latest_checkpoint_names_the_one_before_it(tmp_path, config, capsys):
+    """A review's case: a truncated checkpoint's error ended mid-sentence in torch's advice and
+    did not say whether the run could go on. It reads as cut short, in one line, and names the
+    untouched checkpoint before it (or says it is the only one)."""
+    run = tmp_path / "run"
+    argv = ["train", "--config", str(config), "--out", str(run)]
+    assert (
+        main(
+            [
+                *argv,
+                "--set",
+                "train.ckpt_every=1",
+                "--set",
+                "train.epochs=3",
+                "--set",
+                "train.max_steps=2",
+            ]
+        )
+        == 0
+    )
+    found = list_checkpoints(run / "checkpoints")
+    assert [step for step, _ in found] == [1, 2]
+    (_, first), (_, last) = found
+    last.write_bytes(last.read_bytes()[: last.stat().st_size // 2])
+    before = _snapshot(run)
+    capsys.readouterr()
+    assert main([*argv, "--resume", "--set", "train.epochs=3", "--set", "train.max_steps=3"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(last) in err, err
+    assert "its zip archive has no central directory: the file is cut short" in err
+    assert f"the checkpoint before it, {first.name}, is untouched" in err
+    assert _snapshot(run) == before
+    first.unlink()
+    assert main([*argv, "--resume", "--set", "train.epochs=3", "--set", "train.max_steps=3"]) == 1
+    assert "it is the run's only checkpoint" in capsys.readouterr().err

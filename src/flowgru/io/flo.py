@@ -31,7 +31,7 @@ def read_flo(path: str | os.PathLike, finite: bool = True) -> np.ndarray:
         raise DataError(f"{path}: too short for a .flo header ({len(data)} bytes)")
     magic = np.frombuffer(data, dtype="<f4", count=1)[0]
     if magic != FLO_MAGIC:
-        raise DataError(f"{path}: wrong .flo magic number {magic!r} (expected 202021.25)")
+        raise DataError(f"{path}: wrong .flo magic number {float(magic)!r} (expected 202021.25)")
     width, height = (int(v) for v in np.frombuffer(data, dtype="<i4", count=2, offset=4))
     if width <= 0 or height <= 0 or width > 100_000 or height > 100_000:
         raise DataError(f"{path}: implausible .flo size {width}x{height}")

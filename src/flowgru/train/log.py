@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -21,6 +22,10 @@ class RunLog:
         self.file = open(out_dir / "log.jsonl", "a", encoding="utf-8") if enabled else None
         self.tb = None
         if enabled and tensorboard:
+            # TensorBoard loads TensorFlow where it is installed, whose C++ logging printed
+            # three lines (absl, CPU features) on stderr before the first step; the user's
+            # own setting wins
+            os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
             from torch.utils.tensorboard import SummaryWriter
 
             self.tb = SummaryWriter(str(out_dir / "tb"))

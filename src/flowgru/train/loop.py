@@ -33,7 +33,7 @@ import torch.nn as nn
 from torch.utils.data import DataLoader, DistributedSampler
 
 from flowgru.atomic import write_text
-from flowgru.errors import ConfigError, InputError
+from flowgru.errors import CheckpointError, ConfigError, InputError
 from flowgru.losses import LossWeights, flowgru_loss
 from flowgru.model import FlowGRU
 from flowgru.train import checkpoint as ckpt
@@ -253,7 +253,10 @@ def _start(
         info,
     )
     if latest:
-        run.restore(Path(latest), cfg, info, batches_per_epoch)
+        try:
+            run.restore(Path(latest), cfg, info, batches_per_epoch)
+        except CheckpointError as exc:
+            raise CheckpointError(f"{exc}{_earlier_checkpoint(out_dir, Path(latest))}") from None
     else:
         if resume and info.is_main:  # said, so a mistyped --out is not a silent fresh start
             print(
@@ -267,6 +270,17 @@ def _start(
     if info.is_main:  # after the resume checks: a refused resume leaves the run as it was
         write_text(out_dir / "config.yaml", dump_config(cfg))
     return latest or None
+
+
+def _earlier_checkpoint(out_dir: Path, latest: Path) -> str:
+    """What to say of the checkpoint before ``latest`` when ``latest`` cannot be resumed."""
+    found = [path for _, path in ckpt.list_checkpoints(out_dir / "checkpoints") if path != latest]
+    if not found:
+        return "; it is the run's only checkpoint"
+    return (
+        f"; the checkpoint before it, {found[-1].name}, is untouched: move {latest.name} out "
+        "of the folder to resume from that one"
+    )
 
 
 class _Loop:
