@@ -19,17 +19,13 @@ import numpy as np
 
 from flowgru.data.calib import KittiCalib
 from flowgru.errors import DataError
+from flowgru.io.reading import read_input_bytes
 
 
 def read_velodyne(path: str | os.PathLike) -> np.ndarray:
     """Read a sweep as an N×4 float32 array (x, y, z, reflectance)."""
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise DataError(f"{path}: Velodyne sweep not found") from None
-    except OSError as exc:
-        raise DataError(f"{path}: Velodyne sweep unreadable ({exc})") from None
+    data = read_input_bytes(path, "Velodyne sweep")
     if not data:
         raise DataError(f"{path}: Velodyne sweep is empty (0 bytes); the file is truncated")
     if len(data) % 16:

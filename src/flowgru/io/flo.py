@@ -13,6 +13,7 @@ import numpy as np
 
 from flowgru.atomic import write_bytes
 from flowgru.errors import DataError
+from flowgru.io.reading import read_input_bytes
 
 FLO_MAGIC = np.float32(202021.25)
 
@@ -21,12 +22,7 @@ def read_flo(path: str | os.PathLike, finite: bool = True) -> np.ndarray:
     """Read a ``.flo`` file as an H×W×2 float32 array; a clear DataError if it is malformed
     or (``finite``) holds NaN or infinite values."""
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise DataError(f"{path}: flow file not found") from None
-    except OSError as exc:
-        raise DataError(f"{path}: flow file unreadable ({exc.strerror or exc})") from None
+    data = read_input_bytes(path, "flow file")
     if len(data) < 12:
         raise DataError(f"{path}: too short for a .flo header ({len(data)} bytes)")
     magic = np.frombuffer(data, dtype="<f4", count=1)[0]

@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from flowgru.errors import DataError
+from flowgru.io.reading import read_input_bytes
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -48,12 +49,7 @@ def read_png_unchanged(path: str | os.PathLike, what: str = "PNG") -> np.ndarray
     :func:`png_problem`; DataError naming ``path`` (``what`` names the file's role) for a
     missing, damaged or undecodable file."""
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise DataError(f"{path}: {what} not found") from None
-    except OSError as exc:
-        raise DataError(f"{path}: {what} unreadable ({exc.strerror or exc})") from None
+    data = read_input_bytes(path, what)
     problem = png_problem(data)
     if problem is not None:
         raise DataError(f"{path}: not a readable {what}: {problem}")
