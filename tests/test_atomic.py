@@ -27,3 +27,25 @@ def test_failed_write_keeps_the_old_file_and_leaves_no_temporary(tmp_path):
             raise RuntimeError("interrupted")
     assert target.read_text() == "old"
     assert [p.name for p in tmp_path.iterdir()] == ["out.txt"]
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs on this system")
+def test_a_fifo_or_device_is_never_replaced_by_an_output(tmp_path, capsys):
+    """A review's case (data loss): ``export --onnx NODE --overwrite`` and ``evaluate --out
+    FIFO --overwrite`` renamed a new file onto a device node and a FIFO (as root, onto
+    /dev/null). Such a target is refused before any work, and by the atomic write itself."""
+    from flowgru.atomic import special_file, write_bytes
+    from flowgru.cli import main
+    from flowgru.errors import ConfigError
+
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    assert special_file(fifo) == "a FIFO (named pipe)"
+    assert special_file("/dev/null") == "a device" and special_file(tmp_path) is None
+    with pytest.raises(ConfigError, match="pipe: is a FIFO \\(named pipe\\), not a file"):
+        write_bytes(fifo, b"x")
+    argv = ["export", "--onnx", str(fifo), "--overwrite", "--no-check", "--size", "64x32"]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--onnx is a FIFO (named pipe), not a file" in err
+    assert stat.S_ISFIFO(os.stat(fifo).st_mode)

@@ -35,6 +35,11 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     bytes and ``write_bytes``.
     """
     path = Path(path)
+    special = special_file(path)
+    if special is not None:  # the last guard: every output's checks run before any work
+        from flowgru.errors import ConfigError
+
+        raise ConfigError(f"{path}: is {special}, not a file: it is never replaced")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(
         prefix=f".{path.name}.{PART_TAG}",
@@ -107,6 +112,25 @@ def remove_orphans(
     return removed
 
 
+def special_file(path: str | os.PathLike) -> str | None:
+    """What ``path`` is when it exists and is neither a regular file nor a folder (through
+    symlinks): "a device", "a FIFO (named pipe)", "a socket"; None otherwise. An atomic write
+    renames a new file onto its target, which would replace such a node (``/dev/null``)."""
+    import stat
+
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return None
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO (named pipe)"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return None
+
+
 def check_output_file(path: str | os.PathLike | None, what: str = "output") -> None:
     """Before any work: an OSError-free check that ``path`` can be written as a file.
 
@@ -120,6 +144,9 @@ def check_output_file(path: str | os.PathLike | None, what: str = "output") -> N
     path = Path(path)
     if path.is_dir():
         raise ConfigError(f"{path}: {what} is a folder, expected a file name")
+    special = special_file(path)
+    if special is not None:
+        raise ConfigError(f"{path}: {what} is {special}, not a file: it is never replaced")
     for parent in path.absolute().parents:
         if parent.exists():
             if not parent.is_dir():

@@ -25,7 +25,7 @@ from flowgru.data.calib import read_calib_file
 from flowgru.data.sequence import read_rgb
 from flowgru.data.splits import read_split
 from flowgru.data.velodyne import read_velodyne
-from flowgru.errors import FlowGRUError
+from flowgru.errors import DataError, FlowGRUError
 from flowgru.io.depth_png import encode_depth_png, read_depth_png
 from flowgru.io.flo import encode_flo, read_flo
 from flowgru.model import FlowGRU, ModelConfig
@@ -211,3 +211,19 @@ def test_fuzz_output_marker(tmp_path):
 
     for _, created in _fuzz(tmp_path, MARKER, data, read, seed=13)[0]:
         assert all(not e.startswith("/") and ".." not in e.split("/") for e in created)
+
+
+def test_a_huge_velodyne_file_is_refused_before_reading(tmp_path, monkeypatch):
+    """A review's case (blow-up): a 1 GB sweep (a sparse file) took evaluate to 9.2 GB
+    resident before a generic out-of-memory line. It is refused by its size, naming it."""
+    import flowgru.data.velodyne as velodyne
+
+    path = tmp_path / "0000000002.bin"
+    with open(path, "wb") as f:
+        f.truncate(16 * velodyne.MAX_SWEEP_POINTS + 16)  # sparse: no disk used
+    read = []
+    monkeypatch.setattr(velodyne, "read_input_bytes", lambda *a: read.append(a) or b"")
+    with pytest.raises(DataError, match="not a sweep") as err:
+        read_velodyne(path)
+    assert str(path) in str(err.value) and "4,000,001 points" in str(err.value)
+    assert not read  # refused by its size, nothing read

@@ -21,10 +21,25 @@ from flowgru.data.calib import KittiCalib
 from flowgru.errors import DataError
 from flowgru.io.reading import read_input_bytes
 
+# a KITTI sweep (HDL-64E) holds ~120,000 points, 1.9 MB; past this a file is no sweep, and
+# projecting it would take ~10x its size in memory
+MAX_SWEEP_POINTS = 4_000_000
+
 
 def read_velodyne(path: str | os.PathLike) -> np.ndarray:
-    """Read a sweep as an N×4 float32 array (x, y, z, reflectance)."""
+    """Read a sweep as an N×4 float32 array (x, y, z, reflectance); a file of more than
+    :data:`MAX_SWEEP_POINTS` points is refused before it is read."""
     path = Path(path)
+    try:
+        size = path.stat().st_size
+    except OSError:
+        size = 0  # named by the read below
+    if size > 16 * MAX_SWEEP_POINTS:
+        raise DataError(
+            f"{path}: Velodyne sweep of {size / 2**20:.0f} MiB ({size // 16:,} points), more "
+            f"than any lidar sweep holds (at most {MAX_SWEEP_POINTS:,} points here; a KITTI "
+            "sweep holds ~120,000): not a sweep"
+        )
     data = read_input_bytes(path, "Velodyne sweep")
     if not data:
         raise DataError(f"{path}: Velodyne sweep is empty (0 bytes); the file is truncated")
