@@ -18,7 +18,7 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "flowgru"
 LAYERS = [
     # file formats, errors, numbers, output safety: used by everything
     {"errors", "numbers", "arrays", "atomic", "size", "choices", "budget", "safeload",
-     "process", "io", "viz", "outputs", "yamlfile", "__version__"},
+     "process", "io", "viz", "outputs", "folder_lock", "yamlfile", "__version__"},
     {"ops", "data"},  # differentiable image ops; datasets, synthetic drives
     {"flow"},  # optical flow of the datasets' sequences
     {"model", "losses"},  # the reference network and its losses

@@ -113,3 +113,7 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 1
+    finally:
+        from flowgru.folder_lock import release_locks
+
+        release_locks()  # the output folders this command locked

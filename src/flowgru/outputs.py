@@ -146,10 +146,12 @@ class OutputFolder:
         flag: str = "--out",
         command: str = "",
         legacy: Callable[[Path], bool | list[str]] | None = None,
+        lock: bool = True,
     ) -> None:
         self.folder = Path(folder)
         self.flag = flag
         self.command = command
+        self.lock = lock  # held from the claim to the process's end: one writer at a time
         if self.folder.is_symlink() and not self.folder.exists():
             raise ConfigError(
                 f"{show(self.folder)}: {flag} is a symbolic link to "
@@ -199,6 +201,7 @@ class OutputFolder:
         """Refuse a planned output that exists and is not flowgru's; record the new ones."""
         if self.folder.exists() and not self.folder.is_dir():
             raise ConfigError(f"{show(self.folder)}: {self.flag} exists and is not a folder")
+        self._take_lock()
         known: dict[str, bool] = {}
 
         def exists(rel: str) -> bool:
@@ -254,6 +257,17 @@ class OutputFolder:
         if self.digests:
             data["sha256"] = {entry: self.digests[entry] for entry in sorted(self.digests)}
         write_text(self.folder / MARKER, json.dumps(data, indent=1) + "\n")
+        self._take_lock()
+
+    def _take_lock(self) -> None:
+        """An exclusive lock on the folder (``flock`` on its descriptor; nothing is written),
+        kept until :func:`release_locks` or the process ends: a second flowgru writing into
+        the same folder at the same time is refused in one line instead of mixing its outputs
+        with this one's."""
+        if self.lock and self.folder.is_dir():
+            from flowgru.folder_lock import take_folder_lock
+
+            take_folder_lock(self.folder, self.flag)
 
     def record_file(self, name: str, digest: str) -> None:
         """Record the output file ``name`` (in this folder) as this command's, with the

@@ -322,3 +322,66 @@ def test_image_folder_maps_keep_their_frames_numbers_and_a_gap_warns(
     assert capsys.readouterr().err == ""
     names = sorted(p.name for p in (tmp_path / "out2" / "depth").glob("*.png"))
     assert names == [f"{i:010d}.png" for i in (7, 8, 9)]
+
+
+def test_another_input_into_the_same_out_leaves_no_stale_maps_or_skips(tmp_path, capsys):
+    """A review's cases: ``predict A --out o; predict B --out o`` (B of fewer frames) left A's
+    last maps beside B's; a third ``predict A --out o`` was skipped as complete although B's
+    maps had replaced A's. Each input's maps replace the other's whole, and its progress
+    marker with them."""
+    from reliability_helpers import write_frames
+
+    from flowgru.engine.resume import PROGRESS_DIR
+
+    a = write_frames(tmp_path / "a", count=5, seed=1)
+    b = write_frames(tmp_path / "b", count=3, seed=2)
+    out = tmp_path / "o"
+    argv = ["--out", str(out), "--quiet", "--no-video", "--device", "cpu", "--npy"]
+    assert main(["predict", str(a), *argv]) == 0
+    first = {p.name: p.read_bytes() for p in (out / "depth").iterdir()}
+    assert main(["predict", str(b), *argv]) == 0
+    names = sorted(p.name for p in (out / "depth").iterdir())
+    assert names == [f"{i:010d}{e}" for i in range(3) for e in (".npy", ".png")]
+    assert [p.stem for p in (out / PROGRESS_DIR).iterdir()] == ["b"]
+    capsys.readouterr()
+    assert main(["predict", str(a), *argv]) == 0
+    assert {p.name: p.read_bytes() for p in (out / "depth").iterdir()} == first
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames"] == 5 and summary["frames_skipped"] == 0
+
+
+def test_a_skipped_rerun_says_so(tmp_path, capsys):
+    from reliability_helpers import write_frames
+
+    a = write_frames(tmp_path / "a", count=3)
+    argv = ["predict", str(a), "--out", str(tmp_path / "o"), "--no-video", "--device", "cpu"]
+    assert main(argv) == 0
+    capsys.readouterr()
+    assert main(argv) == 0
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last.startswith("0 frames in") and "3 frames of 1 sequence skipped" in last
+
+
+def test_two_runs_into_one_out_at_once_are_refused(tmp_path, capsys):
+    """A review's case: two predicts into one --out at the same time both exited 0 and only
+    one input's maps survived. The second is refused while the first holds the folder."""
+    import fcntl
+    import os
+
+    from reliability_helpers import snapshot, write_frames
+
+    a = write_frames(tmp_path / "a", count=3)
+    out = tmp_path / "o"
+    out.mkdir()
+    fd = os.open(out, os.O_RDONLY)  # what the running command holds
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    try:
+        before = snapshot(tmp_path)
+        argv = ["predict", str(a), "--out", str(out), "--no-video", "--device", "cpu"]
+        assert main(argv) == 1
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "another flowgru process is writing into" in err
+        assert snapshot(tmp_path) == before
+    finally:
+        os.close(fd)
+    assert main(argv) == 0  # the lock is gone with its holder

@@ -184,9 +184,17 @@ def run(args: argparse.Namespace) -> int:
         where = f" on {summary['device']}"
         if summary.get("device_reason", "requested") != "requested":
             where += f" ({summary['device_reason']})"  # what --device auto chose, and why
+        skipped = [r for r in summary["sequences"] if r["skipped"]]
+        kept = (
+            f"; {summary['frames_skipped']} frames of {len(skipped)} sequence"
+            f"{'s' * (len(skipped) > 1)} skipped, already in --out with these settings "
+            "(--force recomputes)"
+            if skipped
+            else ""
+        )
         print(
-            f"{summary['frames']} frames in {summary['seconds']:.1f} s{where}{speed}; outputs "
-            f"in {args.out}",
+            f"{summary['frames']} frames in {summary['seconds']:.1f} s{where}{speed}{kept}; "
+            f"outputs in {args.out}",
             file=sys.stderr,
         )
     return 0

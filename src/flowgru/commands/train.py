@@ -65,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
     stem = Path(str(args.config)).name.removesuffix(".yaml").removesuffix(".yml")
     out = Path(args.out) if args.out else Path("runs") / stem
     is_main = os.environ.get("RANK", "0") == "0"
-    owned = train_run_folder(out, cfg, args.config, args.force)  # before anything is deleted
+    # before anything is deleted; one process locks --out (the others of a torchrun share it)
+    owned = train_run_folder(out, cfg, args.config, args.force, lock=is_main)
     from flowgru.budget import check_train_memory
 
     check_train_memory(cfg)  # a crop or batch that cannot fit: refused before any work

@@ -75,7 +75,47 @@ def completed_frames(out: Path, job, settings: dict, npy: bool, video: Path | No
     return data["frames"]
 
 
+def maps_folder(job) -> str:
+    """The folder (relative to ``--out``) ``job``'s maps go to: ``depth`` for every video and
+    image folder, the sequence's own folder for a KITTI / synthetic / Cityscapes root."""
+    return Path(job.rel_path(0)).parent.as_posix()
+
+
+def _marker_folder(path: Path, data: dict) -> str:
+    """The maps folder a marker's sequence wrote; markers of an older flowgru do not say it:
+    a root's sequence keys name their folder (``DATE__DRIVE__image_02``), others wrote
+    ``depth``."""
+    if isinstance(data.get("outputs"), str):
+        return data["outputs"]
+    return path.stem.replace("__", "/") if "__" in path.stem else "depth"
+
+
+def drop_markers_of_folder(out: Path, job) -> list[Path]:
+    """Before ``job`` writes its maps: remove the progress markers of *other* inputs whose maps
+    lie in the same folder (another video or image folder predicted into the same --out): their
+    maps are being replaced, so a later re-run of that input must recompute, not skip."""
+    folder, own = maps_folder(job), marker_path(out, job.key)
+    dropped = []
+    for path in sorted((out / PROGRESS_DIR).glob("*.json")):
+        if path == own:
+            continue
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(data, dict) and _marker_folder(path, data) == folder:
+            path.unlink(missing_ok=True)
+            dropped.append(path)
+    return dropped
+
+
 def write_marker(out: Path, job, frames: int, settings: dict) -> None:
-    """Record that ``job`` completed ``frames`` frames with ``settings`` (atomically)."""
-    marker = {"frames": frames, "settings": settings, "input": input_identity(job.info["files"])}
+    """Record that ``job`` completed ``frames`` frames with ``settings`` into its maps folder
+    (atomically)."""
+    marker = {
+        "frames": frames,
+        "settings": settings,
+        "input": input_identity(job.info["files"]),
+        "outputs": maps_folder(job),
+    }
     write_text(marker_path(out, job.key), json.dumps(marker, indent=1))

@@ -25,7 +25,9 @@ def _legacy_run(folder: Path) -> list[str]:
     return [name for name in RUN_ENTRIES if os.path.lexists(folder / name)]
 
 
-def train_run_folder(out: PathLike, cfg, config: PathLike | None, force: bool) -> OutputFolder:
+def train_run_folder(
+    out: PathLike, cfg, config: PathLike | None, force: bool, lock: bool = True
+) -> OutputFolder:
     """``flowgru train``'s --out: disjoint from the config file, the data and the split
     files, the validation data and ``init_from``; every run entry present (``checkpoints/``,
     ``tb/``, ...) must be flowgru train's, whatever the flags: ``--force`` would delete a
@@ -34,7 +36,7 @@ def train_run_folder(out: PathLike, cfg, config: PathLike | None, force: bool) -
     once the run folder is prepared."""
     out = Path(out)
     data, val, train = cfg.data, cfg.val, cfg.train
-    owned = OutputFolder(out, "--out", "train", legacy=_legacy_run)
+    owned = OutputFolder(out, "--out", "train", legacy=_legacy_run, lock=lock)  # rank 0 locks
     inputs: list[tuple[str, PathLike | None]] = []
     if config is not None and Path(config).is_file():
         # resuming with the run's own copy, which flowgru wrote; a config.yaml of the user's
