@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 from reliability_helpers import SEQ, kitti_root
@@ -189,3 +190,35 @@ def test_a_dis_preset_with_another_flow_method_is_refused(tmp_path, capsys):
     assert "--dis-preset is a DIS setting" in capsys.readouterr().err
     assert not (tmp_path / "cache").exists() and not (tmp_path / "o").exists()
     assert main(_flow_args(root, tmp_path / "cache") + ["--method", "farneback"]) == 0
+
+
+def test_a_cached_flow_of_other_frames_is_refused_by_the_file_backend(tmp_path):
+    """A review's case: ``evaluate --tdt-flow DIR`` with another drive's flow cache copied
+    under this drive's name scored TDT with those flows, exit 0, although each .flo.json
+    record names the frames it was computed from. The record is checked; flows without one
+    are read as they are."""
+    import shutil
+
+    root = kitti_root(tmp_path / "root", velodyne=False)
+    cache = tmp_path / "cache"
+    assert main(_flow_args(root, cache)) == 0
+    dis = get_backend("dis", preset="medium")
+    from flowgru.flow.cache import cache_folder
+
+    folder = cache_folder(cache, dis)
+    seq = list_sequences(root, gt="none")[0]
+    files = get_backend("file", folder=folder)
+    expected = read_flo(cache_path(cache, dis, seq, 2))
+    np.testing.assert_array_equal(files.frame_flow(seq, 2, None, None), expected)
+    other = tmp_path / "other"
+    shutil.copytree(root, other)
+    frame = list_sequences(other, gt="none")[0].image_path(2)
+    image = cv2.imread(str(frame))
+    cv2.imwrite(str(frame), 255 - image)  # another frame under the same name
+    seq_other = list_sequences(other, gt="none")[0]
+    with pytest.raises(DataError, match="computed from other frames") as err:
+        files.frame_flow(seq_other, 2, None, None)
+    assert str(frame) in str(err.value)
+    for record in folder.rglob("*.flo.json"):
+        record.unlink()  # flows without records: read as they are
+    np.testing.assert_array_equal(files.frame_flow(seq_other, 2, None, None), expected)

@@ -166,12 +166,40 @@ class FileBackend(FlowBackend):
     ) -> np.ndarray:
         path = self.path(sequence, frame)
         flow = read_flo(path)  # NaN or inf values are a DataError naming the file
+        _check_record(path, sequence, frame)
         if flow.shape[:2] != sequence.size:
             raise DataError(
                 f"{path}: flow is {flow.shape[1]}x{flow.shape[0]}, frames of {sequence.key} are "
                 f"{sequence.width}x{sequence.height}"
             )
         return flow
+
+
+def _check_record(path: Path, sequence: Sequence, frame: int) -> None:
+    """A ``.flo`` of flowgru's flow cache carries a record beside it (``NNNNNNNNNN.flo.json``,
+    :mod:`flowgru.flow.cache`) with the SHA-256 of the two frame files it was computed from:
+    where one is there and names other frames than ``sequence``'s (a cache of another drive
+    copied under this one's name), the flow is not this frame's: a DataError naming it. Flows
+    without a record (ground truth, other tools) are read as they are."""
+    import hashlib
+    import json
+
+    try:
+        record = json.loads(path.with_name(path.name + ".json").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return
+    prev = sequence.previous(frame)
+    if not isinstance(record, dict) or prev is None:
+        return
+    for key, number in (("frame_sha256", frame), ("prev_sha256", prev)):
+        expected = record.get(key)
+        image = sequence.image_path(number)
+        if isinstance(expected, str) and hashlib.sha256(image.read_bytes()).hexdigest() != expected:
+            raise DataError(
+                f"{path}: this flow was computed from other frames than {image} (its record "
+                f"{path.name}.json gives another SHA-256): not the flow of {sequence.key} "
+                f"frame {frame}"
+            )
 
 
 _BACKENDS: dict[str, type[FlowBackend]] = {
