@@ -49,3 +49,22 @@ def test_a_fifo_or_device_is_never_replaced_by_an_output(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--onnx is a FIFO (named pipe), not a file" in err
     assert stat.S_ISFIFO(os.stat(fifo).st_mode)
+
+
+def test_a_full_disk_names_the_output_not_the_temporary_file(tmp_path, monkeypatch):
+    """A review's case: a full disk during evaluate or export said "output: No space left"
+    or "[Errno 28]" without naming the file. The error carries the output's path."""
+    import errno
+    from pathlib import Path
+
+    from flowgru.atomic import write_bytes
+
+    def full(self, data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(Path, "write_bytes", full)
+    target = tmp_path / "metrics.json"
+    with pytest.raises(OSError) as err:
+        write_bytes(target, b"{}")
+    assert err.value.errno == errno.ENOSPC and err.value.filename == str(target)
+    assert list(tmp_path.iterdir()) == []  # the temporary file removed

@@ -148,6 +148,36 @@ def p_ckpt_other_file(t):
     return _predict(t, "--out", str(t / "o"), ckpt=t / "c.pt"), [f"{t}/c.pt", "not a readable"]
 
 
+def p_ckpt_onnx(t):
+    """A review's case: an ONNX model as --checkpoint read as "Unsupported operand 8"."""
+    (t / "m.onnx").write_bytes(b"\x08\x07\x12\x07pytorch" + b"\x00" * 32)
+    argv = _predict(t, "--out", str(t / "o"), ckpt=t / "m.onnx")
+    return argv, [f"{t}/m.onnx", "it is an ONNX model"]
+
+
+def p_ckpt_json(t):
+    (t / "m.json").write_text('{"weights": 1}\n')
+    argv = _predict(t, "--out", str(t / "o"), ckpt=t / "m.json")
+    return argv, [f"{t}/m.json", "it is a JSON file"]
+
+
+def p_cuts_device(t):
+    """A review's case: ``--cuts /dev/zero`` was called a folder."""
+    return _predict(t, "--out", str(t / "o"), "--cuts", "/dev/zero"), [
+        "/dev/zero: --cuts is not a regular file"
+    ]
+
+
+def t_width_below_one_channel(t):
+    """A review's case: ``model.width=1e-9`` built a network of one-channel layers."""
+    cfg = {**TINY_TRAIN, "model": {"width": 1e-9}}
+    return _train(t, cfg), ["model.width must be a number in [0.03125, 4]"]
+
+
+def b_width_below_one_channel(t):
+    return ["bench", "--width", "1e-9", "--size", "64x32"], ["--width", "[0.03125, 4]"]
+
+
 def p_folder_without_images(t):
     (t / "empty").mkdir()
     argv = _predict(t, "--out", str(t / "o"), frames=t / "empty")
@@ -1320,6 +1350,11 @@ CASES = [
         o_evaluate_out_beside_a_damaged_marker,
         o_flow_cache_is_root,
         o_flow_cache_among_frames,
+        p_ckpt_onnx,
+        p_ckpt_json,
+        p_cuts_device,
+        t_width_below_one_channel,
+        b_width_below_one_channel,
     )
 ]
 

@@ -54,6 +54,10 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
             os.fsync(f.fileno())
         os.chmod(tmp_path, 0o666 & ~_UMASK)  # mkstemp makes 0600: give the usual mode
         os.replace(tmp_path, path)
+    except OSError as exc:  # a full disk: the write says no file; name the output's
+        if exc.filename is None or is_part_file(exc.filename):
+            raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from None
+        raise
     finally:
         if tmp_path.exists():
             tmp_path.unlink()

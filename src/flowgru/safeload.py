@@ -71,7 +71,8 @@ def load_torch_file(path: str | os.PathLike) -> Any:
             f"{path}: is a safetensors file without the .safetensors extension; rename it to "
             f"{path.with_suffix('.safetensors').name}"
         )
-    foreign = _foreign_format(head)  # its bytes would read as pickle opcodes "asking for code"
+    # another format's bytes read as pickle opcodes "asking for code": named as what it is
+    foreign = _foreign_format(head) or _SUFFIXES.get(path.suffix.lower())
     if foreign is not None:
         raise CheckpointError(
             f"{path}: not a readable checkpoint: it is {foreign}, not a PyTorch file (a zip "
@@ -101,6 +102,16 @@ _SIGNATURES = {
     b"\x93NUMPY": "a NumPy .npy array",
     b"\x1f\x8b": "a gzip file",
     b"\x89HDF": "an HDF5 file (Keras?)",
+}
+
+
+# formats named by their extension where their bytes do not tell (ONNX is protobuf; JSON and
+# YAML are text, as a protocol-0 pickle is): read as pickles they gave "Unsupported operand 8"
+_SUFFIXES = {
+    ".onnx": "an ONNX model (flowgru export writes these from a .safetensors or .pt)",
+    ".json": "a JSON file",
+    ".yaml": "a YAML file (a config? train takes it with --config)",
+    ".yml": "a YAML file (a config? train takes it with --config)",
 }
 
 

@@ -310,3 +310,10 @@ def test_street_coordinates_invert_placement(kappa: float) -> None:
     p, _ = street.frame(s + 1e-3)
     q, _ = street.frame(s)
     np.testing.assert_allclose(np.arctan2(*(p - q).T[::-1]), heading, atol=1e-3)
+
+
+def test_synth_space_refusal_names_sizes_below_a_gigabyte():
+    """A review's case: "need 0.0 GB, and its disk has 0.0 GB free"."""
+    from flowgru.commands.synth import _size
+
+    assert _size(25_300_000) == "25.3 MB" and _size(3_200_000_000) == "3.2 GB"

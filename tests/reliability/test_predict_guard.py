@@ -385,3 +385,21 @@ def test_two_runs_into_one_out_at_once_are_refused(tmp_path, capsys):
     finally:
         os.close(fd)
     assert main(argv) == 0  # the lock is gone with its holder
+
+
+def test_a_very_long_input_name_gets_a_marker_it_can_write(tmp_path):
+    """A review's case: a 250-character folder name failed after every map was written,
+    naming predict's own progress marker (its name was over the file system's 255 bytes)."""
+    from reliability_helpers import write_frames
+
+    from flowgru.engine.resume import marker_path
+
+    long = write_frames(tmp_path / ("a" * 250), count=3)
+    out = tmp_path / "o"
+    assert main(["predict", str(long), "--out", str(out), "--no-video", "--quiet"]) == 0
+    marker = marker_path(out, long.name)
+    assert marker.is_file() and len(marker.name.encode()) <= 255
+    assert marker_path(out, "a" * 250) != marker_path(out, "a" * 249 + "b")  # still unique
+    assert main(["predict", str(long), "--out", str(out), "--no-video", "--quiet"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames_skipped"] == 3  # the re-run found its marker

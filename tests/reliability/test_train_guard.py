@@ -357,3 +357,42 @@ def test_a_cut_latest_checkpoint_names_the_one_before_it(tmp_path, config, capsy
     first.unlink()
     assert main([*argv, "--resume", "--set", "train.epochs=3", "--set", "train.max_steps=3"]) == 1
     assert "it is the run's only checkpoint" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "name,value,said",
+    [
+        ("RANK", "x", "RANK='x': not an integer"),
+        ("WORLD_SIZE", "abc", "not an integer"),
+        ("WORLD_SIZE", "0", "WORLD_SIZE=0: must be >= 1"),
+        ("RANK", "3", "is not below"),
+    ],
+)
+def test_torchrun_variables_that_are_wrong_are_one_line(
+    tmp_path, config, capsys, monkeypatch, name, value, said
+):
+    """A review's case: ``RANK=x flowgru train`` and ``WORLD_SIZE=abc`` ended in tracebacks."""
+    monkeypatch.setenv(name, value)
+    assert main(["train", "--config", str(config), "--out", str(tmp_path / "run")]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and said in err, err
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_run_among_a_data_roots_drives_or_a_cache_that_is_the_root_is_refused(tmp_path, capsys):
+    """A review's cases: ``train --out`` accepted another synthetic root (predict, demo and
+    stabilize refuse one), and ``data.flow_cache=ROOT`` wrote dis-*/ into the data root itself
+    (``flowgru flow --cache ROOT`` refuses that)."""
+    from reliability_helpers import kitti_root, snapshot
+
+    root = kitti_root(tmp_path / "root")
+    other = kitti_root(tmp_path / "other")
+    before = snapshot(tmp_path)
+    base = ["train", "--config", "synthetic_cpu_small", "--set", f"data.root={root}"]
+    assert main([*base, "--out", str(other)]) == 1
+    assert "--out is a data root" in capsys.readouterr().err
+    run = ["--out", str(tmp_path / "run"), "--set", f"data.flow_cache={root}"]
+    assert main([*base, *run]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "data.flow_cache is the input data.root" in err
+    assert snapshot(tmp_path) == before

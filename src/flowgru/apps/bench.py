@@ -54,7 +54,7 @@ from flowgru.apps.bench_rows import (
 )
 from flowgru.apps.bench_stream import synthetic_video_job, time_stream
 from flowgru.choices import DEFAULT_X264_PRESET
-from flowgru.model.config import MAX_WIDTH
+from flowgru.model.config import MAX_WIDTH, MIN_WIDTH
 
 # the names benchmarks/ and tests/engine import from here, under their former names
 _model, _NetworkCase, _report_network = random_model, NetworkCase, report_network
@@ -127,8 +127,10 @@ def check_options(o: BenchOptions) -> BenchPlan:
         raise ConfigError("bench needs --size WxH")
     widths = _list(o.width, float, "--width")
     for w in widths:
-        if not (math.isfinite(w) and 0 < w <= MAX_WIDTH):
-            raise ConfigError(f"--width: {w!r} is not a channel multiplier in (0, {MAX_WIDTH}]")
+        if not (math.isfinite(w) and MIN_WIDTH <= w <= MAX_WIDTH):
+            raise ConfigError(
+                f"--width: {w!r} is not a channel multiplier in [{MIN_WIDTH:g}, {MAX_WIDTH}]"
+            )
     precisions = _list(o.precision, str, "--precision")
     for p in precisions:
         if p not in PRECISION_CHOICES:

@@ -47,9 +47,14 @@ def _check_disk(out: Path, drives: int, frames: int, width: int, height: int) ->
     if need > free:
         raise ConfigError(
             f"{show(out)}: {drives} drive(s) of {frames} frames at {width}x{height} need at "
-            f"least {need / 1e9:.1f} GB, and its disk has {free / 1e9:.1f} GB free: render "
+            f"least {_size(need)}, and its disk has {_size(free)} free: render "
             "fewer drives or frames, or choose another --out"
         )
+
+
+def _size(n: int) -> str:
+    """Bytes as GB, or MB below a GB ("need 0.0 GB, disk has 0.0 GB free" said nothing)."""
+    return f"{n / 1e9:.1f} GB" if n >= 1e9 else f"{n / 1e6:.1f} MB"
 
 
 def run(args: argparse.Namespace) -> int:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 
 
@@ -64,7 +63,9 @@ def run(args: argparse.Namespace) -> int:
 
     stem = Path(str(args.config)).name.removesuffix(".yaml").removesuffix(".yml")
     out = Path(args.out) if args.out else Path("runs") / stem
-    is_main = os.environ.get("RANK", "0") == "0"
+    from flowgru.train.distributed import env_world
+
+    is_main = env_world()[0] == 0  # torchrun's variables checked before any work
     # before anything is deleted; one process locks --out (the others of a torchrun share it)
     owned = train_run_folder(out, cfg, args.config, args.force, lock=is_main)
     from flowgru.budget import check_train_memory

@@ -139,8 +139,10 @@ def check_cut_option(option: str | None, flag: str = "--cuts") -> None:
         raise ConfigError(
             f"{path}: {flag} file not found ({flag} takes auto, off or a file of frame indices)"
         )
-    if not path.is_file():
+    if path.is_dir():
         raise ConfigError(f"{path}: {flag} is a folder, expected a file of frame indices")
+    if not path.is_file():  # /dev/zero, a FIFO: would be read without end
+        raise ConfigError(f"{path}: {flag} is not a regular file, expected a file of frame indices")
     read_cut_entries(path)
 
 

@@ -41,7 +41,13 @@ def input_identity(files: list[Path]) -> str:
 
 
 def marker_path(out: Path, key: str) -> Path:
-    return out / PROGRESS_DIR / (key.replace("/", "__") + ".json")
+    """``OUT/.flowgru_progress/KEY.json`` (``/`` as ``__``); a key too long for a file name
+    (a 255-character folder name) is shortened and made unique by its digest."""
+    name = key.replace("/", "__")
+    if len(name.encode()) > 200:
+        digest = hashlib.sha256(key.encode()).hexdigest()[:16]
+        name = name.encode()[:120].decode(errors="ignore") + "-" + digest
+    return out / PROGRESS_DIR / (name + ".json")
 
 
 def _outputs(out: Path, job, count: int, npy: bool) -> list[Path]:

@@ -104,6 +104,9 @@ def channels(base: int, width: float) -> int:
 
 
 MAX_WIDTH = 4  # the largest channel multiplier a config may ask
+# the smallest: Table I's narrowest layers (16 channels) keep one channel; below it every layer
+# is clamped to one channel, a network of no width
+MIN_WIDTH = 1 / 32
 
 
 @dataclass(frozen=True)
@@ -156,9 +159,10 @@ class ModelConfig:
             raise ConfigError(
                 f"model.memory must be 'flowgru', 'convgru' or 'none', got {self.memory!r}"
             )
-        if not _is_number(self.width) or not 0 < float(self.width) <= MAX_WIDTH:
+        if not _is_number(self.width) or not MIN_WIDTH <= float(self.width) <= MAX_WIDTH:
             raise ConfigError(
-                f"model.width must be a number in (0, {MAX_WIDTH}], got {self.width!r}"
+                f"model.width must be a number in [{MIN_WIDTH:g}, {MAX_WIDTH}] (below "
+                f"{MIN_WIDTH:g} every layer has one channel), got {self.width!r}"
             )
         for name in ("confidence", "refine"):
             if not isinstance(getattr(self, name), bool):

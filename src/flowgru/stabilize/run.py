@@ -292,7 +292,7 @@ def input_depth(raw: np.ndarray, name: str, kind: str) -> np.ndarray:
     with_depth = int(np.count_nonzero(depth > 0))
     if 2 * beyond > with_depth:
         unit = "depth" if kind == "depth" else f"depth (1/{kind})"
-        hint = "millimetres? stabilize reads depth in metres"
+        hint = "millimetres? stabilize reads depth in metres (PNG maps: value / --png-scale)"
         if kind != "depth":
             hint = f"stabilize writes 1/{kind} as metres: scale the {kind}"
         raise DataError(

@@ -14,6 +14,8 @@ from typing import Any
 import torch
 import torch.distributed as dist
 
+from flowgru.errors import ConfigError
+
 
 @dataclass(frozen=True)
 class DistInfo:
@@ -35,16 +37,35 @@ class DistInfo:
 
 def env_world() -> tuple[int, int, int]:
     """(rank, world_size, local_rank) from torchrun's variables (0, 1, 0 without them)."""
-    rank = int(os.environ.get("RANK", "0"))
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    local = int(os.environ.get("LOCAL_RANK", str(rank)))
+    rank = env_int("RANK", 0, low=0)
+    world = env_int("WORLD_SIZE", 1, low=1)
+    local = env_int("LOCAL_RANK", rank, low=0)
+    if rank >= world:
+        raise ConfigError(f"RANK={rank} is not below WORLD_SIZE={world} (set by torchrun)")
     return rank, world, local
+
+
+def env_int(name: str, default: int, low: int) -> int:
+    """The integer environment variable ``name`` (torchrun's), ``default`` when unset; a
+    one-line ConfigError naming it when it is no integer or below ``low``."""
+    text = os.environ.get(name)
+    if text is None:
+        return default
+    try:
+        value = int(text)
+    except ValueError:
+        raise ConfigError(
+            f"{name}={text!r}: not an integer (torchrun sets it; unset it to train in one process)"
+        ) from None
+    if value < low:
+        raise ConfigError(f"{name}={value}: must be >= {low} (torchrun sets it)")
+    return value
 
 
 def local_world_size(local_rank: int = 0) -> int:
     """The processes torchrun started on this machine (``LOCAL_WORLD_SIZE``; without it, at
     least ``local_rank + 1``)."""
-    return int(os.environ.get("LOCAL_WORLD_SIZE", str(local_rank + 1)))
+    return env_int("LOCAL_WORLD_SIZE", local_rank + 1, low=1)
 
 
 def pick_device(device: str, local_rank: int = 0) -> torch.device:

@@ -49,6 +49,15 @@ def train_run_folder(
     inputs += [("data.split", data.split), ("val.root", val.root), ("val.split", val.split)]
     inputs.append(("train.init_from", train.init_from))
     check_disjoint([("--out", out)], inputs)
+    from flowgru.data.groundtruth import check_not_a_data_root
+
+    check_not_a_data_root(out)  # checkpoints among another data set's drives
+    if data.kind != "toy" and data.flow_cache is not None:  # as flowgru flow's --cache
+        check_disjoint(
+            [("data.flow_cache", data.flow_cache)],
+            [("data.root", data.root)],
+            allow_inside=[("data.flow_cache", "data.root")],
+        )
     # before prepare_run_dir's "already holds a run": only a run of flowgru's is one
     owned.claim(RUN_ENTRIES, write=False)
     return owned
