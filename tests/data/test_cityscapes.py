@@ -85,3 +85,17 @@ def test_frames_of_different_sizes(tmp_path):
     write_rgb(bad, pattern_image(2, H + 1, W))
     with pytest.raises(DataError, match="lindau_000001_000002_leftImg8bit.png"):
         list_sequences(root)
+
+
+@pytest.mark.parametrize("baseline", ["NaN", -0.2, 0])
+def test_a_camera_baseline_that_is_no_distance_is_named(tmp_path, baseline):
+    """A review's case: a baseline of NaN, -0.2 or 0 gave no valid depth and was blamed on the
+    depth range or crop; it is named in its camera file."""
+    root = make_cityscapes(tmp_path, frames=range(3), gt=(1,))
+    cam = root / "camera" / "val" / "lindau" / "lindau_000001_000001_camera.json"
+    data = json.loads(cam.read_text())
+    data["extrinsic"]["baseline"] = baseline
+    cam.write_text(json.dumps(data).replace('"NaN"', "NaN"))
+    with pytest.raises(DataError, match="camera file's extrinsic.baseline is .*must be > 0") as e:
+        list_sequences(root)[0].ground_truth(1)
+    assert "lindau_000001_000001_camera.json" in str(e.value)

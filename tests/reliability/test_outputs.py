@@ -432,3 +432,32 @@ def test_an_out_that_is_a_data_root_is_refused(tmp_path, capsys):
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and "--out is a data root" in err and str(root) in err
     assert snapshot(tmp_path) == before
+
+
+def test_tae_that_cannot_be_scored_from_the_poses_there_is_said(tmp_path, caplog, capsys):
+    """A review's cases: with the poses there but calib_cam_to_cam.txt gone, TAE was dropped
+    without a word; ``--no-tdt --tae`` silently scored none and ``--no-tdt --tae-protocol
+    vda`` scored TAE anyway. The skip is a warning; the contradictions are refused."""
+    from flowgru.io.depth_png import write_depth_png
+
+    root = tmp_path / "root"
+    synth = ["synth", "--out", str(root), "--drives", "1", "--frames", "3", "--size", "64x32"]
+    assert main(synth) == 0
+    drive = next((root / "2000_01_01").glob("*_sync"))
+    pred = tmp_path / "pred"
+    for f in range(3):
+        write_depth_png(
+            pred / drive.relative_to(root) / "image_02" / f"{f:010d}.png",
+            np.full((32, 64), 10.0, np.float32),
+        )
+    argv = ["evaluate", "--data", str(root), "--pred", str(pred), "--quiet", "--tdt-flow", "gt"]
+    assert main(argv) == 0 and "TAE skipped" not in caplog.text
+    (root / "2000_01_01" / "calib_cam_to_cam.txt").rename(tmp_path / "calib.txt")
+    assert main(argv) == 0
+    said = [r.getMessage() for r in caplog.records if "TAE skipped" in r.getMessage()]
+    assert len(said) == 1 and "calib_cam_to_cam.txt" in said[0], said
+    capsys.readouterr()
+    for extra in (["--tae"], ["--tae-protocol", "vda"]):
+        assert main([*argv, "--no-tdt", *extra]) == 1
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "--no-tdt scores accuracy only" in err and extra[0] in err

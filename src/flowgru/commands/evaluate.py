@@ -273,8 +273,24 @@ def _progress(args: argparse.Namespace) -> bool:
 def _settings(args: argparse.Namespace):
     """The ``EvalSettings`` of the command line (a benchmark's fixed ones merged); an option
     left unset takes the ``EvalSettings`` default."""
+    from flowgru.errors import ConfigError
     from flowgru.evaluate.settings import EvalSettings
 
+    if args.no_tdt:  # accuracy only: a temporal metric asked for beside it is a contradiction
+        asked = [
+            flag
+            for flag, on in (
+                ("--tae", args.tae == "on"),
+                ("--tae-protocol vda", args.tae_protocol == "vda"),
+                ("--opw-protocol nvds", args.opw_protocol == "nvds"),
+            )
+            if on
+        ]
+        if asked:
+            raise ConfigError(
+                f"--no-tdt scores accuracy only (no TDT, TAE or OPW), but {asked[0]} asks for a "
+                "temporal metric: drop one of them"
+            )
     fixed = dict(
         split=args.split,
         cap=args.cap,

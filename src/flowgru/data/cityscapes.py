@@ -18,6 +18,7 @@ several snippets per sequence number) becomes one sequence per run; the key is t
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 from dataclasses import dataclass
@@ -41,7 +42,7 @@ def read_camera(path: Path) -> tuple[float, float]:
     """(baseline in metres, fx in pixels) from a Cityscapes camera JSON file."""
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
-        return float(data["extrinsic"]["baseline"]), float(data["intrinsic"]["fx"])
+        baseline, fx = float(data["extrinsic"]["baseline"]), float(data["intrinsic"]["fx"])
     except FileNotFoundError:
         raise DataError(f"{path}: camera file not found") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
@@ -50,6 +51,10 @@ def read_camera(path: Path) -> tuple[float, float]:
         raise DataError(
             f"{path}: camera file lacks extrinsic.baseline / intrinsic.fx ({exc})"
         ) from None
+    for name, value in (("extrinsic.baseline", baseline), ("intrinsic.fx", fx)):
+        if not (math.isfinite(value) and value > 0):  # every depth would be NaN, <= 0 or inf
+            raise DataError(f"{path}: camera file's {name} is {value!r}; it must be > 0 and finite")
+    return baseline, fx
 
 
 def disparity_to_depth(raw: np.ndarray, baseline: float, fx: float) -> np.ndarray:

@@ -116,13 +116,17 @@ def _oxts_poses(drive: Path, date_dir: Path, camera: int, sequence) -> dict[int,
     return poses
 
 
+class NoPoses(DataError):
+    """A sequence without camera poses at all (TAE cannot be scored; nothing is wrong)."""
+
+
 def camera_geometry(sequence) -> tuple[np.ndarray, dict[int, np.ndarray]]:
     """``(K, {frame: 4×4 camera-to-world})`` of a sequence (DataError if none): a benchmark
     sequence's own ``camera`` source, else the KITTI-layout files above."""
     if getattr(sequence, "camera", None) is not None:
         return sequence.camera.geometry()
     if getattr(sequence, "kind", "kitti") in BENCHMARK_KINDS:
-        raise DataError(
+        raise NoPoses(
             f"{sequence.key}: the {sequence.kind} data has no camera poses for TAE; pass "
             "--no-tae to score without it"
         )
@@ -136,7 +140,7 @@ def camera_geometry(sequence) -> tuple[np.ndarray, dict[int, np.ndarray]]:
     elif oxts.is_dir():
         poses = _oxts_poses(drive, date_dir, camera, sequence)
     else:
-        raise DataError(
+        raise NoPoses(
             f"{drive}: no camera poses for TAE (expected {synthetic.relative_to(drive)} or "
             "oxts/data/*.txt); pass --no-tae to score without it"
         )

@@ -20,6 +20,8 @@ Two protocols each (``tae_protocol``, ``opw_protocol``; docs/evaluation.md):
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
 from flowgru.errors import DataError
@@ -39,6 +41,8 @@ from flowgru.evaluate.tae import (
     vda_prediction,
 )
 
+log = logging.getLogger(__name__)
+
 EXTRA_KEYS = ("tae", "tae_frames", "opw", "opw_frames")
 
 
@@ -56,7 +60,7 @@ class Extras:
         # VDA's TAE is scored apart from the walk (``finish``): it does not need TDT's pairs
         self.tae = (s.tdt or s.tae_protocol == "vda") and s.tae != "off"
         if self.tae:
-            from flowgru.data.poses import camera_geometry
+            from flowgru.data.poses import NoPoses, camera_geometry
 
             try:
                 for seq, *_ in plan:
@@ -64,6 +68,8 @@ class Extras:
             except DataError as exc:
                 if s.tae == "on":
                     raise
+                if not isinstance(exc, NoPoses):  # poses there, but unusable: said
+                    log.warning("TAE skipped: %s (--no-tae skips it without a word)", exc)
                 self.tae, self.geometry, self.tae_skipped = False, {}, str(exc)
         self.vda = self.tae and s.tae_protocol == "vda"
         self.vda_fits: dict[str, tuple[float, float, tuple[int, int]]] = {}

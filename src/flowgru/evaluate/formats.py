@@ -211,8 +211,9 @@ def pick_format(found: dict[str, list[Path]], png_scale: float, where: str) -> s
                 return ".npy"
             raise DataError(
                 f"{png[0].parent}: the .png and .npy maps of {where} differ (e.g. "
-                f"{png[0].name} and {npy[0].name}, beyond the PNG's rounding), so either could "
-                "be meant; keep one format in the folder"
+                f"{png[0].name} and {npy[0].name}, beyond the PNG's rounding at --png-scale "
+                f"{png_scale:g}: is that the scale they were written at?), so either could be "
+                "meant; keep one format in the folder"
             )
     raise DataError(
         f"{paths_a[0].parent}: per-frame predictions in two formats, {ext_a} and {ext_b} (e.g. "

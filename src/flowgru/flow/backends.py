@@ -155,7 +155,10 @@ class FileBackend(FlowBackend):
             return Path(folder) / sequence.relative_path(frame, ".flo")
         path = sequence.flow_gt_path(frame)
         if path is None:
-            raise DataError(f"{sequence.key}: no flow_gt folder; give the file backend a folder")
+            raise DataError(
+                f"{sequence.key}: no flow_gt folder (ground-truth flow: synthetic drives only); "
+                "give a folder of .flo files or another flow (--tdt-flow dis)"
+            )
         return path
 
     def __call__(self, prev_rgb: np.ndarray, rgb: np.ndarray) -> np.ndarray:
