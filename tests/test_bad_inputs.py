@@ -168,6 +168,14 @@ def p_cuts_device(t):
     ]
 
 
+def p_cameras_for_an_image_folder(t):
+    """A review's case: ``--cameras 3`` on an image folder was ignored without a word."""
+    return _predict(t, "--out", str(t / "o"), "--cameras", "3"), [
+        "--cameras 3",
+        "is a folder of images, of one camera",
+    ]
+
+
 def t_width_below_one_channel(t):
     """A review's case: ``model.width=1e-9`` built a network of one-channel layers."""
     cfg = {**TINY_TRAIN, "model": {"width": 1e-9}}
@@ -1353,6 +1361,7 @@ CASES = [
         p_ckpt_onnx,
         p_ckpt_json,
         p_cuts_device,
+        p_cameras_for_an_image_folder,
         t_width_below_one_channel,
         b_width_below_one_channel,
     )

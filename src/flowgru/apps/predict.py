@@ -15,7 +15,7 @@ from typing import Any
 from flowgru.choices import DEFAULT_X264_PRESET
 from flowgru.engine import jobs as job_lib
 from flowgru.engine import resume
-from flowgru.errors import DataError
+from flowgru.errors import ConfigError, DataError
 from flowgru.io.depth_png import DepthBeyondPng, NonFiniteDepth
 
 
@@ -34,7 +34,7 @@ class PredictOptions:
     overlap: bool = True
     flow: str = "dis"
     dis_preset: str = "medium"
-    cameras: str = "2,3"
+    cameras: str | None = None  # KITTI cameras (None: 2,3); refused for a video or image folder
     npy: bool = False
     video: bool = True
     video_preset: str = DEFAULT_X264_PRESET  # x264 preset of the side-by-side video
@@ -240,7 +240,13 @@ def _claim(o: PredictOptions, out: Path):
     from flowgru.weights import resolve_checkpoint
 
     job_lib.check_out_folder(out)
-    kind, jobs = job_lib.discover_jobs(o.input, job_lib.parse_cameras(o.cameras), o.fps)
+    kind, jobs = job_lib.discover_jobs(o.input, job_lib.parse_cameras(o.cameras or "2,3"), o.fps)
+    if o.cameras is not None and kind in ("video", "folder"):  # it would be ignored
+        what = "a video" if kind == "video" else "a folder of images"
+        raise ConfigError(
+            f"--cameras {o.cameras}: {o.input} is {what}, of one camera; --cameras picks the "
+            "cameras of a KITTI raw or synthetic root"
+        )
     videos = [video_path(out, jobs, j).relative_to(out) if o.video else None for j in jobs]
     planned = job_lib.planned_outputs(jobs, o.npy, videos, out)
     extra = [("checkpoint", resolve_checkpoint(o.checkpoint))]

@@ -91,7 +91,7 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--cameras",
-        default="2,3",
+        default=None,
         metavar="2,3",
         help="KITTI cameras to predict (comma-separated numbers; default 2,3)",
     )
