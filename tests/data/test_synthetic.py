@@ -317,3 +317,21 @@ def test_synth_space_refusal_names_sizes_below_a_gigabyte():
     from flowgru.commands.synth import _size
 
     assert _size(25_300_000) == "25.3 MB" and _size(3_200_000_000) == "3.2 GB"
+
+
+def test_synth_onto_a_read_only_file_system_says_read_only(tmp_path, monkeypatch, capsys):
+    """A review's case: synth onto a read-only file system was told it had "0.0 GB free"."""
+    import os
+    from types import SimpleNamespace
+
+    from flowgru.cli import main
+
+    real = os.statvfs
+    monkeypatch.setattr(
+        os, "statvfs", lambda p: SimpleNamespace(f_flag=real(p).f_flag | os.ST_RDONLY)
+    )
+    argv = ["synth", "--out", str(tmp_path / "s"), "--drives", "1", "--frames", "2"]
+    assert main([*argv, "--size", "64x32"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "the file system is read-only" in err and "GB" not in err
+    assert not (tmp_path / "s").exists()

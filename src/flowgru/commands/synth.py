@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 from flowgru.errors import ConfigError
@@ -42,8 +43,11 @@ def _check_disk(out: Path, drives: int, frames: int, width: int, height: int) ->
         folder = folder.parent
     try:
         free = shutil.disk_usage(folder).free
-    except OSError:
-        return  # the write itself will name the problem
+        read_only = bool(os.statvfs(folder).f_flag & os.ST_RDONLY)
+    except (OSError, AttributeError):  # no statvfs (Windows): the write names the problem
+        return
+    if read_only:  # its free space says nothing then
+        raise ConfigError(f"{show(folder)}: the file system is read-only; choose another --out")
     if need > free:
         raise ConfigError(
             f"{show(out)}: {drives} drive(s) of {frames} frames at {width}x{height} need at "
