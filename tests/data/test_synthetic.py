@@ -327,9 +327,13 @@ def test_synth_onto_a_read_only_file_system_says_read_only(tmp_path, monkeypatch
     from flowgru.cli import main
 
     real = os.statvfs
-    monkeypatch.setattr(
-        os, "statvfs", lambda p: SimpleNamespace(f_flag=real(p).f_flag | os.ST_RDONLY)
-    )
+
+    def read_only(path):
+        st = real(path)
+        fields = {name: getattr(st, name) for name in dir(st) if name.startswith("f_")}
+        return SimpleNamespace(**{**fields, "f_flag": st.f_flag | os.ST_RDONLY})
+
+    monkeypatch.setattr(os, "statvfs", read_only)
     argv = ["synth", "--out", str(tmp_path / "s"), "--drives", "1", "--frames", "2"]
     assert main([*argv, "--size", "64x32"]) == 1
     err = capsys.readouterr().err
