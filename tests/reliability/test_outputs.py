@@ -461,3 +461,19 @@ def test_tae_that_cannot_be_scored_from_the_poses_there_is_said(tmp_path, caplog
         assert main([*argv, "--no-tdt", *extra]) == 1
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and "--no-tdt scores accuracy only" in err and extra[0] in err
+
+
+def test_methods_scored_on_different_frames_are_said(tmp_path, capsys):
+    """A review's case: ``--pred a=... --pred c=... --allow-missing`` ranked methods scored on
+    6 and 4 frames in one table without a word. A warning, and the caption's frame counts."""
+    root = kitti_root(tmp_path / "data")
+    a = write_predictions(tmp_path / "a", frames=4)
+    c = write_predictions(tmp_path / "c", frames=3)
+    argv = ["evaluate", "--data", str(root), "--no-tdt", "--allow-missing"]
+    assert main([*argv, "--pred", f"a={a}", "--pred", f"c={c}"]) == 0
+    out, err = capsys.readouterr()
+    assert "scored on different frames (a: 4, c: 3" in err
+    assert "frames scored a: 4, c: 3" in out
+    assert main([*argv, "--pred", f"a={a}", "--pred", f"b={a}"]) == 0
+    out, err = capsys.readouterr()
+    assert "different frames" not in err and "frames scored 4" in out

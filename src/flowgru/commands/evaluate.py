@@ -255,6 +255,14 @@ def _compare(args: argparse.Namespace, methods: list[tuple[str, str]]) -> int:
         summary = result.summary
         _report_skipped(summary)
         results.append((name, summary))
+    counts = {name: summary.get("frames") for name, summary in results}
+    if len(set(counts.values())) > 1:  # ranked in one table: say they are not like for like
+        print(
+            "flowgru evaluate: warning: the methods are scored on different frames ("
+            + ", ".join(f"{name}: {n}" for name, n in counts.items())
+            + "; --allow-missing skipped the others): their rows compare unlike sets",
+            file=sys.stderr,
+        )
     if args.out:
         report.write_json(args.out, {"methods": dict(results)})
     table = report.comparison_markdown(results)

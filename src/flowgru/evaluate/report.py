@@ -269,6 +269,7 @@ def comparison_caption(results: Sequence[tuple[str, Mapping[str, object]]]) -> s
             "TAE protocol": str(result.get("tae_protocol") or "-"),
             "OPW protocol": str(result.get("opw_protocol") or "-"),
             "OPW flow": str(result.get("opw_flow") or "-"),
+            "frames scored": str(result.get("frames", "-")),  # differ under --allow-missing
         }
 
     described = [(label, describe(r)) for label, r in results]
