@@ -395,4 +395,9 @@ def test_a_run_among_a_data_roots_drives_or_a_cache_that_is_the_root_is_refused(
     assert main([*base, *run]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "data.flow_cache is the input data.root" in err
+    frames = next(root.rglob("image_02/data"))
+    run = ["--out", str(tmp_path / "run"), "--set", f"data.flow_cache={frames / 'cache'}"]
+    assert main([*base, *run]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "lies inside the frames folder" in err
     assert snapshot(tmp_path) == before

@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from pathlib import Path
 
+from flowgru.errors import ConfigError
 from flowgru.outputs import OutputFolder, PathLike, check_disjoint, real_path
 from flowgru.train.checkpoint import RUN_ENTRIES
 
@@ -58,6 +60,19 @@ def train_run_folder(
             [("data.root", data.root)],
             allow_inside=[("data.flow_cache", "data.root")],
         )
+        _check_cache_not_among_frames(Path(data.flow_cache))
     # before prepare_run_dir's "already holds a run": only a run of flowgru's is one
     owned.claim(RUN_ENTRIES, write=False)
     return owned
+
+
+def _check_cache_not_among_frames(cache: Path) -> None:
+    """A flow cache inside a camera's frames folder (``DRIVE/image_0X/data``) would put its
+    folders among the frames, as ``flowgru flow --cache`` refuses too."""
+    resolved = Path(os.path.realpath(cache))
+    for folder in (resolved, *resolved.parents):
+        if folder.name == "data" and re.fullmatch(r"image_0\d", folder.parent.name):
+            raise ConfigError(
+                f"{cache}: data.flow_cache lies inside the frames folder {folder}; choose a "
+                "folder outside the cameras' frames (the default is DATA_ROOT/flow_cache)"
+            )
