@@ -595,6 +595,18 @@ def e_split_empty(t):
     return _evaluate(t, "--split", str(t / "s.txt")), [f"{t}/s.txt", "empty"]
 
 
+def e_split_chunk_past_the_sequence(t):
+    """A review's case: a train_video row whose 50-frame chunk lies past its 4-frame sequence
+    was dropped without a word (absent frame and drive rows are refused)."""
+    (t / "s.txt").write_text(f"{DATE}/{DRIVE}/image_02 0\n{DATE}/{DRIVE}/image_02 1\n")
+    return _evaluate(t, "--split", str(t / "s.txt")), [
+        f"{t}/s.txt",
+        "1 entry names a frame",
+        "image_02 chunk 1",
+        "--allow-missing",
+    ]
+
+
 def e_split_bad_line(t):
     (t / "s.txt").write_text(f"{DATE}/{DRIVE} 1 l\nnot a split line\n")
     return _evaluate(t, "--split", str(t / "s.txt")), [f"{t}/s.txt", "line 2"]
@@ -1362,6 +1374,7 @@ CASES = [
         p_ckpt_json,
         p_cuts_device,
         p_cameras_for_an_image_folder,
+        e_split_chunk_past_the_sequence,
         t_width_below_one_channel,
         b_width_below_one_channel,
     )

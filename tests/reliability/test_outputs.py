@@ -477,3 +477,55 @@ def test_methods_scored_on_different_frames_are_said(tmp_path, capsys):
     assert main([*argv, "--pred", f"a={a}", "--pred", f"b={a}"]) == 0
     out, err = capsys.readouterr()
     assert "different frames" not in err and "frames scored 4" in out
+
+
+def test_a_video_array_member_is_read_by_the_prediction_kind(tmp_path, capsys):
+    """A review's cases: an .npz with ``depth`` and ``disparity`` members read ``depth`` under
+    --pred-kind disparity, and one whose only member is ``disparity`` was scored as depth."""
+    root = kitti_root(tmp_path / "data")
+    depth = np.stack([10 + np.tile(np.linspace(0, 1, 48), (32, 1))] * 4).astype(np.float32)
+    both = tmp_path / "both" / f"{SEQ}.npz"
+    both.parent.mkdir(parents=True)
+    np.savez(both, depth=depth, disparity=1 / depth)
+    argv = ["evaluate", "--data", str(root), "--no-tdt", "--quiet", "--out"]
+    assert main([*argv, str(tmp_path / "d.json"), "--pred", str(tmp_path / "both")]) == 0
+    assert (
+        main(
+            [
+                *argv,
+                str(tmp_path / "p.json"),
+                "--pred",
+                str(tmp_path / "both"),
+                "--pred-kind",
+                "disparity",
+            ]
+        )
+        == 0
+    )
+    d, p = (json.loads((tmp_path / n).read_text()) for n in ("d.json", "p.json"))
+    assert d["abs_rel"] == pytest.approx(p["abs_rel"], abs=1e-6)  # the same maps either way
+    only = tmp_path / "only" / f"{SEQ}.npz"
+    only.parent.mkdir(parents=True)
+    np.savez(only, disparity=1 / depth)
+    capsys.readouterr()
+    assert main([*argv, str(tmp_path / "o.json"), "--pred", str(tmp_path / "only")]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "holds 'disparity'" in err and "--pred-kind disparity" in err
+    vda = tmp_path / "vda" / f"{SEQ}.npz"  # Video Depth Anything's name holds disparity
+    vda.parent.mkdir(parents=True)
+    np.savez(vda, depths=1 / depth)
+    assert (
+        main(
+            [
+                *argv,
+                str(tmp_path / "v.json"),
+                "--pred",
+                str(tmp_path / "vda"),
+                "--pred-kind",
+                "disparity",
+            ]
+        )
+        == 0
+    )
+    v = json.loads((tmp_path / "v.json").read_text())
+    assert v["abs_rel"] == pytest.approx(d["abs_rel"], abs=1e-6)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import cv2
 import numpy as np
 import pytest
@@ -173,3 +175,46 @@ def test_empty_or_non_image_frame_is_refused_before_any_work(tmp_path, capfd, co
     lines = [line for line in capfd.readouterr().err.splitlines() if line.strip()]
     assert len(lines) == 1 and "0000000003.png" in lines[0] and said in lines[0], lines
     assert snapshot(tmp_path) == before  # nothing written, no --out
+
+
+def test_a_frame_that_is_a_dangling_symlink_is_named(tmp_path, capsys):
+    """A review's case: a dangling (or looping) symbolic link among the frames was left out of
+    the video without a word."""
+    import os
+
+    from flowgru.cli import main
+
+    frames = _frames(tmp_path / "f", ".png", count=3)
+    link = frames / "0000000003.png"
+    os.symlink(tmp_path / "nowhere.png", link)
+    argv = ["predict", str(frames), "--out", str(tmp_path / "o"), "--quiet", "--no-video"]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"{link}: frame is a symbolic link to" in err
+    assert not (tmp_path / "o").exists()
+    link.unlink()
+    os.symlink(link.name, link)  # a loop: the link names itself
+    assert main(argv) == 1 and "a loop of links" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="file names of arbitrary bytes")
+def test_a_folder_name_that_is_not_utf8_is_predicted(tmp_path, capsys):
+    """A review's case: a byte like 0xff in the input folder's name ended in a
+    UnicodeEncodeError traceback (the progress marker's digest and name)."""
+    import os
+
+    from flowgru.cli import main
+
+    frames = tmp_path / os.fsdecode(b"bad\xffname")  # written by bytes: cv2.imwrite crashes
+    frames.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(3):
+        ok, png = cv2.imencode(".png", rng.integers(0, 256, (32, 64, 3), np.uint8))
+        (frames / f"{i:010d}.png").write_bytes(png.tobytes())
+    argv = ["predict", str(frames), "--out", str(tmp_path / "o"), "--quiet", "--no-video"]
+    assert main(argv) == 0
+    assert sorted(p.name for p in (tmp_path / "o" / "depth").iterdir()) == [
+        f"{i:010d}.png" for i in range(3)
+    ]
+    assert main(argv) == 0  # the re-run finds its marker
+    assert "3 frames of 1 sequence skipped" not in capsys.readouterr().err  # --quiet: silent

@@ -125,9 +125,14 @@ def open_folder(path: str | os.PathLike) -> ImageFolder:
     """Open a folder of images in natural name order (``2.png`` before ``10.png``); a
     DataError if it holds none."""
     path = Path(path)
-    files = natural_sorted(
-        p for p in path.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file()
-    )
+    named = [p for p in path.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS]
+    for p in named:  # a frame that cannot be opened is named, not left out of the video
+        if p.is_symlink() and not p.exists():
+            raise DataError(
+                f"{p}: frame is a symbolic link to {os.readlink(p)}, which does not exist (or "
+                "is a loop of links)"
+            )
+    files = natural_sorted(p for p in named if p.is_file())
     if not files:
         raise DataError(f"{path}: folder holds no images ({', '.join(IMAGE_EXTENSIONS)})")
     check_unique_frames(files)

@@ -33,7 +33,7 @@ def input_identity(files: list[Path]) -> str:
     h = hashlib.sha256()
     for path in files:
         st = path.stat()
-        h.update(f"{path.resolve()}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+        h.update(os.fsencode(path.resolve()) + f"\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
     if files:
         for path in (files[0], files[-1]):
             h.update(_content_digest(path).encode())
@@ -44,9 +44,9 @@ def marker_path(out: Path, key: str) -> Path:
     """``OUT/.flowgru_progress/KEY.json`` (``/`` as ``__``); a key too long for a file name
     (a 255-character folder name) is shortened and made unique by its digest."""
     name = key.replace("/", "__")
-    if len(name.encode()) > 200:
-        digest = hashlib.sha256(key.encode()).hexdigest()[:16]
-        name = name.encode()[:120].decode(errors="ignore") + "-" + digest
+    if len(os.fsencode(name)) > 200:  # fsencode: a name of non-UTF-8 bytes too
+        digest = hashlib.sha256(os.fsencode(key)).hexdigest()[:16]
+        name = os.fsdecode(os.fsencode(name)[:120]) + "-" + digest
     return out / PROGRESS_DIR / (name + ".json")
 
 

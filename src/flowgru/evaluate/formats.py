@@ -35,7 +35,6 @@ import re
 import string
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from flowgru.arrays import check_image_header, check_real, load_npy, load_npz_member
@@ -45,6 +44,46 @@ from flowgru.io.png_check import read_png_unchanged
 PRED_KINDS = ("depth", "disparity", "inverse-depth")
 FRAME_EXTENSIONS = (".png", ".npy", ".tif", ".tiff")
 VIDEO_KEYS = ("depths", "depth", "disparity")
+# the members of a per-video .npz to read, by what the predictions are; ``depths`` is Video
+# Depth Anything's name, whatever its arrays hold (its relative models write disparity there)
+KIND_KEYS = {
+    "depth": ("depths", "depth"),
+    "disparity": ("disparity", "disparities", "depths"),
+    "inverse-depth": ("inverse_depth", "disparity", "disparities", "depths"),
+}
+# names that say the other kind: read under the wrong --pred-kind they score garbage
+KIND_NAMES = {"depth": {"disparity", "disparities", "inverse_depth"}, "disparity": {"depth"}}
+KIND_NAMES["inverse-depth"] = KIND_NAMES["disparity"]
+
+
+def video_keys(path: Path, kind: str) -> tuple[str, ...]:
+    """The members of the ``.npz`` ``path`` to read for predictions of ``kind``; DataError when
+    it holds none of them but one named for the other kind (a ``disparity`` array scored as
+    depth)."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            names = {n.removesuffix(".npy") for n in z.namelist()}
+    except (zipfile.BadZipFile, OSError):
+        return VIDEO_KEYS  # named by the reader
+    own = KIND_KEYS[check_kind(kind)]
+    other = sorted(names & KIND_NAMES[kind])
+    if other and not names & set(own):
+        hint = "depth" if kind != "depth" else "disparity"
+        raise DataError(
+            f"{path}: holds {other[0]!r}, not an array of {kind}, and --pred-kind is {kind}: "
+            f"give --pred-kind {hint}"
+        )
+    return own
+    for other, keys in KIND_KEYS.items():
+        found = sorted(names & set(keys))
+        if other != kind and found:
+            raise DataError(
+                f"{path}: holds {found[0]!r}, an array of {other}, but --pred-kind is {kind}: "
+                f"give --pred-kind {other}"
+            )
+    return own
 
 
 def check_kind(kind: str) -> str:
@@ -88,10 +127,9 @@ def read_map(path: Path, png_scale: float = 256.0) -> np.ndarray:
             array = array[0]
     elif ext in (".png", ".tif", ".tiff"):
         check_image_header(path, "prediction")
-        if ext == ".png":
-            array = read_png_unchanged(path, "PNG")  # chunks checked: one line, no libpng's
-        else:
-            array = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_UNCHANGED)
+        # decoded from bytes (OpenCV's imread crashes on a path of non-UTF-8 bytes); a PNG's
+        # chunks checked first: one line, no libpng's
+        array = read_png_unchanged(path, "PNG" if ext == ".png" else "TIFF")
         if array is None:
             what = "PNG" if ext == ".png" else "TIFF"
             raise DataError(f"{path}: not a readable {what} (corrupt or truncated)")
@@ -110,7 +148,7 @@ def read_map(path: Path, png_scale: float = 256.0) -> np.ndarray:
     return np.asarray(array, dtype=np.float32)
 
 
-def read_video_array(path: Path, check_shape=None) -> np.ndarray:
+def read_video_array(path: Path, check_shape=None, pred_kind: str = "depth") -> np.ndarray:
     """The T×H×W array of a per-video file (``.npy`` memory-mapped, ``.npz`` loaded).
     ``check_shape(shape)`` sees the array's shape from its header first (before an ``.npz``
     member is inflated) and raises DataError to refuse it, e.g. for a count of maps that is
@@ -121,7 +159,7 @@ def read_video_array(path: Path, check_shape=None) -> np.ndarray:
         if check_shape is not None:
             check_shape(tuple(array.shape))
     else:
-        array = load_npz_member(path, VIDEO_KEYS, check_shape)
+        array = load_npz_member(path, video_keys(path, pred_kind), check_shape)
     check_real(array.dtype, str(path))
     if array.ndim == 4 and array.shape[1] == 1:
         array = array[:, 0]
@@ -247,10 +285,13 @@ def _find_predictions(
 class SequencePredictions:
     """Where one sequence's predictions are and how to read them (raw values, float32)."""
 
-    def __init__(self, pred_dir: Path, sequence, png_scale: float = 256.0) -> None:
+    def __init__(
+        self, pred_dir: Path, sequence, png_scale: float = 256.0, pred_kind: str = "depth"
+    ) -> None:
         self.pred_dir = Path(pred_dir)
         self.sequence = sequence
         self.png_scale = float(png_scale)
+        self.pred_kind = pred_kind  # which member of a per-video .npz holds the maps
         self.video, self.ext = _find_predictions(self.pred_dir, sequence, self.png_scale)
         self._array: np.ndarray | None = None
         self._shape: tuple[int, int] | None = None
@@ -280,7 +321,7 @@ class SequencePredictions:
                         f"{self.sequence.key} has {count} frames; they must match one to one"
                     )
 
-            self._array = read_video_array(self.video, check_count)
+            self._array = read_video_array(self.video, check_count, self.pred_kind)
         return self._array
 
     def release(self) -> None:
@@ -318,8 +359,8 @@ class SequencePredictions:
 
 
 def open_predictions(
-    pred_dir: str | os.PathLike, sequence, png_scale: float = 256.0
+    pred_dir: str | os.PathLike, sequence, png_scale: float = 256.0, pred_kind: str = "depth"
 ) -> SequencePredictions:
     if not png_scale > 0:
         raise ConfigError(f"png scale must be positive, got {png_scale}")
-    return SequencePredictions(Path(pred_dir), sequence, png_scale)
+    return SequencePredictions(Path(pred_dir), sequence, png_scale, pred_kind)

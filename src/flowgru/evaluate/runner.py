@@ -173,7 +173,9 @@ def _settings_dict(s: EvalSettings, pred_dir: Path, data_root: Path) -> dict:
 # --------------------------------------------------------------------------- the walk
 
 
-def _plan(sequences, pred_dir: Path, selector, png_scale: float = 256.0, clip=(0, None)):
+def _plan(
+    sequences, pred_dir: Path, selector, png_scale: float = 256.0, clip=(0, None), kind="depth"
+):
     """Per sequence, the selected frames and their predictions (``formats``); plus
     missing-prediction paths of GT frames. ``clip = (start, count)`` keeps the selected
     frames ``[start : start + count]`` of each sequence (a benchmark's clip)."""
@@ -188,7 +190,7 @@ def _plan(sequences, pred_dir: Path, selector, png_scale: float = 256.0, clip=(0
         frames = frames[start:] if count is None else frames[start : start + count]
         if not frames:
             continue
-        preds = open_predictions(pred_dir, seq, png_scale)
+        preds = open_predictions(pred_dir, seq, png_scale, kind)
         exists = {}
         for f in frames:
             exists[f] = preds.exists(f)
@@ -211,13 +213,22 @@ def _absent_split_entries(split: str | os.PathLike | None, sequences) -> list[st
         if parts is not None:
             frames.setdefault(parts[:2], {})[parts[2]] = set(seq.frames)
     absent = []
-    for e in read_split(split).entries:
+    parsed = read_split(split)
+    chunks = parsed.chunks or [None] * len(parsed.entries)
+    for e, chunk in zip(parsed.entries, chunks):
         cams = frames.get((e.date, e.drive), {})
         chosen = [f for c, f in cams.items() if e.camera in (None, c)]
         if not chosen or (e.frame is not None and not any(e.frame in f for f in chosen)):
             where = "/".join(str(v) for v in (e.date, e.drive, e.camera, e.frame) if v is not None)
             absent.append(where)
+        elif chunk is not None and not any(chunk * CHUNK_FRAMES < len(f) for f in chosen):
+            # a train_video row selects its whole sequence; a chunk past its end names frames
+            # the sequence does not have (chunk 7 = frames 350-399)
+            absent.append(f"{e.date}/{e.drive}/{e.camera} chunk {chunk}")
     return absent
+
+
+CHUNK_FRAMES = 50  # a train_video split's chunk: 50 frames (docs/release.md)
 
 
 def _check_scored(records: list[dict], with_gt: int, pred_dir: Path, data_root: Path) -> None:
@@ -276,7 +287,8 @@ def _prepare(s: EvalSettings, pred_dir: Path, data_root: Path):
             f"{data_root}: no sequences found (expected a KITTI, synthetic or Cityscapes root)"
         )
     clip = (s.clip_start, s.clip_frames)
-    plan, missing, found = _plan(sequences, pred_dir, _split_selector(s.split), s.png_scale, clip)
+    selector = _split_selector(s.split)
+    plan, missing, found = _plan(sequences, pred_dir, selector, s.png_scale, clip, s.pred_kind)
     absent = _absent_split_entries(s.split, sequences) if plan else []
     _check_plan(s, plan, missing, found, absent, pred_dir, data_root)
     return plan, missing, absent

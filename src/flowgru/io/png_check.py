@@ -45,9 +45,9 @@ def png_problem(data: bytes) -> str | None:
 
 
 def read_png_unchanged(path: str | os.PathLike, what: str = "PNG") -> np.ndarray:
-    """A PNG (or another image OpenCV reads) decoded unchanged (16-bit stays 16-bit) after
-    :func:`png_problem`; DataError naming ``path`` (``what`` names the file's role) for a
-    missing, damaged or undecodable file."""
+    """A PNG (or another image OpenCV reads: a float TIFF) decoded unchanged (16-bit stays
+    16-bit) from its bytes after :func:`png_problem`; DataError naming ``path`` (``what``
+    names the file's role) for a missing, damaged or undecodable file."""
     path = Path(path)
     data = read_input_bytes(path, what)
     problem = png_problem(data)

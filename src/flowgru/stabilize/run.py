@@ -81,7 +81,7 @@ class PredictionList:
 
 
 def list_predictions(
-    pred: str | os.PathLike, png_scale: float = 256.0, check_shape: Any = None
+    pred: str | os.PathLike, png_scale: float = 256.0, check_shape: Any = None, kind="depth"
 ) -> PredictionList:
     """The maps of ``pred``; ``check_shape(shape)`` is given a per-video array's shape from
     its header, before an ``.npz`` member is inflated (DataError to refuse it)."""
@@ -89,7 +89,7 @@ def list_predictions(
     if pred.is_file():
         if pred.suffix.lower() not in (".npz", ".npy"):
             raise DataError(f"{pred}: a prediction file must be a T×H×W .npz or .npy array")
-        return PredictionList(pred, array=read_video_array(pred, check_shape))
+        return PredictionList(pred, array=read_video_array(pred, check_shape, kind))
     if not pred.is_dir():
         raise DataError(f"{pred}: predictions not found")
     folder = pred / "depth" if (pred / "depth").is_dir() else pred
@@ -102,7 +102,7 @@ def list_predictions(
     check_unique_frames(files)
     arrays = [p for p in folder.iterdir() if p.suffix.lower() == ".npz"]
     if not files and len(arrays) == 1:
-        return PredictionList(arrays[0], array=read_video_array(arrays[0], check_shape))
+        return PredictionList(arrays[0], array=read_video_array(arrays[0], check_shape, kind))
     if len(files) == 1 and files[0].suffix.lower() == ".npy":
         array = load_npy(files[0], mmap=True)
         if array.ndim == 3 and array.shape[0] > 1:
@@ -141,7 +141,7 @@ def _move_into(staging: Path, out: Path) -> None:
     staging.rmdir()
 
 
-def _open_inputs(pred, frames, out: Path, png_scale: float):
+def _open_inputs(pred, frames, out: Path, png_scale: float, pred_kind: str = "depth"):
     """The predictions and the frames, checked against each other and against ``out``."""
     from flowgru.data.video import open_frames
     from flowgru.outputs import check_disjoint
@@ -162,7 +162,7 @@ def _open_inputs(pred, frames, out: Path, png_scale: float):
         if len(shape) in (3, 4):
             check_count(pred, int(shape[0]))
 
-    preds = list_predictions(pred, png_scale, check_shape)
+    preds = list_predictions(pred, png_scale, check_shape, pred_kind)
     check_count(preds.source, len(preds))
     return preds, source
 
@@ -343,7 +343,7 @@ def stabilize(
     out = Path(out)
     if cuts not in ("auto", "off", None):
         check_disjoint([("--out", out)], [("--cuts file", Path(cuts))])
-    preds, source = _open_inputs(pred, frames, out, png_scale)
+    preds, source = _open_inputs(pred, frames, out, png_scale, pred_kind)
     check_not_a_data_root(out)
     owned = OutputFolder(out, "--out", "stabilize", legacy=_legacy_output)
     owned.claim([STAGING, "depth", "summary.json"] + (["depth.mp4"] if video else []))
