@@ -403,3 +403,27 @@ def test_a_very_long_input_name_gets_a_marker_it_can_write(tmp_path):
     assert main(["predict", str(long), "--out", str(out), "--no-video", "--quiet"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["frames_skipped"] == 3  # the re-run found its marker
+
+
+def test_a_variable_frame_rate_video_gives_one_map_per_coded_frame(tmp_path):
+    """A review's case: a variable-frame-rate video of 40 coded frames gave 264 maps (ffmpeg
+    resampled it to its nominal rate: repeated frames, map N not the video's frame N)."""
+    import subprocess
+
+    import imageio_ffmpeg
+    from reliability_helpers import write_frames
+
+    frames = write_frames(tmp_path / "f", count=12, size=(64, 96))
+    lines = []
+    for i in range(12):
+        lines += [f"file '{frames / f'{i}.png'}'", f"duration {0.5 if i < 6 else 0.02}"]
+    (tmp_path / "list.txt").write_text("\n".join(lines) + "\n")
+    video = tmp_path / "vfr.mp4"
+    ffmpeg = imageio_ffmpeg.get_ffmpeg_exe()
+    cmd = [ffmpeg, "-loglevel", "error", "-y", "-f", "concat", "-safe", "0", "-i"]
+    cmd += [str(tmp_path / "list.txt"), "-fps_mode", "passthrough", "-c:v", "libx264"]
+    subprocess.run([*cmd, "-pix_fmt", "yuv420p", str(video)], check=True)
+    out = tmp_path / "o"
+    assert main(["predict", str(video), "--out", str(out), "--quiet", "--no-video"]) == 0
+    assert len(list((out / "depth").glob("*.png"))) == 12
+    assert json.loads((out / "summary.json").read_text())["frames"] == 12

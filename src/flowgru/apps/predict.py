@@ -138,7 +138,8 @@ def short_video(job, decoded: int) -> str | None:
 
     return (
         f"{show(job.info['files'][0])}: decoded {decoded} of the {expected} frames its header "
-        "announces (truncated or damaged file); depth was written for those decoded"
+        "announces (a truncated or damaged file, or a variable frame rate: one map per coded "
+        "frame); depth was written for those decoded"
     )
 
 

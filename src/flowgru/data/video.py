@@ -78,7 +78,9 @@ class VideoFile(FrameSource):
         import imageio_ffmpeg
 
         h, w = self.size
-        reader = imageio_ffmpeg.read_frames(str(self.path), pix_fmt="rgb24")
+        reader = imageio_ffmpeg.read_frames(
+            str(self.path), pix_fmt="rgb24", output_params=passthrough_params()
+        )
         try:
             next(reader)  # metadata
             for buf in reader:
@@ -91,6 +93,20 @@ class VideoFile(FrameSource):
             raise DataError(f"{self.path}: video decoding failed ({_first_line(exc)})") from None
         finally:
             reader.close()
+
+
+def passthrough_params() -> list[str]:
+    """ffmpeg's output options for one decoded frame per coded frame: by default it resamples
+    to the stream's nominal rate, so a variable-frame-rate video of 40 frames gave 264 (the
+    copies repeated frames, map N no longer the video's frame N). ``-fps_mode`` is ffmpeg
+    5.1's name of the older ``-vsync``."""
+    import re
+
+    import imageio_ffmpeg
+
+    found = re.search(r"(\d+)\.(\d+)", imageio_ffmpeg.get_ffmpeg_version() or "")
+    modern = found is None or (int(found.group(1)), int(found.group(2))) >= (5, 1)
+    return ["-fps_mode", "passthrough"] if modern else ["-vsync", "passthrough"]
 
 
 def _first_line(exc: BaseException) -> str:
