@@ -529,3 +529,20 @@ def test_a_video_array_member_is_read_by_the_prediction_kind(tmp_path, capsys):
     )
     v = json.loads((tmp_path / "v.json").read_text())
     assert v["abs_rel"] == pytest.approx(d["abs_rel"], abs=1e-6)
+
+
+def test_stabilize_records_its_cut_warnings_in_the_summary(tmp_path, capsys):
+    """A review's case: stabilize printed the "--cuts entry past the last frame" warning but
+    its summary.json said ``warnings: []`` (predict records it)."""
+    frames = write_frames(tmp_path / "frames", count=3)
+    maps = write_predictions(tmp_path / "maps", frames=3) / SEQ
+    cuts = tmp_path / "cuts.txt"
+    cuts.write_text("999\n")
+    out = tmp_path / "s"
+    argv = ["stabilize", "--pred", str(maps), "--frames", str(frames), "--out", str(out)]
+    assert main([*argv, "--cuts", str(cuts), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    said = [line for line in err.splitlines() if "warning" in line]
+    assert len(said) == 1 and "999" in said[0], err  # said once
+    warnings = json.loads((out / "summary.json").read_text())["warnings"]
+    assert len(warnings) == 1 and warnings[0] in said[0]

@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     from flowgru.stabilize import StabilizerParams, stabilize
 
     check_png_scale(args.png_scale, "--png-scale")
-    _check_cuts(args.cuts, args.frames)
+    said = _check_cuts(args.cuts, args.frames)  # printed now, recorded in summary.json
     params = StabilizerParams()
     if args.strength is not None:
         params.w_max = check_number(args.strength, "--strength", low=0, high=1)
@@ -72,17 +72,18 @@ def run(args: argparse.Namespace) -> int:
             video=args.video,
             params=params,
             progress=bar,
+            warnings=said,
         )
     finally:
         bar.close()
-    for warning in summary["warnings"]:  # pixels clipped or without depth: said, not silent
+    for warning in summary["warnings"][len(said) :]:  # clipped or without depth: said
         print(f"flowgru stabilize: warning: {warning}", file=sys.stderr)
     if not args.quiet:
         print(json.dumps({k: summary[k] for k in ("frames", "cuts", "ms_per_frame")}))
     return 0
 
 
-def _check_cuts(option: str, frames: str) -> None:
+def _check_cuts(option: str, frames: str) -> list[str]:
     """Before any work: a --cuts file is named when missing (not blamed on --out), and its
     entries that apply to no frame of FRAMES are said in a warning line."""
     from flowgru.data.video import open_frames
@@ -91,14 +92,15 @@ def _check_cuts(option: str, frames: str) -> None:
 
     check_cut_option(option)
     if option in ("auto", "off", None):
-        return
+        return []
     try:
         source = open_frames(frames)
     except FlowGRUError:  # stabilize names what is wrong with FRAMES
-        return
+        return []
     count = source.frame_count
     if count is not None and source.path.is_file():
         count += 2  # a video's count is its duration x fps, off by a frame or two
     text = unused_cuts(option, {source.name: count})
     if text:
         print(f"flowgru stabilize: warning: {text}", file=sys.stderr)
+    return [text] if text else []

@@ -334,8 +334,11 @@ def stabilize(
     video: bool = False,
     params: StabilizerParams | None = None,
     progress: Any = None,
+    warnings: list[str] | None = None,
 ) -> dict:
-    """Stabilise ``pred`` (one sequence) with ``frames`` into ``out``; returns the summary."""
+    """Stabilise ``pred`` (one sequence) with ``frames`` into ``out``; returns the summary.
+    ``warnings``: what the caller found of the inputs before (``--cuts`` entries that apply to
+    no frame), recorded in ``summary.json`` with the run's own."""
 
     from flowgru.data.groundtruth import check_not_a_data_root
     from flowgru.outputs import OutputFolder, check_disjoint
@@ -349,7 +352,18 @@ def stabilize(
     owned.claim([STAGING, "depth", "summary.json"] + (["depth.mp4"] if video else []))
     try:
         return _stabilize(
-            preds, source, out, owned, pred_kind, dis_preset, cuts, npy, video, params, progress
+            preds,
+            source,
+            out,
+            owned,
+            pred_kind,
+            dis_preset,
+            cuts,
+            npy,
+            video,
+            params,
+            progress,
+            list(warnings or []),
         )
     except BaseException:
         owned.rollback()
@@ -357,7 +371,7 @@ def stabilize(
 
 
 def _stabilize(
-    preds, source, out, owned, pred_kind, dis_preset, cuts, npy, video, params, progress
+    preds, source, out, owned, pred_kind, dis_preset, cuts, npy, video, params, progress, said
 ) -> dict:
     from flowgru.engine.cuts import Cuts
     from flowgru.engine.sinks import write_summary
@@ -390,7 +404,7 @@ def _stabilize(
         raise
     shape = processor.shape
     png = sinks[0]
-    warnings = [png.clipped_warning()] if png.clipped_warning() else []
+    warnings = said + ([png.clipped_warning()] if png.clipped_warning() else [])
     if processor.no_depth_pixels:
         zero = "0" if pred_kind == "depth" else f"{pred_kind} <= 0"
         warnings.append(
