@@ -182,6 +182,17 @@ def t_width_below_one_channel(t):
     return _train(t, cfg), ["model.width must be a number in [0.03125, 4]"]
 
 
+def b_stream_options_before_the_timings(t):
+    """A review's case: --stream-backend turbo was refused after the network timings."""
+    argv = ["bench", "--size", "64x32", "--stream", "bundled@64x32", "--stream-backend", "turbo"]
+    return argv, ["--stream-backend: 'turbo' is not one of"]
+
+
+def b_stream_segments_past_the_frames(t):
+    argv = ["bench", "--size", "64x32", "--stream", "bundled@64x32", "--stream-frames", "3"]
+    return argv + ["--stream-segments", "10"], ["--stream-segments must be between 1 and"]
+
+
 def b_width_below_one_channel(t):
     return ["bench", "--width", "1e-9", "--size", "64x32"], ["--width", "[0.03125, 4]"]
 
@@ -1377,6 +1388,8 @@ CASES = [
         e_split_chunk_past_the_sequence,
         t_width_below_one_channel,
         b_width_below_one_channel,
+        b_stream_options_before_the_timings,
+        b_stream_segments_past_the_frames,
     )
 ]
 

@@ -546,3 +546,21 @@ def test_stabilize_records_its_cut_warnings_in_the_summary(tmp_path, capsys):
     assert len(said) == 1 and "999" in said[0], err  # said once
     warnings = json.loads((out / "summary.json").read_text())["warnings"]
     assert len(warnings) == 1 and warnings[0] in said[0]
+
+
+def test_the_summary_line_says_the_scaling_and_a_split_may_start_with_a_bom(tmp_path, capsys):
+    """A review's cases: with --align none the line read "median scaling, alignment none";
+    a split file saved with a byte-order mark selected no frame, blamed on the data."""
+    from reliability_helpers import DATE, DRIVE
+
+    root = kitti_root(tmp_path / "data")
+    pred = write_predictions(tmp_path / "p")
+    argv = ["evaluate", "--data", str(root), "--pred", str(pred), "--no-tdt"]
+    assert main([*argv, "--align", "none"]) == 0
+    out = capsys.readouterr().out
+    assert "no scaling (alignment none)" in out and "median scaling" not in out
+    assert main(argv) == 0 and "median scaling per frame" in capsys.readouterr().out
+    split = tmp_path / "s.txt"
+    split.write_bytes(b"\xef\xbb\xbf" + f"{DATE}/{DRIVE} 1 l\n{DATE}/{DRIVE} 2 l\n".encode())
+    assert main([*argv, "--split", str(split)]) == 0
+    assert "2 frames for accuracy" in capsys.readouterr().out

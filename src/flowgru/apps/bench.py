@@ -145,6 +145,18 @@ def check_options(o: BenchOptions) -> BenchPlan:
         raise ConfigError("--frames and --rounds must be >= 1, --warmup >= 0, --stream-frames >= 2")
     if o.threads is not None and not 1 <= o.threads <= 4096:
         raise ConfigError(f"--threads must be between 1 and 4096, got {o.threads}")
+    if streams:  # the end-to-end runs' own options, before minutes of network timings
+        if o.stream_precision not in PRECISION_CHOICES:
+            raise ConfigError(
+                f"--stream-precision: {o.stream_precision!r} is not one of {PRECISION_CHOICES}"
+            )
+        if o.stream_backend not in BACKENDS:
+            raise ConfigError(f"--stream-backend: {o.stream_backend!r} is not one of {BACKENDS}")
+        if not 1 <= o.stream_segments <= o.stream_frames:
+            raise ConfigError(
+                f"--stream-segments must be between 1 and --stream-frames ({o.stream_frames}): "
+                f"each segment streams frames of its own, got {o.stream_segments}"
+            )
     return BenchPlan(size, widths, precisions, backends, flow_sizes, streams)
 
 

@@ -114,7 +114,7 @@ def read_split(path: str | os.PathLike) -> Split:
     from the first entry; DataError on bad lines."""
     path = split_path(path)
     try:
-        lines = path.read_text(encoding="utf-8").splitlines()
+        lines = path.read_text(encoding="utf-8-sig").splitlines()  # a BOM (Windows editors)
     except FileNotFoundError:
         shipped = ", ".join(SPLIT_NAMES)
         raise DataError(f"{path}: split file not found (shipped splits: {shipped})") from None

@@ -139,14 +139,25 @@ def consistency_line(result: Mapping[str, object]) -> str:
     return "; ".join(parts) + ". Lower is better."
 
 
+def _scaling_words(s: Mapping[str, object]) -> str:
+    """How the predictions were scaled, in the report's one line: ``median scaling`` only for
+    the per-frame median alignment (it read "median scaling, alignment none" for unscaled
+    scores)."""
+    align = s.get("align", "median-frame")
+    if not s.get("median_scaling", True) or align == "none":
+        return "no scaling (alignment none)"
+    if align == "median-frame":
+        return "median scaling per frame"
+    return f"alignment {align}"
+
+
 def markdown_report(result: Mapping[str, object], label: str = "Ours") -> str:
     """Both tables for one method, with a line naming the settings that produced them."""
     s = result.get("settings", {}) or {}
     flow = s.get("tdt_flow")
     note = (
         f"{result.get('frames', 0)} frames for accuracy (crop {s.get('crop')}, "
-        f"{'median scaling' if s.get('median_scaling', True) else 'no median scaling'}, "
-        f"alignment {s.get('align', 'median-frame')}), "
+        f"{_scaling_words(s)}), "
         f"{result.get('tdt_frames', 0)} frames for TDT (protocol {s.get('protocol')}, "
         f"flow {flow})."
     )
