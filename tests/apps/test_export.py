@@ -11,6 +11,7 @@ import torch
 from flowgru.apps.export import (
     INPUT_NAMES,
     OUTPUT_NAMES,
+    compare_int8,
     example_inputs,
     export_onnx,
     onnx_session,
@@ -138,6 +139,12 @@ def test_static_export_and_int8_copy(tmp_path):
     depth32, _ = onnx_session(dynamic).run(OUTPUT_NAMES, feed)
     # int8 is an approximation: close in the mean, not to the last bit
     assert np.abs(depth8 - depth32).mean() < 0.1 * np.abs(depth32).mean()
+
+    # measured against the float graph on the same steps (a review's case: never checked)
+    diff = compare_int8(dynamic, int8, calibration)
+    assert diff["frames"] == 4 and 0 < diff["depth_median_rel_diff"] < 0.1
+    assert diff["depth_median_rel_diff"] <= diff["depth_p95_rel_diff"]
+    assert compare_int8(dynamic, dynamic, calibration)["depth_p95_rel_diff"] == 0
 
 
 @pytest.mark.parametrize(

@@ -309,3 +309,32 @@ def quantize_int8(
         finally:
             logging.disable(logging.NOTSET)
     return out
+
+
+def compare_int8(
+    fp32: str | os.PathLike, int8: str | os.PathLike, frames: list[np.ndarray] | None = None
+) -> dict[str, float]:
+    """How far the int8 graph's depth is from the float graph's, both in onnxruntime, on the
+    calibration drive's steps (the same inputs to both): the median and 95th percentile of
+    ``|int8 − fp32| / fp32`` over every pixel. An int8 copy is approximate, so nothing is
+    refused for its size; a non-finite output is an ExportError (nothing is kept)."""
+    if frames is None:
+        from flowgru.data.synthetic.frames import synthetic_drive_frames
+
+        frames = synthetic_drive_frames(seed=99, count=8, width=384, height=128)
+    session = onnx_session(int8)
+    float_session = onnx_session(fp32)
+    rel = []
+    for feed in calibration_feeds(fp32, frames):
+        used = {i.name for i in session.get_inputs()}
+        got = session.run(["depth"], {k: v for k, v in feed.items() if k in used})[0]
+        want = float_session.run(["depth"], {k: v for k, v in feed.items() if k in used})[0]
+        if not np.isfinite(got).all():
+            raise ExportError(f"{int8}: the int8 graph's depth holds NaN or infinite values")
+        rel.append(np.abs(got - want).ravel() / np.maximum(np.abs(want).ravel(), 1e-6))
+    values = np.concatenate(rel)
+    return {
+        "frames": len(rel),
+        "depth_median_rel_diff": float(np.median(values)),
+        "depth_p95_rel_diff": float(np.percentile(values, 95)),
+    }

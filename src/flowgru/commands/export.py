@@ -85,11 +85,17 @@ def run(args: argparse.Namespace) -> int:
             dynamic=not args.static,
         )
         if args.int8:
-            from flowgru.apps.export import quantize_int8
+            from flowgru.apps.export import compare_int8, quantize_int8
 
             int8 = quantize_int8(args.onnx, int8_path)
             report["int8"] = str(int8)
-            print(f"wrote {int8} (int8 QDQ, calibrated on synthetic frames)")
+            diff = report["int8_vs_fp32"] = compare_int8(args.onnx, int8)  # said and recorded
+            print(
+                f"wrote {int8} (int8 QDQ, calibrated on synthetic frames); its depth differs "
+                f"from the float graph's by {100 * diff['depth_median_rel_diff']:.1f} % "
+                f"(median; 95th percentile {100 * diff['depth_p95_rel_diff']:.1f} %) on "
+                f"{diff['frames']} frames of a synthetic drive"
+            )
         report["checkpoint"] = args.checkpoint or "flowgru"
         print(f"wrote {args.onnx} ({report['bytes'] / 1e6:.1f} MB, opset {args.opset})")
         print("inputs:  " + ", ".join(f"{k} {v}" for k, v in report["inputs"].items()))
