@@ -564,3 +564,19 @@ def test_the_summary_line_says_the_scaling_and_a_split_may_start_with_a_bom(tmp_
     split.write_bytes(b"\xef\xbb\xbf" + f"{DATE}/{DRIVE} 1 l\n{DATE}/{DRIVE} 2 l\n".encode())
     assert main([*argv, "--split", str(split)]) == 0
     assert "2 frames for accuracy" in capsys.readouterr().out
+
+
+def test_a_scenes_frames_are_the_frames_scored(tmp_path):
+    """A review's case: with ground truth for 3 of 6 frames the JSON's top level said 3 frames
+    and the scene 6 (its means were of 3)."""
+    root = kitti_root(tmp_path / "data", frames=4)
+    velodyne = sorted(root.rglob("velodyne_points/data/*.bin"))
+    for sweep in velodyne[2:]:
+        sweep.unlink()  # ground truth for frames 0 and 1 only
+    pred = write_predictions(tmp_path / "p", frames=4)
+    out = tmp_path / "m.json"
+    argv = ["evaluate", "--data", str(root), "--pred", str(pred), "--quiet", "--out", str(out)]
+    assert main(argv) == 0
+    result = json.loads(out.read_text())
+    (scene,) = result["scenes"].values()
+    assert result["frames"] == scene["frames"] == 2 and scene["predicted_frames"] == 4

@@ -272,7 +272,15 @@ def summary_keys(
     by_scene: dict[str, list[dict]] = {}
     for r in records:
         by_scene.setdefault(str(r.get("sequence")), []).append(r)
-    scenes: dict[str, dict] = {key: {"frames": len(rows)} for key, rows in by_scene.items()}
+    # a scene's "frames": those scored for accuracy, as the dataset's (a frame without ground
+    # truth is predicted, not scored); "predicted_frames": every frame with a prediction
+    scenes: dict[str, dict] = {
+        key: {
+            "frames": sum(r.get("abs_rel") is not None for r in rows),
+            "predicted_frames": len(rows),
+        }
+        for key, rows in by_scene.items()
+    }
     out: dict = {}
     for key, protocol in (("tae", tae_protocol), ("opw", opw_protocol)):
         if key == "tae" and protocol == "vda" and vda:
