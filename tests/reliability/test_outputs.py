@@ -580,3 +580,58 @@ def test_a_scenes_frames_are_the_frames_scored(tmp_path):
     result = json.loads(out.read_text())
     (scene,) = result["scenes"].values()
     assert result["frames"] == scene["frames"] == 2 and scene["predicted_frames"] == 4
+
+
+def test_evaluate_contradictions_and_mismatches_are_said(tmp_path, capsys, caplog, monkeypatch):
+    """A review's silent-wrong cases: --no-median-scaling overrode an explicit --align; --crop
+    nyu (a 640x480 box) cut 48x32 ground truth without a word; maps numbered 1..4 for frames
+    0..3 scored under --allow-missing with the others unread; --pred x=p read a folder named
+    'x=p' where p exists too."""
+    import flowgru.evaluate.accuracy as accuracy
+
+    monkeypatch.setattr(accuracy, "_SAID", set())
+    root = kitti_root(tmp_path / "data", size=(64, 128))
+    pred = write_predictions(tmp_path / "p", size=(64, 128))
+    argv = ["evaluate", "--data", str(root), "--no-tdt", "--quiet"]
+    assert main([*argv, "--pred", str(pred), "--no-median-scaling", "--align", "scale-video"]) == 1
+    assert "--no-median-scaling means --align none" in capsys.readouterr().err
+    main([*argv, "--pred", str(pred), "--crop", "nyu"])  # scored or not: the box is said
+    said = [r.getMessage() for r in caplog.records if "--crop nyu" in r.getMessage()]
+    assert len(said) == 1 and "this ground truth is 128x64" in said[0]
+    shifted = tmp_path / "shifted" / SEQ
+    shifted.mkdir(parents=True)
+    for f in range(4):
+        src = pred / SEQ / f"{f:010d}.png"
+        (shifted / f"{f + 1:010d}.png").write_bytes(src.read_bytes())
+    caplog.clear()
+    shifted_argv = [*argv, "--pred", str(tmp_path / "shifted"), "--allow-missing"]
+    assert main([*shifted_argv, "--crop", "none"]) == 0
+    said = [r.getMessage() for r in caplog.records if "match no frame" in r.getMessage()]
+    assert len(said) == 1 and said[0].startswith("1 prediction file(s)") and "0000000004" in said[0]
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "x=p").mkdir()
+    capsys.readouterr()
+    assert main([*argv, "--pred", "x=p"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "both a folder of that name and NAME=DIR" in err
+
+
+def test_stabilize_mismatched_numbers_and_a_stale_video_are_handled(tmp_path, capsys):
+    """A review's silent-wrong cases: maps numbered 1..3 beside frames 0..2 were paired by
+    position without a word; a run without --video after one with it kept the old
+    depth.mp4 beside the new maps."""
+    frames = write_frames(tmp_path / "frames", count=3)
+    maps = tmp_path / "maps"
+    maps.mkdir()
+    src = write_predictions(tmp_path / "m", frames=3) / SEQ
+    for f in range(3):
+        (maps / f"{f + 1:010d}.png").write_bytes((src / f"{f:010d}.png").read_bytes())
+    out = tmp_path / "s"
+    argv = ["stabilize", "--pred", str(maps), "--frames", str(frames), "--out", str(out)]
+    assert main([*argv, "--quiet", "--video"]) == 0
+    assert (out / "depth.mp4").is_file()
+    warnings = json.loads((out / "summary.json").read_text())["warnings"]
+    assert any("numbered differently (map 1 beside frame 0" in w for w in warnings)
+    assert "numbered differently" in capsys.readouterr().err
+    assert main([*argv, "--quiet", "--strength", "0.2"]) == 0
+    assert not (out / "depth.mp4").exists()

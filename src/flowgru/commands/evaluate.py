@@ -231,6 +231,11 @@ def _methods(preds: list[str], label: str) -> list[tuple[str, str]]:
     out = []
     for value in preds:
         name, sep, folder = value.partition("=")
+        if sep and name and "/" not in name and Path(value).is_dir() and Path(folder).is_dir():
+            raise ConfigError(
+                f"--pred {value}: both a folder of that name and NAME=DIR ({name}: {folder}) "
+                f"exist; give ./{value} for the folder or rename it"
+            )
         if not sep or not name or "/" in name or Path(value).is_dir():
             name, folder = (label if len(preds) == 1 else Path(value).name), value
         out.append((name, folder))
@@ -284,6 +289,11 @@ def _settings(args: argparse.Namespace):
     from flowgru.errors import ConfigError
     from flowgru.evaluate.settings import EvalSettings
 
+    if args.no_median_scaling and args.align not in (None, "none"):  # it overrode --align
+        raise ConfigError(
+            f"--no-median-scaling means --align none, but --align {args.align} asks for a "
+            "scaling: give one of the two"
+        )
     if args.no_tdt:  # accuracy only: a temporal metric asked for beside it is a contradiction
         asked = [
             flag

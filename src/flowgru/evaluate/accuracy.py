@@ -25,6 +25,7 @@ pixel with ground truth in the whole frame (``gt > 0``: no crop, no cap), and st
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterable, Mapping
 
 import cv2
@@ -46,6 +47,8 @@ _CROP_FRACTIONS = {
 }
 
 
+log = logging.getLogger(__name__)
+
 # Pixel crops of the video-depth benchmarks (Video Depth Anything's evaluation, after
 # DepthCrafter): (top, bottom, left, right) where a negative bound counts from the end.
 _CROP_PIXELS = {
@@ -55,7 +58,38 @@ _CROP_PIXELS = {
 }
 
 
-def crop_bounds(height: int, width: int, crop: str = "garg") -> tuple[int, int, int, int]:
+# the ground-truth sizes each pixel crop is drawn for (height range, width range): KITTI's
+# frames are 370-376 x 1224-1242
+_CROP_SIZES = {
+    "scannet": ((480, 480), (640, 640)),
+    "nyu": ((480, 480), (640, 640)),
+    "kitti-vda": ((370, 376), (1224, 1242)),
+}
+_SAID: set[tuple[str, int, int]] = set()
+
+
+def _warn_if_foreign_size(crop: str, height: int, width: int) -> None:
+    """A pixel crop on ground truth of another size than it is drawn for keeps an arbitrary
+    box (``nyu`` on 128x64 maps kept rows 45:64): said once per crop and size."""
+    (h0, h1), (w0, w1) = _CROP_SIZES[crop]
+    if h0 <= height <= h1 and w0 <= width <= w1 or (crop, height, width) in _SAID:
+        return
+    _SAID.add((crop, height, width))
+    log.warning(
+        "--crop %s is a pixel box drawn for %s ground truth; this ground truth is %dx%d, of "
+        "which it keeps rows %d:%d, columns %d:%d (another --crop, e.g. none or garg, fits "
+        "other sizes)",
+        crop,
+        "640x480" if crop != "kitti-vda" else "KITTI-size (1242x375)",
+        width,
+        height,
+        *crop_bounds(height, width, crop, warn=False),
+    )
+
+
+def crop_bounds(
+    height: int, width: int, crop: str = "garg", warn: bool = True
+) -> tuple[int, int, int, int]:
     """Return ``(top, bottom, left, right)``: the crop is ``rows top:bottom, cols left:right``.
 
     Bounds are ``int(f * size)`` in float64 with the fractions above, end exclusive. For
@@ -69,6 +103,8 @@ def crop_bounds(height: int, width: int, crop: str = "garg") -> tuple[int, int, 
     if crop == "none":
         return 0, int(height), 0, int(width)
     if crop in _CROP_PIXELS:
+        if warn:
+            _warn_if_foreign_size(crop, height, width)
         bounds = _CROP_PIXELS[crop]
         sizes = (height, height, width, width)
         t, b, left, r = (int(v) + n if v < 0 else min(int(v), n) for v, n in zip(bounds, sizes))

@@ -291,7 +291,32 @@ def _prepare(s: EvalSettings, pred_dir: Path, data_root: Path):
     plan, missing, found = _plan(sequences, pred_dir, selector, s.png_scale, clip, s.pred_kind)
     absent = _absent_split_entries(s.split, sequences) if plan else []
     _check_plan(s, plan, missing, found, absent, pred_dir, data_root)
+    if missing:  # frames without a prediction: are the maps there numbered otherwise?
+        _warn_unmatched(plan)
     return plan, missing, absent
+
+
+def _warn_unmatched(plan) -> None:
+    """A warning naming per-frame prediction files beside a sequence's that match none of its
+    frames (maps numbered 1..6 for frames 0..5: --allow-missing scored each frame against
+    nothing and left the others unread without a word)."""
+    unmatched: list[Path] = []
+    for seq, _, _, preds in plan:
+        if preds.video is not None or not seq.frames:
+            continue
+        names = {preds.path(f).name for f in seq.frames}
+        folder = preds.path(seq.frames[0]).parent
+        if folder.is_dir():
+            unmatched += sorted(
+                p for p in folder.iterdir() if p.suffix == preds.ext and p.name not in names
+            )
+    if unmatched:
+        log.warning(
+            "%d prediction file(s) match no frame of the data and were not read (first: %s): "
+            "are the maps numbered as the frames are?",
+            len(unmatched),
+            unmatched[0],
+        )
 
 
 def _score(s: EvalSettings, plan, backend, extra, progress: bool) -> tuple[list, list[str]]:

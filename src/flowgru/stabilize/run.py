@@ -124,12 +124,30 @@ def map_names(preds: PredictionList, source: Any) -> tuple[list[str], str]:
     video array or unnumbered maps). Only names: the maps are paired by position either way."""
     count = len(preds)
     numbers = getattr(source, "numbers", None)
+    own = frame_numbers(preds.files) if preds.files else None
     if numbers and len(numbers) == count:
         return [f"{n:010d}" for n in numbers], "frames"
-    numbers = frame_numbers(preds.files) if preds.files else None
+    numbers = own
     if numbers and len(numbers) == count:
         return [f"{n:010d}" for n in numbers], "pred"
     return [f"{i:010d}" for i in range(count)], "position"
+
+
+def numbering_warning(preds: PredictionList, source: Any) -> str | None:
+    """The warning when the maps and the frames both carry numbers and they differ (maps
+    1..6 beside frames 0..5): they are paired by position, so map i is filtered with frame
+    i's flow and named after it; right for maps numbered by position, wrong for maps of
+    other frames, which only the user can tell."""
+    numbers = getattr(source, "numbers", None)
+    own = frame_numbers(preds.files) if preds.files else None
+    if not numbers or not own or len(numbers) != len(own) or list(numbers) == list(own):
+        return None
+    i = next(i for i, (a, b) in enumerate(zip(numbers, own)) if a != b)
+    return (
+        f"{preds.name(i)}: the maps and the frames are numbered differently (map {own[i]} "
+        f"beside frame {numbers[i]}, {source.files[i].name}); they are paired by position and "
+        "the maps named after the frames: give the predictions of these very frames"
+    )
 
 
 def _move_into(staging: Path, out: Path) -> None:
@@ -405,6 +423,9 @@ def _stabilize(
     shape = processor.shape
     png = sinks[0]
     warnings = said + ([png.clipped_warning()] if png.clipped_warning() else [])
+    mismatch = numbering_warning(preds, source)
+    if mismatch:
+        warnings.append(mismatch)
     if processor.no_depth_pixels:
         zero = "0" if pred_kind == "depth" else f"{pred_kind} <= 0"
         warnings.append(
@@ -431,4 +452,7 @@ def _stabilize(
     }
     write_summary(staging / "summary.json", summary)
     _move_into(staging, out)
+    old_video = out / "depth.mp4"  # an earlier run's, of maps this run replaced
+    if not video and old_video.is_file() and not old_video.is_symlink() and owned.owns("depth.mp4"):
+        old_video.unlink()
     return summary
