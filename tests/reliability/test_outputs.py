@@ -635,3 +635,14 @@ def test_stabilize_mismatched_numbers_and_a_stale_video_are_handled(tmp_path, ca
     assert "numbered differently" in capsys.readouterr().err
     assert main([*argv, "--quiet", "--strength", "0.2"]) == 0
     assert not (out / "depth.mp4").exists()
+
+
+def test_stabilize_of_a_roots_predictions_names_a_sequence_folder(tmp_path, capsys):
+    """A review's case: --pred of predict's output for a KITTI root said "holds no
+    predictions" (its maps lie one sequence folder down)."""
+    frames = write_frames(tmp_path / "frames", count=4)
+    pred = write_predictions(tmp_path / "p")  # PRED/DATE/DRIVE/image_02/*.png
+    argv = ["stabilize", "--pred", str(pred), "--frames", str(frames), "--out", str(tmp_path / "s")]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"give the folder of its maps, e.g. {pred / SEQ}" in err

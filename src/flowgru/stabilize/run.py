@@ -108,9 +108,15 @@ def list_predictions(
         if array.ndim == 3 and array.shape[0] > 1:
             return PredictionList(files[0], array=array)
     if not files:
+        deeper = next((p.parent for p in sorted(folder.rglob("*.png"))), None)
+        hint = (
+            f"; stabilize takes one sequence: give the folder of its maps, e.g. {deeper}"
+            if deeper is not None
+            else ""
+        )
         raise DataError(
             f"{folder}: holds no predictions ({', '.join(FRAME_EXTENSIONS)} per frame, or one "
-            ".npz/.npy per video)"
+            f".npz/.npy per video){hint}"
         )
     return PredictionList(folder, files=files, png_scale=png_scale)
 
