@@ -23,7 +23,10 @@ def take_folder_lock(folder: Path, flag: str = "--out") -> None:
     key = os.path.realpath(folder)
     if key in _LOCKS:
         return
-    fd = os.open(key, os.O_RDONLY)
+    try:
+        fd = os.open(key, os.O_RDONLY)
+    except OSError:  # a folder this user may write but not read: the writes name any problem
+        return
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
