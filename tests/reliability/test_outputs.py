@@ -646,3 +646,21 @@ def test_stabilize_of_a_roots_predictions_names_a_sequence_folder(tmp_path, caps
     assert main(argv) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"give the folder of its maps, e.g. {pred / SEQ}" in err
+
+
+def test_repeated_split_entries_and_tdt_settings_without_tdt_are_said(tmp_path, capsys, caplog):
+    """A review's cases: four split entries, two repeated, gave "2 frames" without a word;
+    --tdt-raw-without-gt beside --no-tdt was ignored."""
+    from reliability_helpers import DATE, DRIVE
+
+    root = kitti_root(tmp_path / "data")
+    pred = write_predictions(tmp_path / "p")
+    split = tmp_path / "s.txt"
+    split.write_text(f"{DATE}/{DRIVE} 1 l\n{DATE}/{DRIVE} 2 l\n" * 2)
+    argv = ["evaluate", "--data", str(root), "--pred", str(pred), "--no-tdt", "--quiet"]
+    assert main([*argv, "--split", str(split)]) == 0
+    said = [r.getMessage() for r in caplog.records if "repeat an earlier one" in r.getMessage()]
+    assert len(said) == 1 and said[0].startswith(f"{split}: 2 entries repeat")
+    capsys.readouterr()
+    assert main([*argv, "--tdt-raw-without-gt"]) == 1
+    assert "--tdt-raw-without-gt is a setting of a temporal metric" in capsys.readouterr().err

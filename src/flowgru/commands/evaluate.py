@@ -301,13 +301,14 @@ def _settings(args: argparse.Namespace):
                 ("--tae", args.tae == "on"),
                 ("--tae-protocol vda", args.tae_protocol == "vda"),
                 ("--opw-protocol nvds", args.opw_protocol == "nvds"),
+                ("--tdt-raw-without-gt", args.tdt_raw_without_gt),
             )
             if on
         ]
         if asked:
             raise ConfigError(
-                f"--no-tdt scores accuracy only (no TDT, TAE or OPW), but {asked[0]} asks for a "
-                "temporal metric: drop one of them"
+                f"--no-tdt scores accuracy only (no TDT, TAE or OPW), but {asked[0]} is a "
+                "setting of a temporal metric: drop one of them"
             )
     fixed = dict(
         split=args.split,

@@ -215,6 +215,15 @@ def _absent_split_entries(split: str | os.PathLike | None, sequences) -> list[st
     absent = []
     parsed = read_split(split)
     chunks = parsed.chunks or [None] * len(parsed.entries)
+    rows = list(zip(parsed.entries, chunks))
+    repeated = len(rows) - len(set(rows))
+    if repeated:  # a frame is scored once however often it is listed
+        log.warning(
+            "%s: %d entr%s repeat an earlier one; each frame is scored once",
+            split,
+            repeated,
+            "y" if repeated == 1 else "ies",
+        )
     for e, chunk in zip(parsed.entries, chunks):
         cams = frames.get((e.date, e.drive), {})
         chosen = [f for c, f in cams.items() if e.camera in (None, c)]
