@@ -19,6 +19,15 @@ def _flow_args(root, cache):
     return ["flow", "--data", str(root), "--cache", str(cache), "--workers", "1", "--no-progress"]
 
 
+def _cached_root(tmp_path):
+    """A tiny KITTI root whose DIS flows ``flowgru flow`` cached in ``tmp_path/cache``:
+    ``(root, cache, its sequence, the DIS backend)``."""
+    root = kitti_root(tmp_path / "root", velodyne=False)
+    cache = tmp_path / "cache"
+    assert main(_flow_args(root, cache)) == 0
+    return root, cache, list_sequences(root, gt="none")[0], get_backend("dis", preset="medium")
+
+
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
 def test_read_flo_names_non_finite_file(tmp_path, bad):
     flow = np.zeros((4, 5, 2), np.float32)
@@ -31,11 +40,7 @@ def test_read_flo_names_non_finite_file(tmp_path, bad):
 
 
 def test_flow_command_recomputes_corrupt_cached_files(tmp_path, capsys):
-    root = kitti_root(tmp_path / "root", velodyne=False)
-    cache = tmp_path / "cache"
-    assert main(_flow_args(root, cache)) == 0
-    seq = list_sequences(root, gt="none")[0]
-    backend = get_backend("dis", preset="medium")
+    root, cache, seq, backend = _cached_root(tmp_path)
     paths = [cache_path(cache, backend, seq, f) for f in (1, 2, 3)]
     good = [read_flo(p) for p in paths]
     nan = good[0].copy()
@@ -83,11 +88,7 @@ def test_a_frame_changed_since_its_flow_was_cached_is_recomputed(tmp_path, capsy
 
     from flowgru.flow.cache import record_path
 
-    root = kitti_root(tmp_path / "root", velodyne=False)
-    cache = tmp_path / "cache"
-    assert main(_flow_args(root, cache)) == 0
-    seq = list_sequences(root, gt="none")[0]
-    backend = get_backend("dis", preset="medium")
+    root, cache, seq, backend = _cached_root(tmp_path)
     paths = [cache_path(cache, backend, seq, f) for f in (1, 2, 3)]
     assert all(record_path(p).is_file() for p in paths)
     frame = seq.image_path(2)
@@ -119,11 +120,7 @@ def test_cache_entries_without_a_record_or_of_another_writer_are_recomputed(tmp_
     after the record was written is stale too. The .flo files keep the Middlebury layout."""
     from flowgru.flow.cache import record_path
 
-    root = kitti_root(tmp_path / "root", velodyne=False)
-    cache = tmp_path / "cache"
-    assert main(_flow_args(root, cache)) == 0
-    seq = list_sequences(root, gt="none")[0]
-    backend = get_backend("dis", preset="medium")
+    root, cache, seq, backend = _cached_root(tmp_path)
     paths = [cache_path(cache, backend, seq, f) for f in (1, 2, 3)]
     good = [read_flo(p) for p in paths]
     record_path(paths[0]).unlink()  # as an older flowgru left it
@@ -199,14 +196,10 @@ def test_a_cached_flow_of_other_frames_is_refused_by_the_file_backend(tmp_path):
     are read as they are."""
     import shutil
 
-    root = kitti_root(tmp_path / "root", velodyne=False)
-    cache = tmp_path / "cache"
-    assert main(_flow_args(root, cache)) == 0
-    dis = get_backend("dis", preset="medium")
     from flowgru.flow.cache import cache_folder
 
+    root, cache, seq, dis = _cached_root(tmp_path)
     folder = cache_folder(cache, dis)
-    seq = list_sequences(root, gt="none")[0]
     files = get_backend("file", folder=folder)
     expected = read_flo(cache_path(cache, dis, seq, 2))
     np.testing.assert_array_equal(files.frame_flow(seq, 2, None, None), expected)
