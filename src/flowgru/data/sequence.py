@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from flowgru.errors import DataError
-from flowgru.io.png_check import png_problem
+from flowgru.io.png_check import PNG_SIGNATURE, png_problem
 
 
 class DepthSource(Protocol):
@@ -69,7 +69,6 @@ def image_size(path: Path) -> tuple[int, int]:
     return read_rgb(path).shape[:2]
 
 
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 PNG_END = b"IEND\xaeB`\x82"  # type and CRC of the IEND chunk, the last chunk of every PNG
 JPEG_START, JPEG_END = b"\xff\xd8", b"\xff\xd9"  # SOI and EOI markers
 # the first bytes of the formats an image folder's frames may have (OpenCV reads by content,

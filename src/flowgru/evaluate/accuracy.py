@@ -244,13 +244,13 @@ def frame_accuracy(
     outside ``(min_depth, cap)``) for missing depth. Returns None when no pixel is valid.
     ``settings``, ``name`` and the keyword options as in ``scale_prediction``.
     """
-    scaled, mask, ratio = scale_prediction(pred, gt, as_settings(settings, options), name=name)
+    s = as_settings(settings, options)
+    scaled, mask, ratio = scale_prediction(pred, gt, s, name=name)
     if not mask.any():
         return None
     metrics = compute_errors(np.asarray(gt, dtype=np.float32)[mask], scaled[mask])
     metrics["scale"] = ratio
     metrics["pixels"] = int(mask.sum())
-    s = as_settings(settings, options)
     low, high = OFFICIAL_CLAMP if s.official else (s.min_depth, s.cap)
     values = scaled[mask]  # the share of valid pixels the clamp holds: another unit (mm)?
     metrics["clamped"] = float(np.mean((values >= high) | (values <= low)))

@@ -130,10 +130,9 @@ def map_names(preds: PredictionList, source: Any) -> tuple[list[str], str]:
     video array or unnumbered maps). Only names: the maps are paired by position either way."""
     count = len(preds)
     numbers = getattr(source, "numbers", None)
-    own = frame_numbers(preds.files) if preds.files else None
     if numbers and len(numbers) == count:
         return [f"{n:010d}" for n in numbers], "frames"
-    numbers = own
+    numbers = frame_numbers(preds.files) if preds.files else None
     if numbers and len(numbers) == count:
         return [f"{n:010d}" for n in numbers], "pred"
     return [f"{i:010d}" for i in range(count)], "position"
