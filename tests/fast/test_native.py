@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import shutil
+import tempfile
 
 import pytest
 import torch
@@ -188,6 +189,7 @@ def test_a_tampered_or_shared_cache_is_never_loaded(tmp_path, monkeypatch):
         assert not native._trusted(built, key)
         elsewhere = native._build()
         assert elsewhere.parent != built.parent and elsewhere.is_file()
+        shutil.rmtree(elsewhere.parent)
     finally:
         built.parent.chmod(0o700)
 
@@ -206,8 +208,26 @@ def test_without_a_private_secret_nothing_cached_is_loaded(tmp_path, monkeypatch
         elsewhere = native._build()
         assert elsewhere.parent != built.parent and elsewhere.is_file()
         assert not elsewhere.with_name(native.DIGEST).exists()
+        shutil.rmtree(elsewhere.parent)
     finally:
         secret.chmod(0o600)
+
+
+@needs_compiler
+def test_a_build_for_one_process_leaves_nothing_behind(tmp_path, monkeypatch):
+    """Without a private secret the library is built into a temporary folder of its own; once
+    loaded, that folder is gone (every process would otherwise leave one in /tmp)."""
+    monkeypatch.setenv("FLOWGRU_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "config"))
+    temp = tmp_path / "tmp"
+    temp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))
+    native._build()  # the signing secret exists now; make it public, so it signs nothing
+    (tmp_path / "config" / "flowgru" / "native.key").chmod(0o644)
+    monkeypatch.setattr(native, "_library", native._UNSET)
+    lib = native.library()
+    assert lib is not None and hasattr(lib, "flowgru_gru_update")
+    assert list(temp.iterdir()) == []
 
 
 @pytest.mark.parametrize("threads", [1, 2, 3])

@@ -34,6 +34,7 @@ import hmac
 import logging
 import os
 import platform
+import shutil
 import subprocess
 import tempfile
 from collections.abc import Sequence
@@ -50,6 +51,7 @@ _SOURCE = Path(__file__).with_name("native.c")
 _FLAGS = ["-ffp-contract=off", "-fopenmp", "-shared", "-fPIC"]
 DIGEST = "flowgru_native.sha256"  # beside the library: the build key and its signature
 SECRET_BYTES = 32
+_PRIVATE_PREFIX = "flowgru-native-"  # a build for one process, removed once loaded
 _UNSET = object()
 _library: object = _UNSET  # ctypes.CDLL, None where unavailable, _UNSET before the first try
 
@@ -164,7 +166,7 @@ def _build() -> Path:
     except OSError:
         usable = False
     if not usable:  # build for this process only
-        folder = Path(tempfile.mkdtemp(prefix="flowgru-native-"))
+        folder = Path(tempfile.mkdtemp(prefix=_PRIVATE_PREFIX))
         target = folder / "flowgru_native.so"
     with tempfile.NamedTemporaryFile(dir=folder, suffix=".so", delete=False) as tmp:
         partial = Path(tmp.name)
@@ -188,6 +190,17 @@ def _build() -> Path:
     return target
 
 
+def _load(path: Path) -> ctypes.CDLL:
+    """The library at ``path``, loaded; a build for this process only (:func:`_build`'s
+    private temporary folder) is removed once loaded, so no run leaves one behind."""
+    try:
+        return ctypes.CDLL(str(path))
+    finally:
+        folder = path.parent
+        if folder.name.startswith(_PRIVATE_PREFIX) and folder.parent == Path(tempfile.gettempdir()):
+            shutil.rmtree(folder, ignore_errors=True)
+
+
 def library() -> ctypes.CDLL | None:
     """The kernels, built and loaded on first use; None where they are unavailable (module
     docstring). Loaded after torch, so their OpenMP calls run on torch's runtime."""
@@ -199,7 +212,7 @@ def library() -> ctypes.CDLL | None:
             _log.info("native kernels unavailable, PyTorch ops instead: %s", why)
         else:
             try:
-                lib = ctypes.CDLL(str(_build()))
+                lib = _load(_build())
                 for name, args in _SIGNATURES.items():
                     getattr(lib, name).argtypes = args
                     getattr(lib, name).restype = None
