@@ -153,6 +153,19 @@ def test_bench_options_are_checked_in_one_place(change, message):
     assert str(error.value).startswith(message) and "\n" not in str(error.value)
 
 
+def test_a_stream_file_that_is_no_checkpoint_is_refused_before_any_timing(tmp_path):
+    """A review's case: ``--stream FILE@WxH`` with a file of random bytes was refused only when
+    the stream started, after minutes of network timings; check_options loads it first."""
+    from flowgru.apps.bench import BenchOptions, check_options
+    from flowgru.errors import FlowGRUError
+
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(bytes(range(256)) * 4)
+    with pytest.raises(FlowGRUError) as error:
+        check_options(BenchOptions(stream=f"{junk}@48x32"))
+    assert str(junk) in str(error.value) and "\n" not in str(error.value)
+
+
 def test_paired_efficiency_is_the_median_of_per_frame_ratios():
     """efficiency_paired: frame i's FLOP rate over the probe rate measured just before it,
     median over frames; the other two figures use the median frame against the peak."""

@@ -186,9 +186,9 @@ def _parse_stream(text: str) -> list[tuple[str, tuple[int, int]]]:
         if parsed is None:
             raise ConfigError(f"--stream: {item!r} is not MODEL@WxH (e.g. bundled@640x272)")
         if model != "bundled" and model_width(model) is None:
-            from flowgru.weights import resolve_checkpoint
+            from flowgru.weights import load_model
 
-            resolve_checkpoint(model)  # a checkpoint file, TF checkpoint or bundled name
+            load_model(model)  # refused now, not after minutes of network timings
         specs.append((model, parsed))
     return specs
 
