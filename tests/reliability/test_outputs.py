@@ -664,3 +664,17 @@ def test_repeated_split_entries_and_tdt_settings_without_tdt_are_said(tmp_path, 
     capsys.readouterr()
     assert main([*argv, "--tdt-raw-without-gt"]) == 1
     assert "--tdt-raw-without-gt is a setting of a temporal metric" in capsys.readouterr().err
+
+
+def test_predictions_far_smaller_than_the_ground_truth_are_said(tmp_path, caplog):
+    """A review's unclear case: 2x4-pixel predictions against 128x64 ground truth were
+    upsampled and scored without a word. Over 4x smaller in width or height is said once with
+    the first such map; half resolution (the usual case) is not."""
+    root = kitti_root(tmp_path / "data", size=(64, 128))
+    argv = ["evaluate", "--data", str(root), "--no-tdt", "--quiet", "--crop", "none"]
+    assert main([*argv, "--pred", str(write_predictions(tmp_path / "half", size=(32, 64)))]) == 0
+    assert not [r for r in caplog.records if "upsampled" in r.getMessage()]
+    assert main([*argv, "--pred", str(write_predictions(tmp_path / "tiny", size=(2, 4)))]) == 0
+    said = [r.getMessage() for r in caplog.records if "upsampled" in r.getMessage()]
+    assert len(said) == 1 and said[0].startswith("4 prediction(s) are over 4x smaller")
+    assert "4x2 against 128x64" in said[0]

@@ -46,6 +46,7 @@ from flowgru.evaluate import consistency
 from flowgru.evaluate.accuracy import ACCURACY_KEYS, frame_accuracy
 from flowgru.evaluate.report import result_dict
 from flowgru.evaluate.scoring import (
+    UPSAMPLING_WARNING,
     SequenceScorer,
     aggregate,
     pair_ratios,
@@ -330,10 +331,12 @@ def _warn_unmatched(plan) -> None:
 
 def _score(s: EvalSettings, plan, backend, extra, progress: bool) -> tuple[list, list[str]]:
     """Every planned frame's record (``scoring.SequenceScorer``), one sequence at a time;
-    and the frames with ground truth but no valid pixel."""
+    and the frames with ground truth but no valid pixel. Predictions far smaller than their
+    ground truth (2x4 maps against 128x64) are said once: they are upsampled, not refused."""
     bar = _progress(sum(sum(ex.values()) for _, _, ex, _ in plan), progress)
     records: list[dict] = []
     no_valid: list[str] = []
+    upsampled: list[str] = []
     try:
         for seq, frames, exists, preds in plan:
             scorer = SequenceScorer(s, seq, preds, backend, extra, frames)
@@ -344,9 +347,18 @@ def _score(s: EvalSettings, plan, backend, extra, progress: bool) -> tuple[list,
                 records.append(scorer.frame(frame))
                 bar.update(1)
             no_valid += scorer.no_valid
+            upsampled += scorer.upsampled
             preds.release()
     finally:
         bar.close()
+    if upsampled:
+        log.warning(
+            "%d prediction(s) are over %dx smaller than their ground truth in width or height "
+            "and were upsampled bilinearly to it before scoring (first: %s)",
+            len(upsampled),
+            UPSAMPLING_WARNING,
+            upsampled[0],
+        )
     return records, no_valid
 
 

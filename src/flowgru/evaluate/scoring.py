@@ -30,6 +30,7 @@ from flowgru.evaluate.temporal import TDT_KEYS, frame_tdt, official_tdt_ratio
 __all__ = [
     "SequenceScorer",
     "aggregate",
+    "UPSAMPLING_WARNING",
     "check_aspect",
     "official_tdt_frames",
     "pair_ratios",
@@ -141,6 +142,9 @@ def aggregate(records: Iterable[Mapping[str, object]]) -> dict[str, float | int 
     return out
 
 
+UPSAMPLING_WARNING = 4  # a prediction this many times smaller than its ground truth is said
+
+
 def check_aspect(pred: np.ndarray, gt: np.ndarray, path: Path, tolerance: float = 0.01) -> None:
     """DataError when a prediction's aspect ratio differs from the ground truth's by more
     than ``tolerance`` (resizing it would then distort it, not just rescale it)."""
@@ -170,6 +174,7 @@ class SequenceScorer:
         # frame -> (depth as the metrics see it, its ratio or None, RGB image, raw prediction)
         self.cache: dict[int, tuple] = {}
         self.no_valid: list[str] = []
+        self.upsampled: list[str] = []  # predictions far smaller than their ground truth
 
     def load(self, frame: int):
         """(prediction, metrics or None, ratio or None, has ground truth, raw prediction)."""
@@ -179,6 +184,9 @@ class SequenceScorer:
         gt = seq.ground_truth(frame) if seq.has_ground_truth(frame) else None
         if gt is not None:
             check_aspect(raw, gt, preds.path(frame))
+            (ph, pw), (gh, gw) = raw.shape[:2], gt.shape[:2]
+            if ph * UPSAMPLING_WARNING < gh or pw * UPSAMPLING_WARNING < gw:
+                self.upsampled.append(f"{name}, {pw}x{ph} against {gw}x{gh}")
         pred = self.extra.depth(seq, raw)  # kind converted; video alignment applied
         metrics, ratio = score_frame(pred, gt, self.s, name=name)
         return pred, metrics, ratio, gt is not None, raw
