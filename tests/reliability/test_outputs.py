@@ -614,6 +614,15 @@ def test_evaluate_contradictions_and_mismatches_are_said(tmp_path, capsys, caplo
     assert main([*argv, "--pred", "x=p"]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "both a folder of that name and NAME=DIR" in err
+    # options that would do nothing: refused, not ignored
+    for extra, said in (
+        (["--tdt-flow", "dis"], "but --tdt-flow dis is a setting of a temporal metric"),
+        (["--sintel-pass", "clean"], "--sintel-pass clean is for --benchmark sintel only"),
+        (["--pred", str(pred), "--label", "Mine"], "--label names the only --pred, but 2"),
+    ):
+        assert main([*argv, "--pred", str(pred), *extra]) == 1
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and said in err, err
 
 
 def test_stabilize_mismatched_numbers_and_a_stale_video_are_handled(tmp_path, capsys):

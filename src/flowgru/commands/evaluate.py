@@ -9,6 +9,8 @@ from flowgru.choices import BENCHMARKS, CROPS, PROTOCOLS, TDT_FLOWS
 from flowgru.commands import add_command
 from flowgru.errors import ConfigError
 
+LABEL = "Ours"  # --label: the one method's name in the tables
+
 EPILOG = """\
 PRED mirrors the data layout: PRED/DATE/DRIVE/image_0X/NNNNNNNNNN.png (uint16, value x
 --png-scale), .npy or float .tif per frame, or one T x H x W array per video at
@@ -130,7 +132,7 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
         help="for TDT, use frames without ground truth raw instead of giving them the median "
         "ratio of the other frame of their pair",
     )
-    p.add_argument("--label", default="Ours", help="method name in the tables")
+    p.add_argument("--label", default=LABEL, help="method name in the tables (one --pred)")
     p.add_argument(
         "--allow-missing",
         action="store_true",
@@ -178,6 +180,13 @@ def run(args: argparse.Namespace) -> int:
     check_number(args.cap, "--cap", low=0, low_open=True, high=MAX_METRES, optional=True)
     check_number(args.min_depth, "--min-depth", low=0, high=MAX_METRES, optional=True)
     check_png_scale(args.png_scale, "--png-scale")
+    if len(args.pred) > 1 and args.label != LABEL:
+        raise ConfigError(
+            f"--label names the only --pred, but {len(args.pred)} are given: name each one "
+            "with --pred NAME=DIR"
+        )
+    if args.sintel_pass is not None and args.benchmark != "sintel":
+        raise ConfigError(f"--sintel-pass {args.sintel_pass} is for --benchmark sintel only")
     methods = _methods(args.pred, args.label)
     if len(methods) > 1 and (args.per_frame or args.plot):
         raise ConfigError("--per-frame and --plot take one --pred; drop them to compare methods")
@@ -302,6 +311,7 @@ def _settings(args: argparse.Namespace):
                 ("--tae-protocol vda", args.tae_protocol == "vda"),
                 ("--opw-protocol nvds", args.opw_protocol == "nvds"),
                 ("--tdt-raw-without-gt", args.tdt_raw_without_gt),
+                (f"--tdt-flow {args.tdt_flow}", args.tdt_flow != "farneback"),
             )
             if on
         ]
