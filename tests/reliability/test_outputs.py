@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from reliability_helpers import SEQ, kitti_root, snapshot, write_frames, write_predictions
+from reliability_helpers import DATE, SEQ, kitti_root, snapshot, write_frames, write_predictions
 
 from flowgru import outputs
 from flowgru.cli import main
@@ -667,6 +667,7 @@ def test_repeated_split_entries_and_tdt_settings_without_tdt_are_said(tmp_path, 
     split = tmp_path / "s.txt"
     split.write_text(f"{DATE}/{DRIVE} 1 l\n{DATE}/{DRIVE} 2 l\n" * 2)
     argv = ["evaluate", "--data", str(root), "--pred", str(pred), "--no-tdt", "--quiet"]
+    argv += ["--crop", "none"]
     assert main([*argv, "--split", str(split)]) == 0
     said = [r.getMessage() for r in caplog.records if "repeat an earlier one" in r.getMessage()]
     assert len(said) == 1 and said[0].startswith(f"{split}: 2 entries repeat")
@@ -687,3 +688,24 @@ def test_predictions_far_smaller_than_the_ground_truth_are_said(tmp_path, caplog
     said = [r.getMessage() for r in caplog.records if "upsampled" in r.getMessage()]
     assert len(said) == 1 and said[0].startswith("4 prediction(s) are over 4x smaller")
     assert "4x2 against 128x64" in said[0]
+
+
+def test_predictions_of_drives_the_data_lacks_are_said(tmp_path, caplog):
+    """A review's unclear case: predictions of a drive the data root does not hold were never
+    read without a word (the run scored fewer drives than the user predicted). Said once,
+    naming the first such folder; a per-video file of a sequence and hidden files are not."""
+    root = kitti_root(tmp_path / "data", size=(64, 128))
+    pred = write_predictions(tmp_path / "p", size=(64, 128))
+    argv = ["evaluate", "--data", str(root), "--pred", str(pred), "--no-tdt", "--quiet"]
+    argv += ["--crop", "none"]
+    (pred / ".cache").mkdir()
+    (pred / ".cache" / "0000000000.png").write_bytes(b"")
+    assert main(argv) == 0
+    assert not [r for r in caplog.records if "belong to no sequence" in r.getMessage()]
+    other = pred / DATE / "2011_09_26_drive_0099_sync" / "image_02"
+    other.mkdir(parents=True)
+    for f in range(2):
+        (other / f"{f:010d}.png").write_bytes((pred / SEQ / f"{f:010d}.png").read_bytes())
+    assert main(argv) == 0
+    (said,) = [r.getMessage() for r in caplog.records if "belong to no sequence" in r.getMessage()]
+    assert said.startswith("predictions in 1 folder(s)") and str(other) in said

@@ -221,6 +221,36 @@ def _video_files(pred_dir: Path, sequence) -> list[Path]:
     return found
 
 
+def unread_folders(pred_dir: Path, sequences, limit: int = 200_000) -> list[Path]:
+    """The folders under ``pred_dir`` holding map files (per frame or per video) that belong to
+    no sequence of the data: predictions of drives the data lacks, which evaluate never reads.
+    At most ``limit`` entries are looked at (a warning, not a walk of a whole disk)."""
+    known = [Path(seq.rel_dir).parts for seq in sequences]
+    videos = {
+        Path(*parts[:-1], parts[-1] + suffix)
+        for parts in known
+        if parts
+        for suffix in (".npz", ".npy", "_depths.npz")
+    }
+    suffixes = {*FRAME_EXTENSIONS, ".npz"}
+    unread: set[Path] = set()
+    seen = 0
+    for folder, dirs, files in os.walk(pred_dir):
+        dirs[:] = sorted(d for d in dirs if not d.startswith("."))
+        rel = Path(folder).relative_to(pred_dir)
+        seen += len(dirs) + len(files)
+        if any(rel.parts[: len(k)] == k for k in known):
+            dirs.clear()  # a sequence's own folder: read by the plan
+        elif any(
+            Path(f).suffix.lower() in suffixes and rel / f not in videos and f[0] != "."
+            for f in files
+        ):
+            unread.add(rel)
+        if seen > limit:
+            break
+    return sorted(unread)
+
+
 def same_maps(png: Path, npy: Path, png_scale: float = 256.0) -> bool:
     """Whether a depth PNG and an ``.npy`` hold the same map, the PNG as ``flowgru predict
     --npy`` writes it beside the ``.npy``: the float32 map rounded to 1/``png_scale`` and

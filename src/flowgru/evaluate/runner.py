@@ -288,7 +288,9 @@ def _check_plan(s: EvalSettings, plan, missing, found, absent, pred_dir, data_ro
 
 def _prepare(s: EvalSettings, pred_dir: Path, data_root: Path):
     """The plan of the walk (``_plan``), checked, with its missing predictions and absent
-    split entries."""
+    split entries. Predictions of sequences the data lacks are said (never read)."""
+    from flowgru.evaluate.formats import unread_folders
+
     if not pred_dir.is_dir():
         raise DataError(f"{pred_dir}: prediction folder not found")
     sequences = _list_sequences(data_root, s)
@@ -303,6 +305,16 @@ def _prepare(s: EvalSettings, pred_dir: Path, data_root: Path):
     _check_plan(s, plan, missing, found, absent, pred_dir, data_root)
     if missing:  # frames without a prediction: are the maps there numbered otherwise?
         _warn_unmatched(plan)
+    unread = unread_folders(pred_dir, sequences)
+    if unread:
+        log.warning(
+            "predictions in %d folder(s) under %s belong to no sequence of %s and were not "
+            "read (first: %s)",
+            len(unread),
+            pred_dir,
+            data_root,
+            pred_dir / unread[0],
+        )
     return plan, missing, absent
 
 
