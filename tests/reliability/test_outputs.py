@@ -10,7 +10,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from reliability_helpers import DATE, SEQ, kitti_root, snapshot, write_frames, write_predictions
+from reliability_helpers import (
+    DATE,
+    DRIVE,
+    SEQ,
+    kitti_root,
+    snapshot,
+    write_frames,
+    write_predictions,
+)
 
 from flowgru import outputs
 from flowgru.cli import main
@@ -709,3 +717,39 @@ def test_predictions_of_drives_the_data_lacks_are_said(tmp_path, caplog):
     assert main(argv) == 0
     (said,) = [r.getMessage() for r in caplog.records if "belong to no sequence" in r.getMessage()]
     assert said.startswith("predictions in 1 folder(s)") and str(other) in said
+
+
+def test_ground_truth_of_two_sources_is_said_and_can_be_chosen(tmp_path, caplog):
+    """A review's unclear case: a root where one drive has depth annotations and another only
+    Velodyne sweeps was scored as one mean over both kinds without a word. Said, recorded in
+    the JSON (settings.ground_truth_sources), and --gt picks one kind."""
+    from flowgru.io.depth_png import write_depth_png
+
+    root = kitti_root(tmp_path / "data")
+    other = "2011_09_26_drive_0002_sync"
+    shutil.copytree(root / DATE / DRIVE, root / DATE / other)
+    for f in range(4):
+        depth = np.full((32, 48), 12.0)
+        write_depth_png(
+            root / DATE / other / "proj_depth/groundtruth/image_02" / f"{f:010d}.png", depth
+        )
+    pred = write_predictions(tmp_path / "p")
+    shutil.copytree(pred / DATE / DRIVE, pred / DATE / other)
+    out = tmp_path / "m.json"
+    argv = ["evaluate", "--data", str(root), "--pred", str(pred), "--no-tdt", "--quiet"]
+    argv += ["--crop", "none", "--out", str(out), "--overwrite"]
+    assert main(argv) == 0
+    said = [r.getMessage() for r in caplog.records if "mixes sources" in r.getMessage()]
+    assert len(said) == 1 and "1 sequence(s) are scored against depth annotations, 1" in said[0]
+    settings = json.loads(out.read_text())["settings"]
+    assert settings["ground_truth_sources"] == {"annotated": 1, "velodyne": 1}
+    caplog.clear()
+    assert main([*argv, "--gt", "velodyne"]) == 0
+    assert not [r for r in caplog.records if "mixes sources" in r.getMessage()]
+    settings = json.loads(out.read_text())["settings"]
+    assert settings["ground_truth_sources"] == {"velodyne": 2}
+    assert settings["ground_truth"] == "velodyne"
+    assert main([*argv, "--gt", "annotated"]) == 0
+    result = json.loads(out.read_text())
+    assert result["settings"]["ground_truth_sources"] == {"annotated": 1}
+    assert result["frames"] == 4  # the annotated drive's frames only

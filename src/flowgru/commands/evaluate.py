@@ -66,6 +66,13 @@ def register(subparsers, name: str, help_text: str) -> argparse.ArgumentParser:
         help="split file restricting the frames (any Eigen split format), or a shipped split "
         "by name (eigen, eigen-first-frame, eigen-test-drives, eigen-tmpr, ...); default: all",
     )
+    p.add_argument(
+        "--gt",
+        choices=("auto", "annotated", "velodyne"),
+        default="auto",
+        help="KITTI ground truth: a drive's depth annotations where it has them, else its "
+        "projected Velodyne sweeps (auto), or only one of the two",
+    )
     p.add_argument("--cap", type=float, default=None, help="maximum depth in metres (80)")
     p.add_argument("--min-depth", type=float, default=None, help="minimum depth in metres (1e-3)")
     p.add_argument("--crop", choices=CROPS, default=None, help="evaluation crop (garg)")
@@ -185,6 +192,8 @@ def run(args: argparse.Namespace) -> int:
             f"--label names the only --pred, but {len(args.pred)} are given: name each one "
             "with --pred NAME=DIR"
         )
+    if args.gt != "auto" and args.benchmark is not None:
+        raise ConfigError(f"--benchmark {args.benchmark} fixes its ground truth: drop --gt")
     if args.sintel_pass is not None and args.benchmark != "sintel":
         raise ConfigError(f"--sintel-pass {args.sintel_pass} is for --benchmark sintel only")
     methods = _methods(args.pred, args.label)
@@ -351,5 +360,5 @@ def _settings(args: argparse.Namespace):
         user["tae_protocol"] = None if args.tae_protocol == "flowgru" else args.tae_protocol
         user["opw_protocol"] = None if args.opw_protocol == "flowgru" else args.opw_protocol
         return EvalSettings(**benchmark_settings(args.benchmark, **user))
-    out = {**rest, **fixed}
+    out = {**rest, **fixed, "ground_truth": args.gt}
     return EvalSettings(**{k: v for k, v in out.items() if v is not None})

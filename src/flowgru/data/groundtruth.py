@@ -9,6 +9,7 @@ layout (``relative_path``). This module is a contract used by the evaluation cod
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable
 from pathlib import Path
 
 from flowgru.data.cityscapes import is_cityscapes_root, list_cityscapes_sequences
@@ -16,7 +17,13 @@ from flowgru.data.kitti import is_kitti_root, list_kitti_sequences
 from flowgru.data.sequence import Sequence
 from flowgru.errors import ConfigError, DataError
 
-__all__ = ["Sequence", "check_not_a_data_root", "detect_layout", "list_sequences"]
+__all__ = [
+    "Sequence",
+    "check_not_a_data_root",
+    "detect_layout",
+    "ground_truth_sources",
+    "list_sequences",
+]
 
 
 def detect_layout(root: str | os.PathLike) -> str:
@@ -63,3 +70,16 @@ def list_sequences(
     if detect_layout(root) == "cityscapes":
         return list_cityscapes_sequences(root)
     return list_kitti_sequences(root, gt_root=gt_root, gt=gt)
+
+
+def ground_truth_sources(sequences: Iterable[Sequence]) -> dict[str, int]:
+    """The sequences with ground truth, counted by its source: ``annotated`` (KITTI's depth
+    annotations, a synthetic root's maps), ``velodyne`` (projected sweeps), or the reader's
+    class name (Cityscapes' disparity, a benchmark's files)."""
+    names = {"AnnotatedDepth": "annotated", "VelodyneDepth": "velodyne"}
+    counts: dict[str, int] = {}
+    for seq in sequences:
+        kind = type(seq.depth).__name__
+        if kind != "NoDepth":
+            counts[names.get(kind, kind)] = counts.get(names.get(kind, kind), 0) + 1
+    return counts

@@ -41,6 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
+from flowgru.data import groundtruth
 from flowgru.errors import DataError
 from flowgru.evaluate import consistency
 from flowgru.evaluate.accuracy import ACCURACY_KEYS, frame_accuracy
@@ -96,7 +97,7 @@ def _list_sequences(data_root: Path, s: EvalSettings | None = None):
         return list_layout(s.layout, data_root, **s.layout_options)
     from flowgru.data.groundtruth import list_sequences
 
-    return list_sequences(data_root)
+    return list_sequences(data_root, gt=s.ground_truth if s is not None else "auto")
 
 
 def _key_parts(seq) -> tuple[str, str, str] | None:
@@ -305,6 +306,7 @@ def _prepare(s: EvalSettings, pred_dir: Path, data_root: Path):
     _check_plan(s, plan, missing, found, absent, pred_dir, data_root)
     if missing:  # frames without a prediction: are the maps there numbered otherwise?
         _warn_unmatched(plan)
+    _warn_mixed_ground_truth(plan)
     unread = unread_folders(pred_dir, sequences)
     if unread:
         log.warning(
@@ -316,6 +318,21 @@ def _prepare(s: EvalSettings, pred_dir: Path, data_root: Path):
             pred_dir / unread[0],
         )
     return plan, missing, absent
+
+
+def _warn_mixed_ground_truth(plan) -> None:
+    """A warning when some drives are scored against depth annotations and others against
+    Velodyne sweeps (``--gt auto`` takes each drive's best): one mean over two kinds of
+    ground truth, which no paper reports."""
+    sources = groundtruth.ground_truth_sources(seq for seq, _, _, _ in plan)
+    if "annotated" in sources and "velodyne" in sources:
+        log.warning(
+            "the ground truth mixes sources: %d sequence(s) are scored against depth "
+            "annotations, %d against projected Velodyne sweeps (their drives have no "
+            "annotations); give --gt annotated or --gt velodyne to score one kind",
+            sources["annotated"],
+            sources["velodyne"],
+        )
 
 
 def _warn_unmatched(plan) -> None:
@@ -443,6 +460,7 @@ def evaluate_detailed(
     if backend is not None:
         settings_out["tdt_flow_params"] = dict(backend.params)
     settings_out.update(extra.settings())
+    settings_out["ground_truth_sources"] = groundtruth.ground_truth_sources(p[0] for p in plan)
     summary = result_dict(aggregate(records), settings_out)
     vda = extra.finish(plan)
     summary.update(consistency.summary_keys(records, s, vda, settings_out.get("opw_flow")))

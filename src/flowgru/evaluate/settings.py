@@ -43,6 +43,7 @@ TAE_MODES = ("auto", "on", "off")
 TAE_PROTOCOLS = ("flowgru", "vda")
 OPW_PROTOCOLS = ("flowgru", "nvds")
 ACCURACY_MEANS = ("frames", "clips")
+GROUND_TRUTHS = ("auto", "annotated", "velodyne")  # KITTI: the depth maps scored against
 
 
 def check_alignment(align: str) -> str:
@@ -81,7 +82,9 @@ class EvalSettings:
     prediction), ``pred_kind`` (``depth``, ``disparity``, ``inverse-depth``), ``png_scale``
     (PNG value per unit), ``layout`` and ``layout_options`` (``data.benchmarks``; ``auto``
     detects KITTI, synthetic and Cityscapes), ``clip_start`` / ``clip_frames`` (the selected
-    frames ``[start : start + frames]`` of each sequence), ``benchmark`` (its name, recorded).
+    frames ``[start : start + frames]`` of each sequence), ``benchmark`` (its name, recorded),
+    ``ground_truth`` (KITTI roots: ``auto``, a drive's depth annotations where it has them,
+    else its projected Velodyne sweeps; ``annotated`` or ``velodyne`` only).
 
     Other metrics: ``tae`` (``auto``: where poses exist, ``on``, ``off``), ``opw``, their
     protocols ``tae_protocol`` and ``opw_protocol``; ``accuracy_mean``: ``frames`` (the mean
@@ -116,6 +119,7 @@ class EvalSettings:
     clip_start: int = 0
     clip_frames: int | None = None
     accuracy_mean: str = "frames"
+    ground_truth: str = "auto"
 
     def __post_init__(self) -> None:
         if not self.median_scaling:
@@ -131,6 +135,7 @@ class EvalSettings:
         if self.protocol == "official" and self.align in VIDEO_ALIGNMENTS:
             raise ConfigError("--protocol official scales per frame: use --align median-frame")
         _one_of("accuracy_mean", self.accuracy_mean, ACCURACY_MEANS)
+        _one_of("ground truth", self.ground_truth, GROUND_TRUTHS)
         self._check_clip()
         _one_of("crop", self.crop, CROPS)
         _one_of("protocol", self.protocol, PROTOCOLS)
