@@ -157,6 +157,25 @@ def test_stream_sinks_see_abort(checkpoint, tmp_path):
     assert not [p for p in tmp_path.rglob("*") if ".part" in p.name]
 
 
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="no /dev/full")
+def test_a_video_whose_file_cannot_be_finished_is_an_error_not_a_broken_file(
+    checkpoint, tmp_path, monkeypatch
+):
+    """A full disk while ffmpeg writes (``/dev/full`` behind the temporary name): the stream
+    ends with one line naming depth.mp4, and no broken depth.mp4 is renamed into place
+    (imageio-ffmpeg's close does not check ffmpeg's exit)."""
+    from flowgru.engine import sinks
+
+    full = tmp_path / "full.mp4"
+    full.symlink_to("/dev/full")
+    monkeypatch.setattr(sinks, "h264_writer", lambda _tmp, *a: sinks.H264Writer(full, *a))
+    job = StreamJob("x", lambda: iter(_frames(3)), lambda i: Path("depth", f"{i:010d}.png"))
+    with pytest.raises(DataError) as error:
+        stream(DepthStreamer(load_model(checkpoint)), job, [sinks.VideoSink(tmp_path / "d.mp4")])
+    assert str(error.value).startswith(f"{tmp_path / 'd.mp4'}: writing the video failed (ffmpeg:")
+    assert not (tmp_path / "d.mp4").exists()
+
+
 def test_colouriser_range_follows_slowly():
     colour = DepthColouriser(momentum=0.9)
     near = np.full((8, 8), 2.0, np.float32)

@@ -7,9 +7,13 @@ none, so a re-run can trust every file that exists. Sinks follow the ``Sink`` pr
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import os
+import re
+import sys
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -108,6 +112,73 @@ def check_x264_preset(preset: str) -> str:
     return preset
 
 
+class H264Writer:
+    """ffmpeg (imageio-ffmpeg) encoding rgb24 frames of ``width``×``height`` to H.264 at
+    ``path``: ``send(bytes)`` per frame, then ``close()``. ``preset`` is x264's
+    speed/compression trade-off (:data:`X264_PRESETS`); ``name`` the file the messages name
+    (the final path of a temporary ``path``).
+
+    ffmpeg's own messages go to a private log, not the terminal: a stream stopped by another
+    error (a full disk) shows that one line alone, and ``send``/``close`` raise a DataError
+    quoting ffmpeg's first message where it reported one (imageio-ffmpeg does not check
+    ffmpeg's exit: a video whose trailer could not be written was renamed into place)."""
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        width: int,
+        height: int,
+        fps: float,
+        quality: float,
+        preset: str = DEFAULT_X264_PRESET,
+        name: str | os.PathLike | None = None,
+    ) -> None:
+        import imageio_ffmpeg
+
+        check_x264_preset(preset)
+        self.name = Path(name if name is not None else path)
+        self._log = tempfile.TemporaryFile()
+        self._message = ""  # ffmpeg's first message, read at close
+        self._frames: Any = imageio_ffmpeg.write_frames(
+            str(path),
+            (width, height),
+            fps=fps,
+            codec="libx264",
+            quality=quality,
+            pix_fmt_in="rgb24",
+            macro_block_size=1,
+            ffmpeg_log_level="error",
+            output_params=["-preset", preset],
+        )
+        with _stderr_into(self._log):
+            self._frames.send(None)  # starts ffmpeg, which inherits this stderr
+
+    def send(self, rgb: bytes) -> None:
+        try:
+            self._frames.send(rgb)
+        except OSError:  # ffmpeg has exited
+            self.close()  # raises the error quoting ffmpeg's message where it left one
+            raise self._failure("ffmpeg exited") from None
+
+    def close(self) -> None:
+        """Finish the file (idempotent); a DataError where ffmpeg reported an error."""
+        if self._frames is None:
+            return
+        frames, self._frames = self._frames, None
+        frames.close()
+        self._log.seek(0)
+        lines = [ln.strip() for ln in self._log.read().decode(errors="replace").splitlines()]
+        self._log.close()
+        self._message = next((ln for ln in lines if ln), "")
+        if self._message:
+            raise self._failure()
+
+    def _failure(self, fallback: str = "") -> DataError:
+        message = self._message or fallback
+        message = re.sub(r"^\[[^]]* @ 0x[0-9a-f]+\] ", "", message)  # ffmpeg's "[mp4 @ 0x..] "
+        return DataError(f"{self.name}: writing the video failed (ffmpeg: {message})")
+
+
 def h264_writer(
     path: str | os.PathLike,
     width: int,
@@ -115,25 +186,24 @@ def h264_writer(
     fps: float,
     quality: float,
     preset: str = DEFAULT_X264_PRESET,
-):
-    """A started imageio-ffmpeg generator: ``send(rgb24 bytes)`` per frame, then ``close()``.
-    ``preset`` is x264's speed/compression trade-off (:data:`X264_PRESETS`)."""
-    import imageio_ffmpeg
+    name: str | os.PathLike | None = None,
+) -> H264Writer:
+    """A started :class:`H264Writer`."""
+    return H264Writer(path, width, height, fps, quality, preset, name)
 
-    check_x264_preset(preset)
-    writer = imageio_ffmpeg.write_frames(
-        str(path),
-        (width, height),
-        fps=fps,
-        codec="libx264",
-        quality=quality,
-        pix_fmt_in="rgb24",
-        macro_block_size=1,
-        ffmpeg_log_level="error",
-        output_params=["-preset", preset],
-    )
-    writer.send(None)
-    return writer
+
+@contextlib.contextmanager
+def _stderr_into(file):
+    """File descriptor 2 pointed at ``file`` for the block (a child started in it writes its
+    stderr there), then restored."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        os.dup2(file.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
 
 
 class VideoSink:
@@ -168,7 +238,8 @@ class VideoSink:
     def begin(self, job: StreamJob) -> None:
         self.colouriser.reset()
         self._job_fps = job.fps or self.fps
-        self._target = atomic_path(self.target(job), suffix=".mp4")
+        self._name = self.target(job)
+        self._target = atomic_path(self._name, suffix=".mp4")
         self._tmp = self._target.__enter__()
         self._writer = None
         self._size = None
@@ -176,7 +247,7 @@ class VideoSink:
 
     def _open(self, width: int, height: int) -> None:
         self._writer = h264_writer(
-            self._tmp, width, height, self._job_fps, self.quality, self.preset
+            self._tmp, width, height, self._job_fps, self.quality, self.preset, self._name
         )
         self._size = (width, height)
 
@@ -202,7 +273,7 @@ class VideoSink:
         try:
             if writer is not None:
                 writer.close()
-        except Exception as exc:  # ffmpeg failed to finalise the file
+        except Exception as exc:  # ffmpeg failed to finalise the file (a DataError saying so)
             error = exc
         if completed and error is None and self.frames:
             target.__exit__(None, None, None)
@@ -210,6 +281,8 @@ class VideoSink:
         aborted = error or RuntimeError("stream aborted")
         target.__exit__(type(aborted), aborted, None)  # removes the temporary file
         if completed and error is not None:
+            if isinstance(error, DataError):
+                raise error
             raise DataError(f"{self.target(job)}: writing the video failed ({error})") from None
 
 
