@@ -68,3 +68,28 @@ def test_a_full_disk_names_the_output_not_the_temporary_file(tmp_path, monkeypat
         write_bytes(target, b"{}")
     assert err.value.errno == errno.ENOSPC and err.value.filename == str(target)
     assert list(tmp_path.iterdir()) == []  # the temporary file removed
+
+
+def test_a_writers_own_error_on_a_full_disk_names_the_output(tmp_path, monkeypatch):
+    """torch.save on a full disk raises its own RuntimeError ("unexpected pos"), not an
+    OSError: with no space left it reads as the full disk of the output, else as itself;
+    either way no temporary file is left."""
+    import collections
+    import errno
+    import shutil
+
+    from flowgru import atomic
+
+    usage = collections.namedtuple("usage", "total used free")
+    target = tmp_path / "ckpt.pt"
+    monkeypatch.setattr(shutil, "disk_usage", lambda _: usage(1 << 30, 1 << 30, 4096))
+    with pytest.raises(OSError) as error:
+        with atomic.atomic_path(target) as tmp:
+            tmp.write_bytes(b"partial")
+            raise RuntimeError("[enforce fail at inline_container.cc:672] unexpected pos")
+    assert error.value.errno == errno.ENOSPC and error.value.filename == str(target)
+    monkeypatch.setattr(shutil, "disk_usage", lambda _: usage(1 << 30, 0, 1 << 30))
+    with pytest.raises(RuntimeError, match="unexpected pos"):
+        with atomic.atomic_path(target) as tmp:
+            raise RuntimeError("unexpected pos")
+    assert list(tmp_path.iterdir()) == []

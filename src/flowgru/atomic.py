@@ -7,8 +7,10 @@ the new one, so resumption can trust every file that exists.
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import re
+import shutil
 import tempfile
 import time
 from collections.abc import Iterator
@@ -58,9 +60,24 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
         if exc.filename is None or is_part_file(exc.filename):
             raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from None
         raise
+    except Exception:  # a writer's own error (torch.save: "unexpected pos"): a full disk?
+        if _disk_full(path.parent):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path)) from None
+        raise
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
+
+
+FULL_DISK_BYTES = 1 << 20  # less free space than this after a failed write: the disk is full
+
+
+def _disk_full(folder: Path) -> bool:
+    """Whether ``folder``'s file system has (next to) no space left for this user."""
+    try:
+        return shutil.disk_usage(folder).free < FULL_DISK_BYTES
+    except OSError:
+        return False
 
 
 def write_bytes(path: str | os.PathLike, data: bytes) -> None:
