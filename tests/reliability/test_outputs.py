@@ -595,9 +595,6 @@ def test_evaluate_contradictions_and_mismatches_are_said(tmp_path, capsys, caplo
     nyu (a 640x480 box) cut 48x32 ground truth without a word; maps numbered 1..4 for frames
     0..3 scored under --allow-missing with the others unread; --pred x=p read a folder named
     'x=p' where p exists too."""
-    import flowgru.evaluate.accuracy as accuracy
-
-    monkeypatch.setattr(accuracy, "_SAID", set())
     root = kitti_root(tmp_path / "data", size=(64, 128))
     pred = write_predictions(tmp_path / "p", size=(64, 128))
     argv = ["evaluate", "--data", str(root), "--no-tdt", "--quiet"]
@@ -606,6 +603,9 @@ def test_evaluate_contradictions_and_mismatches_are_said(tmp_path, capsys, caplo
     main([*argv, "--pred", str(pred), "--crop", "nyu"])  # scored or not: the box is said
     said = [r.getMessage() for r in caplog.records if "--crop nyu" in r.getMessage()]
     assert len(said) == 1 and "this ground truth is 128x64" in said[0]
+    main([*argv, "--pred", str(pred), "--crop", "nyu"])  # said by every run, not once a process
+    said = [r.getMessage() for r in caplog.records if "--crop nyu" in r.getMessage()]
+    assert len(said) == 2
     shifted = tmp_path / "shifted" / SEQ
     shifted.mkdir(parents=True)
     for f in range(4):

@@ -25,7 +25,6 @@ pixel with ground truth in the whole frame (``gt > 0``: no crop, no cap), and st
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Iterable, Mapping
 
 import cv2
@@ -47,8 +46,6 @@ _CROP_FRACTIONS = {
 }
 
 
-log = logging.getLogger(__name__)
-
 # Pixel crops of the video-depth benchmarks (Video Depth Anything's evaluation, after
 # DepthCrafter): (top, bottom, left, right) where a negative bound counts from the end.
 _CROP_PIXELS = {
@@ -65,31 +62,27 @@ _CROP_SIZES = {
     "nyu": ((480, 480), (640, 640)),
     "kitti-vda": ((370, 376), (1224, 1242)),
 }
-_SAID: set[tuple[str, int, int]] = set()
 
 
-def _warn_if_foreign_size(crop: str, height: int, width: int) -> None:
-    """A pixel crop on ground truth of another size than it is drawn for keeps an arbitrary
-    box (``nyu`` on 128x64 maps kept rows 45:64): said once per crop and size."""
+def foreign_crop_note(crop: str, height: int, width: int) -> str | None:
+    """What to say when a pixel crop meets ground truth of another size than it is drawn
+    for (``nyu`` on 128x64 maps keeps rows 45:64: an arbitrary box); None where it fits or
+    ``crop`` is a fraction of the frame."""
+    if crop not in _CROP_SIZES:
+        return None
     (h0, h1), (w0, w1) = _CROP_SIZES[crop]
-    if h0 <= height <= h1 and w0 <= width <= w1 or (crop, height, width) in _SAID:
-        return
-    _SAID.add((crop, height, width))
-    log.warning(
-        "--crop %s is a pixel box drawn for %s ground truth; this ground truth is %dx%d, of "
-        "which it keeps rows %d:%d, columns %d:%d (another --crop, e.g. none or garg, fits "
-        "other sizes)",
-        crop,
-        "640x480" if crop != "kitti-vda" else "KITTI-size (1242x375)",
-        width,
-        height,
-        *crop_bounds(height, width, crop, warn=False),
+    if h0 <= height <= h1 and w0 <= width <= w1:
+        return None
+    top, bottom, left, right = crop_bounds(height, width, crop)
+    drawn = "640x480" if crop != "kitti-vda" else "KITTI-size (1242x375)"
+    return (
+        f"--crop {crop} is a pixel box drawn for {drawn} ground truth; this ground truth is "
+        f"{width}x{height}, of which it keeps rows {top}:{bottom}, columns {left}:{right} "
+        "(another --crop, e.g. none or garg, fits other sizes)"
     )
 
 
-def crop_bounds(
-    height: int, width: int, crop: str = "garg", warn: bool = True
-) -> tuple[int, int, int, int]:
+def crop_bounds(height: int, width: int, crop: str = "garg") -> tuple[int, int, int, int]:
     """Return ``(top, bottom, left, right)``: the crop is ``rows top:bottom, cols left:right``.
 
     Bounds are ``int(f * size)`` in float64 with the fractions above, end exclusive. For
@@ -102,9 +95,7 @@ def crop_bounds(
     """
     if crop == "none":
         return 0, int(height), 0, int(width)
-    if crop in _CROP_PIXELS:
-        if warn:
-            _warn_if_foreign_size(crop, height, width)
+    if crop in _CROP_PIXELS:  # of another size than drawn for: foreign_crop_note
         bounds = _CROP_PIXELS[crop]
         sizes = (height, height, width, width)
         t, b, left, r = (int(v) + n if v < 0 else min(int(v), n) for v, n in zip(bounds, sizes))

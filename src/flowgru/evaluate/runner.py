@@ -366,6 +366,7 @@ def _score(s: EvalSettings, plan, backend, extra, progress: bool) -> tuple[list,
     records: list[dict] = []
     no_valid: list[str] = []
     upsampled: list[str] = []
+    notes: set[str] = set()
     try:
         for seq, frames, exists, preds in plan:
             scorer = SequenceScorer(s, seq, preds, backend, extra, frames)
@@ -377,6 +378,9 @@ def _score(s: EvalSettings, plan, backend, extra, progress: bool) -> tuple[list,
                 bar.update(1)
             no_valid += scorer.no_valid
             upsampled += scorer.upsampled
+            for note in sorted(scorer.notes - notes):  # each said once, when first met
+                log.warning("%s", note)
+            notes |= scorer.notes
             preds.release()
     finally:
         bar.close()

@@ -23,7 +23,13 @@ from pathlib import Path
 import numpy as np
 
 from flowgru.errors import DataError
-from flowgru.evaluate.accuracy import ACCURACY_KEYS, check_prediction, frame_accuracy, mean_metrics
+from flowgru.evaluate.accuracy import (
+    ACCURACY_KEYS,
+    check_prediction,
+    foreign_crop_note,
+    frame_accuracy,
+    mean_metrics,
+)
 from flowgru.evaluate.settings import EvalSettings, as_settings
 from flowgru.evaluate.temporal import TDT_KEYS, frame_tdt, official_tdt_ratio
 
@@ -175,6 +181,7 @@ class SequenceScorer:
         self.cache: dict[int, tuple] = {}
         self.no_valid: list[str] = []
         self.upsampled: list[str] = []  # predictions far smaller than their ground truth
+        self.notes: set[str] = set()  # a pixel crop on ground truth of another size
 
     def load(self, frame: int):
         """(prediction, metrics or None, ratio or None, has ground truth, raw prediction)."""
@@ -184,6 +191,9 @@ class SequenceScorer:
         gt = seq.ground_truth(frame) if seq.has_ground_truth(frame) else None
         if gt is not None:
             check_aspect(raw, gt, preds.path(frame))
+            note = foreign_crop_note(self.s.crop, *gt.shape[:2])
+            if note is not None:
+                self.notes.add(note)
             (ph, pw), (gh, gw) = raw.shape[:2], gt.shape[:2]
             if ph * UPSAMPLING_WARNING < gh or pw * UPSAMPLING_WARNING < gw:
                 self.upsampled.append(f"{name}, {pw}x{ph} against {gw}x{gh}")
