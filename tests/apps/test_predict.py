@@ -168,7 +168,8 @@ def test_a_video_whose_file_cannot_be_finished_is_an_error_not_a_broken_file(
 
     full = tmp_path / "full.mp4"
     full.symlink_to("/dev/full")
-    monkeypatch.setattr(sinks, "h264_writer", lambda _tmp, *a: sinks.H264Writer(full, *a))
+    real = sinks.H264Writer
+    monkeypatch.setattr(sinks, "H264Writer", lambda _tmp, *a: real(full, *a))
     job = StreamJob("x", lambda: iter(_frames(3)), lambda i: Path("depth", f"{i:010d}.png"))
     with pytest.raises(DataError) as error:
         stream(DepthStreamer(load_model(checkpoint)), job, [sinks.VideoSink(tmp_path / "d.mp4")])

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flowgru.engine.sinks import h264_writer
+from flowgru.engine.sinks import H264Writer
 from flowgru.errors import DataError
 
 needs_dev_full = pytest.mark.skipif(not Path("/dev/full").exists(), reason="no /dev/full")
@@ -24,7 +24,7 @@ def test_a_video_that_cannot_be_written_is_an_error_naming_it(tmp_path, capfd):
     full = tmp_path / "full.mp4"
     full.symlink_to("/dev/full")
     with pytest.raises(DataError) as error:
-        writer = h264_writer(full, 48, 32, 10.0, 7, name="out/depth.mp4")
+        writer = H264Writer(full, 48, 32, 10.0, 7, name="out/depth.mp4")
         for k in range(12):
             writer.send(_rgb(k))
         writer.close()
@@ -37,7 +37,7 @@ def test_a_video_that_cannot_be_written_is_an_error_naming_it(tmp_path, capfd):
 
 def test_a_video_is_written_and_stderr_is_restored(tmp_path, capfd):
     path = tmp_path / "v.mp4"
-    writer = h264_writer(path, 48, 32, 10.0, 7)
+    writer = H264Writer(path, 48, 32, 10.0, 7)
     os.write(2, b"after the start\n")  # this process's stderr is its own again
     for k in range(3):
         writer.send(_rgb(k))

@@ -173,10 +173,10 @@ def test_image_folder_order_reaches_the_outputs(tmp_path, tiny_checkpoint):
 
 
 def _mkv(path, frames: int = 40):
-    from flowgru.engine.sinks import h264_writer
+    from flowgru.engine.sinks import H264Writer
 
     rng = np.random.default_rng(0)
-    writer = h264_writer(path, 48, 32, 10.0, 8)
+    writer = H264Writer(path, 48, 32, 10.0, 8)
     for _ in range(frames):
         writer.send(rng.integers(0, 255, (32, 48, 3), dtype=np.uint8).tobytes())
     writer.close()

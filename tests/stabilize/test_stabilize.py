@@ -12,7 +12,7 @@ import pytest
 
 from flowgru.cli import main
 from flowgru.data.synthetic.frames import synthetic_frames
-from flowgru.engine.sinks import h264_writer
+from flowgru.engine.sinks import H264Writer
 from flowgru.errors import DataError
 from flowgru.io.depth_png import read_depth_png
 from flowgru.stabilize import DepthStabilizer, StabilizerParams, stabilize
@@ -141,7 +141,7 @@ def test_bad_inputs_one_line_and_no_partial_output(tmp_path, capsys):
     _fails(argv, capsys, str(frames), "7 frames", "8 predictions")
     # a video file: its length is known only at its end
     video = tmp_path / "short.mp4"
-    writer = h264_writer(video, W, H, 10.0, 8)
+    writer = H264Writer(video, W, H, 10.0, 8)
     for rgb in images[:5]:
         writer.send(np.ascontiguousarray(rgb).tobytes())
     writer.close()

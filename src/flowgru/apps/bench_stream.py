@@ -30,10 +30,10 @@ def synthetic_video_job(folder: str | os.PathLike, width: int, height: int, fram
     user's video is read) and its job, each run of which reads the first ``take`` frames."""
     from flowgru.data.synthetic.frames import synthetic_frames
     from flowgru.engine.jobs import discover_jobs
-    from flowgru.engine.sinks import h264_writer
+    from flowgru.engine.sinks import H264Writer
 
     video = Path(folder, "input.mp4")
-    writer = h264_writer(video, width, height, 10.0, 8.0)
+    writer = H264Writer(video, width, height, 10.0, 8.0)
     for rgb in synthetic_frames(frames, width, height, seed=3):
         writer.send(rgb.tobytes())
     writer.close()

@@ -75,7 +75,7 @@ def _label(panel: np.ndarray, text: str) -> np.ndarray:
 def write_video(path: Path, seq, roots: dict[str, Path], fps: float = 10) -> None:
     """Input | one panel per depth folder (2×2), one fixed colour range from the first GT."""
     from flowgru.atomic import atomic_path
-    from flowgru.engine.sinks import h264_writer, pad_even
+    from flowgru.engine.sinks import H264Writer, pad_even
     from flowgru.io.depth_png import read_depth_png
     from flowgru.viz import colour_depth
 
@@ -92,7 +92,7 @@ def write_video(path: Path, seq, roots: dict[str, Path], fps: float = 10) -> Non
                 top, bottom = np.concatenate(panels[:2], 1), np.concatenate(panels[2:], 1)
                 grid = pad_even(np.concatenate([top, bottom], 0))
                 if writer is None:
-                    writer = h264_writer(tmp, grid.shape[1], grid.shape[0], fps=fps, quality=7)
+                    writer = H264Writer(tmp, grid.shape[1], grid.shape[0], fps=fps, quality=7)
                 writer.send(grid.tobytes())
         finally:  # stop ffmpeg also when a frame fails
             if writer is not None:

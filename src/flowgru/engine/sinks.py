@@ -179,19 +179,6 @@ class H264Writer:
         return DataError(f"{self.name}: writing the video failed (ffmpeg: {message})")
 
 
-def h264_writer(
-    path: str | os.PathLike,
-    width: int,
-    height: int,
-    fps: float,
-    quality: float,
-    preset: str = DEFAULT_X264_PRESET,
-    name: str | os.PathLike | None = None,
-) -> H264Writer:
-    """A started :class:`H264Writer`."""
-    return H264Writer(path, width, height, fps, quality, preset, name)
-
-
 @contextlib.contextmanager
 def _stderr_into(file):
     """File descriptor 2 pointed at ``file`` for the block (a child started in it writes its
@@ -246,7 +233,7 @@ class VideoSink:
         self.frames = 0
 
     def _open(self, width: int, height: int) -> None:
-        self._writer = h264_writer(
+        self._writer = H264Writer(
             self._tmp, width, height, self._job_fps, self.quality, self.preset, self._name
         )
         self._size = (width, height)
