@@ -259,6 +259,13 @@ class OutputFolder:
         write_text(self.folder / MARKER, json.dumps(data, indent=1) + "\n")
         self._take_lock()
 
+    def hold(self) -> None:
+        """Make the folder (if absent) and lock it now, for a command whose claim writes
+        nothing yet (train: ``prepare_run_dir`` decides first what the folder holds): a second
+        flowgru into the same folder is refused here, before either writes a file."""
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self._take_lock()
+
     def _take_lock(self) -> None:
         """An exclusive lock on the folder (``flock`` on its descriptor; nothing is written),
         kept until :func:`release_locks` or the process ends: a second flowgru writing into

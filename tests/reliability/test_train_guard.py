@@ -401,3 +401,64 @@ def test_a_run_among_a_data_roots_drives_or_a_cache_that_is_the_root_is_refused(
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "lies inside the frames folder" in err
     assert snapshot(tmp_path) == before
+
+
+@pytest.mark.parametrize("state", ["finished run", "run being written"])
+def test_a_second_train_into_an_out_in_use_is_refused_before_any_work(
+    tmp_path, config, capsys, state
+):
+    """A review's data-loss case: two trains into one --out at once both trained, their
+    checkpoints and log mixed, and the lock was only taken at the end. Now the first holds
+    --out from its start: the second is refused in one line, whatever the folder holds then
+    (a finished run; a config.yaml the first is writing, not yet in its marker), and nothing
+    in it changes."""
+    import fcntl
+    import os
+
+    run = tmp_path / "run"
+    argv = ["train", "--config", str(config), "--out", str(run)]
+    if state == "finished run":
+        assert main(argv) == 0
+    else:
+        run.mkdir()
+        (run / "config.yaml").write_text("model: {}\n")  # the first run's, unrecorded yet
+    before = _snapshot(run)
+    capsys.readouterr()
+    fd = os.open(run, os.O_RDONLY)  # what the running train holds
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    try:
+        for extra in ([], ["--resume"], ["--force"]):
+            assert main([*argv, *extra]) == 1
+            err = capsys.readouterr().err
+            assert err.count("\n") == 1 and "another flowgru process is writing into" in err
+            assert _snapshot(run) == before
+    finally:
+        os.close(fd)
+
+
+def test_a_train_holds_its_new_out_while_it_trains(tmp_path, config, monkeypatch):
+    """The lock is taken before the run folder is prepared (it was taken only at the end):
+    while train() runs, another process cannot lock --out."""
+    import fcntl
+    import os
+
+    from flowgru.train import loop
+
+    run = tmp_path / "run"
+    real = loop.train
+    seen = []
+
+    def train_and_probe(cfg, out, resume=False):
+        fd = os.open(out, os.O_RDONLY)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            seen.append("free")
+        except BlockingIOError:
+            seen.append("held")
+        finally:
+            os.close(fd)
+        return real(cfg, out, resume=resume)
+
+    monkeypatch.setattr(loop, "train", train_and_probe)
+    assert main(["train", "--config", str(config), "--out", str(run)]) == 0
+    assert seen == ["held"]

@@ -71,10 +71,12 @@ def run(args: argparse.Namespace) -> int:
     from flowgru.budget import check_train_memory
 
     check_train_memory(cfg)  # a crop or batch that cannot fit: refused before any work
-    prepare_run_dir(out, args.resume, args.force, is_main=is_main)
     if is_main:
-        owned.remove_orphans()  # config.yaml, log.jsonl, ... of a killed run: one pattern
+        owned.hold()  # locked from here to the end: a second train into --out is refused now
     try:
+        prepare_run_dir(out, args.resume, args.force, is_main=is_main)
+        if is_main:
+            owned.remove_orphans()  # config.yaml, log.jsonl, ... of a killed run: one pattern
         summary = train(cfg, out, resume=args.resume)
     except BaseException:
         if is_main:
