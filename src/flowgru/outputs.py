@@ -248,6 +248,7 @@ class OutputFolder:
 
         if not self._added and (self.folder / MARKER).is_file():
             return
+        self.hold()  # locked before the marker is written: another writer's is never replaced
         self._new_marker = not (self.folder / MARKER).exists()
         self.created |= self._added
         self.entries.update(dict.fromkeys(self._added, self.command))
@@ -257,7 +258,6 @@ class OutputFolder:
         if self.digests:
             data["sha256"] = {entry: self.digests[entry] for entry in sorted(self.digests)}
         write_text(self.folder / MARKER, json.dumps(data, indent=1) + "\n")
-        self._take_lock()
 
     def hold(self) -> None:
         """Make the folder (if absent) and lock it now, for a command whose claim writes

@@ -753,3 +753,27 @@ def test_ground_truth_of_two_sources_is_said_and_can_be_chosen(tmp_path, caplog)
     result = json.loads(out.read_text())
     assert result["settings"]["ground_truth_sources"] == {"annotated": 1}
     assert result["frames"] == 4  # the annotated drive's frames only
+
+
+def test_a_folder_claimed_by_another_writer_meanwhile_keeps_its_marker(tmp_path):
+    """Two commands into one new --out: both claim it while it does not exist (nothing to
+    lock yet); the first makes it, locks it and writes its marker. The second's record is
+    refused before it writes a marker of its own over the first's."""
+    import fcntl
+
+    from flowgru.errors import ConfigError
+
+    out = tmp_path / "o"
+    second = outputs.OutputFolder(out, "--out", "predict")
+    second.claim(["depth/0000000000.png"], write=False)  # --out absent: nothing locked yet
+    out.mkdir()  # the first writer, meanwhile
+    marker = out / outputs.MARKER
+    marker.write_text('{"by": "flowgru predict", "created": {"other": "predict"}}\n')
+    fd = os.open(out, os.O_RDONLY)
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    try:
+        with pytest.raises(ConfigError, match="another flowgru process is writing into"):
+            second.record()
+        assert json.loads(marker.read_text())["created"] == {"other": "predict"}
+    finally:
+        os.close(fd)
