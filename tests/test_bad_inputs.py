@@ -220,6 +220,30 @@ def p_frames_too_small_for_dis(t):
     return _predict(t, "--out", str(t / "o"), frames=f), [f"{t}/frames/0.png", "12x12"]
 
 
+def p_frame_in_a_format_not_read(t):
+    f = write_frames(t / "frames")
+    cv2.imwrite(str(f / "9.webp"), cv2.imread(str(f / "0.png")))  # the last frame, left out
+    return _predict(t, "--out", str(t / "o"), frames=f), [
+        f"{t}/frames/9.webp",
+        ".webp images are not read as frames here",
+    ]
+
+
+def p_folder_of_images_in_a_format_not_read(t):
+    (t / "webp").mkdir()
+    for i in range(3):
+        cv2.imwrite(str(t / "webp" / f"{i}.webp"), np.zeros((32, 48, 3), np.uint8))
+    argv = _predict(t, "--out", str(t / "o"), frames=t / "webp")
+    return argv, [f"{t}/webp/0.webp and 2 more", ".webp images are not read"]
+
+
+def e_kitti_frames_not_png(t):
+    root = kitti_root(t / "data")
+    data = root / DATE / DRIVE / "image_02" / "data"
+    cv2.imwrite(str(data / "0000000004.jpg"), cv2.imread(str(data / "0000000000.png")))
+    return _evaluate(t, root=root), [f"{data}/0000000004.jpg", "(read: .png)"]
+
+
 def p_not_a_video(t):
     (t / "clip.mp4").write_bytes(b"definitely not a video" * 10)
     argv = _predict(t, "--out", str(t / "o"), frames=t / "clip.mp4")
@@ -1237,6 +1261,8 @@ CASES = [
         p_frames_of_two_sizes,
         p_frames_too_small_for_dis,
         p_not_a_video,
+        p_frame_in_a_format_not_read,
+        p_folder_of_images_in_a_format_not_read,
         p_unknown_extension,
         p_bad_cameras,
         p_int8_on_jit,
@@ -1296,6 +1322,7 @@ CASES = [
         t_crop_huge,
         e_pred_missing,
         e_kitti_duplicate_frame,
+        e_kitti_frames_not_png,
         e_data_missing,
         e_split_missing,
         e_split_empty,

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from flowgru.data.calib import KittiCalib, read_kitti_calib
-from flowgru.data.naming import natural_sorted
+from flowgru.data.naming import check_no_unread_images, natural_sorted
 from flowgru.data.sequence import NoDepth, Sequence, check_frames, read_rgb
 from flowgru.data.velodyne import read_velodyne, velodyne_depth
 from flowgru.errors import ConfigError, DataError
@@ -87,6 +87,7 @@ class VelodyneDepth:
 
 
 def _frame_files(folder: Path) -> dict[int, Path]:
+    check_no_unread_images(folder, (".png",))  # KITTI's frames are PNG: a .jpg is refused
     files: dict[int, Path] = {}
     for path in folder.iterdir():
         match = _FRAME.match(path.name)

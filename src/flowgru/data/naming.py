@@ -61,3 +61,33 @@ def check_unique_frames(paths) -> None:
                 "padding or extension); keep one of them"
             )
         seen[key] = path
+
+
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm")  # frames read
+# image formats OpenCV may decode that flowgru does not read as frames: a folder holding one
+# would otherwise lose that frame without a word (a .webp last frame: 5 maps for 6 frames)
+UNREAD_IMAGE_EXTENSIONS = (
+    ".webp", ".jp2", ".j2k", ".jpx", ".gif", ".exr", ".hdr", ".pic", ".pgm", ".pbm", ".pnm",
+    ".pxm", ".pfm", ".ras", ".sr", ".heic", ".heif", ".avif", ".jxl",
+)  # fmt: skip
+
+
+def check_no_unread_images(folder, read: tuple[str, ...]) -> None:
+    """DataError naming the first file in ``folder`` whose image format is not one of
+    ``read`` (the extensions its reader takes) but an image all the same."""
+    from flowgru.errors import DataError
+
+    unread = sorted(
+        name
+        for name in os.listdir(folder)
+        if os.path.splitext(name)[1].lower() in IMAGE_EXTENSIONS + UNREAD_IMAGE_EXTENSIONS
+        and os.path.splitext(name)[1].lower() not in read
+        and not name.startswith(".")
+    )
+    if unread:
+        more = f" and {len(unread) - 1} more" if len(unread) > 1 else ""
+        raise DataError(
+            f"{os.path.join(folder, unread[0])}{more}: {os.path.splitext(unread[0])[1]} images "
+            f"are not read as frames here (read: {', '.join(read)}); convert them (e.g. to "
+            "PNG) or move them out, so that no frame is left out"
+        )

@@ -18,12 +18,16 @@ from pathlib import Path
 
 import numpy as np
 
-from flowgru.data.naming import check_unique_frames, natural_sorted
+from flowgru.data.naming import (
+    IMAGE_EXTENSIONS,
+    check_no_unread_images,
+    check_unique_frames,
+    natural_sorted,
+)
 from flowgru.data.sequence import check_tail, image_size, png_size, read_rgb
 from flowgru.errors import DataError
 
 VIDEO_EXTENSIONS = (".mp4", ".avi", ".mkv", ".mov", ".webm", ".m4v")
-IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm")
 
 
 @dataclass
@@ -141,6 +145,7 @@ def open_folder(path: str | os.PathLike) -> ImageFolder:
     """Open a folder of images in natural name order (``2.png`` before ``10.png``); a
     DataError if it holds none."""
     path = Path(path)
+    check_no_unread_images(path, IMAGE_EXTENSIONS)  # a .webp frame would be left out
     named = [p for p in path.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS]
     for p in named:  # a frame that cannot be opened is named, not left out of the video
         if p.is_symlink() and not p.exists():

@@ -83,6 +83,7 @@ def discover_jobs(
 ) -> tuple[str, list]:
     """(input kind, jobs) for a video, an image folder, a data root or part of a KITTI root."""
     from flowgru.data.groundtruth import detect_layout, list_sequences
+    from flowgru.data.naming import check_no_unread_images
     from flowgru.data.video import IMAGE_EXTENSIONS, check_not_also_images, open_frames
 
     path = Path(input_path)
@@ -123,6 +124,7 @@ def discover_jobs(
         elif has_images:
             return "folder", [_source_job(open_frames(path), fps)]
         else:
+            check_no_unread_images(path, IMAGE_EXTENSIONS)  # a folder of .webp images
             raise DataError(
                 f"{path}: not a video, an image folder, a KITTI raw / synthetic / Cityscapes "
                 "root, or a date, drive or camera folder of a KITTI root"
