@@ -244,6 +244,26 @@ def e_kitti_frames_not_png(t):
     return _evaluate(t, root=root), [f"{data}/0000000004.jpg", "(read: .png)"]
 
 
+def p_frames_too_thin_for_dis(t):
+    # 100x12 passed the 12x12 check and segfaulted OpenCV's DIS (exit 139, no line at all)
+    f = write_frames(t / "frames", size=(12, 100))
+    return _predict(t, "--out", str(t / "o"), frames=f), [
+        f"{t}/frames/0.png",
+        "too thin for DIS flow",
+        "or the farneback flow",
+    ]
+
+
+def s_frames_too_thin_for_dis(t):
+    frames = write_frames(t / "frames", size=(12, 100))
+    pred = _stab_maps(t, [np.full((12, 100), 5.0)] * 3)
+    return _stab(t, t / "o", pred=pred, frames=frames), [
+        f"{t}/frames/0.png",
+        "too thin for DIS flow",
+        "this command's flow is DIS",
+    ]
+
+
 def p_not_a_video(t):
     (t / "clip.mp4").write_bytes(b"definitely not a video" * 10)
     argv = _predict(t, "--out", str(t / "o"), frames=t / "clip.mp4")
@@ -1262,6 +1282,8 @@ CASES = [
         p_frames_too_small_for_dis,
         p_not_a_video,
         p_frame_in_a_format_not_read,
+        p_frames_too_thin_for_dis,
+        s_frames_too_thin_for_dis,
         p_folder_of_images_in_a_format_not_read,
         p_unknown_extension,
         p_bad_cameras,

@@ -228,3 +228,38 @@ def test_a_read_only_data_root_needs_a_cache_folder(tmp_path, capsys):
     finally:
         _set_writable(root, True)
     assert not (root / "flow_cache").exists()
+
+
+def test_dis_size_rule_refuses_what_opencv_crashes_on():
+    """check_dis_size: at least 12 on each side, and under 32 rows at most twice as wide as
+    high (OpenCV's DIS segfaults on 100x12 and 96x28, a review's case)."""
+    from flowgru.errors import DataError
+    from flowgru.flow.backends import check_dis_size
+
+    for h, w in [(12, 12), (12, 24), (31, 62), (32, 4096), (4096, 12), (28, 56)]:
+        check_dis_size(h, w)
+    for h, w, said in [
+        (11, 40, "smaller than the 12x12"),
+        (12, 25, "too thin for DIS flow"),
+        (28, 96, "too thin for DIS flow"),
+        (12, 2000, "too thin for DIS flow"),
+    ]:
+        with pytest.raises(DataError, match=said):
+            check_dis_size(h, w)
+
+
+def test_opencv_dis_runs_on_every_size_the_rule_accepts_at_its_edges():
+    """The sizes at the rule's edges, run by OpenCV in a child process (a crash there is a
+    failed test, not a dead test run), for each preset flowgru offers."""
+    import subprocess
+    import sys
+
+    script = (
+        "import sys, numpy as np, cv2\n"
+        "for p in (0, 1, 2):\n"
+        "    for h, w in ((12, 24), (13, 26), (31, 62), (32, 2048), (2048, 12), (16, 32)):\n"
+        "        a = np.random.default_rng(0).integers(0, 256, (h, w), dtype=np.uint8)\n"
+        "        cv2.DISOpticalFlow_create(p).calc(a, np.roll(a, 1, 1), None)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=120)
+    assert done.returncode == 0, done.stderr.decode()[-500:]

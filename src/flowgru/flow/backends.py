@@ -33,6 +33,10 @@ DIS_PRESETS = {
     "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM,
 }
 DIS_MIN_SIZE = 12  # pixels on each side; smaller frames make OpenCV's DIS fail or crash
+# OpenCV's DIS also crashes (a segfault, or an assertion in resize) on frames under 32 rows
+# that are more than twice as wide as high (100x12, 96x28; all three presets): its pyramid
+# takes its depth from the width. Measured over heights 12-128 and widths 12-16384.
+DIS_THIN_HEIGHT = 32
 FARNEBACK_DEFAULTS: dict[str, Any] = {
     "pyr_scale": 0.5,
     "levels": 5,
@@ -83,12 +87,23 @@ class FlowBackend:
         return f"{type(self).__name__}({self.params})"
 
 
-def check_dis_size(height: int, width: int, what: str = "frames") -> None:
-    """DataError when frames are smaller than DIS accepts (``DIS_MIN_SIZE`` on each side)."""
+def check_dis_size(
+    height: int, width: int, what: str = "frames", *, other_flow: bool = True
+) -> None:
+    """DataError when frames are smaller than DIS accepts: ``DIS_MIN_SIZE`` on each side, and
+    under ``DIS_THIN_HEIGHT`` rows at most twice as wide as high (OpenCV crashes otherwise).
+    ``other_flow``: the command can use another flow (its advice names farneback)."""
+    instead = " or the farneback flow" if other_flow else " (this command's flow is DIS)"
     if min(height, width) < DIS_MIN_SIZE:
         raise DataError(
             f"{what} of {width}x{height} are smaller than the {DIS_MIN_SIZE}x{DIS_MIN_SIZE} "
-            "that DIS flow accepts; use larger frames or the farneback flow"
+            f"that DIS flow accepts; use larger frames{instead}"
+        )
+    if height < DIS_THIN_HEIGHT and width > 2 * height:
+        raise DataError(
+            f"{what} of {width}x{height} are too thin for DIS flow (under {DIS_THIN_HEIGHT} "
+            "rows it takes frames at most twice as wide as high; OpenCV crashes on others); "
+            f"use taller frames{instead}"
         )
 
 

@@ -364,12 +364,15 @@ def stabilize(
     no frame), recorded in ``summary.json`` with the run's own."""
 
     from flowgru.data.groundtruth import check_not_a_data_root
+    from flowgru.flow.backends import check_dis_size
     from flowgru.outputs import OutputFolder, check_disjoint
 
     out = Path(out)
     if cuts not in ("auto", "off", None):
         check_disjoint([("--out", out)], [("--cuts file", Path(cuts))])
     preds, source = _open_inputs(pred, frames, out, png_scale, pred_kind)
+    first = getattr(source, "files", None) or [source.path]
+    check_dis_size(*source.size, what=f"{first[0]}: frames", other_flow=False)  # before work
     check_not_a_data_root(out)
     owned = OutputFolder(out, "--out", "stabilize", legacy=_legacy_output)
     owned.claim([STAGING, "depth", "summary.json"] + (["depth.mp4"] if video else []))
