@@ -66,3 +66,18 @@ def test_unreadable_inputs(tmp_path):
     empty.mkdir()
     with pytest.raises(DataError, match="no images"):
         open_frames(empty)
+
+
+def test_the_reading_size_note_of_a_rotated_video_is_not_said(caplog):
+    """A video with rotation metadata decodes rotated; imageio-ffmpeg then warned twice that
+    the reading size differs from the stream's (a review's note). That line is dropped, its
+    other warnings are not."""
+    import logging
+
+    import flowgru.data.video  # noqa: F401  (installs the filter)
+
+    log = logging.getLogger("imageio_ffmpeg")
+    log.warning("The frame size for reading (160, 320) is different from the source frame size")
+    log.warning("No frames have been written; the written video is invalid.")
+    said = [r.getMessage() for r in caplog.records if r.name == "imageio_ffmpeg"]
+    assert said == ["No frames have been written; the written video is invalid."]

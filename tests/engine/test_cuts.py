@@ -105,6 +105,9 @@ def test_predict_resets_memory_at_cuts(concatenated, tiny_checkpoint, tmp_path):
     listed = tmp_path / "cuts.txt"
     listed.write_text("# shots\n2\nclip 4\nother 5\n")
     assert read_cut_file(listed) == {None: {2}, "clip": {4}, "other": {5}}
+    bom = tmp_path / "bom.txt"  # a Windows editor's byte-order mark, read as split files are
+    bom.write_bytes(b"\xef\xbb\xbf2\nclip 4\n")
+    assert read_cut_file(bom) == {None: {2}, "clip": {4}}
     assert main([*args, "--cuts", str(listed), "--force"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["sequences"][0]["cuts"] == [2, 4] and summary["cuts"]["mode"] == str(listed)

@@ -10,6 +10,7 @@ that can be off by a frame or two; None when the container does not say) and ``s
 
 from __future__ import annotations
 
+import logging
 import os
 import re
 from collections.abc import Iterator
@@ -74,6 +75,18 @@ class ImageFolder(FrameSource):
                     f"{self.files[0]} is {self.size[1]}x{self.size[0]}"
                 )
             yield image
+
+
+class _ReadingSizeNote(logging.Filter):
+    """Drops imageio-ffmpeg's "The frame size for reading ... is different from the source
+    frame size": a video with rotation metadata decodes rotated, at the size read here and
+    used for every frame, so the line (said twice per video) is noise."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith("The frame size for reading")
+
+
+logging.getLogger("imageio_ffmpeg").addFilter(_ReadingSizeNote())
 
 
 @dataclass

@@ -97,7 +97,7 @@ def read_cut_entries(path: str | os.PathLike) -> list[tuple[int, str | None, int
     first frame of the new shot. ``#`` starts a comment."""
     path = Path(path)
     try:
-        lines = path.read_text(encoding="utf-8").splitlines()
+        lines = path.read_text(encoding="utf-8-sig").splitlines()  # a BOM, as split files
     except (OSError, UnicodeDecodeError) as exc:
         raise DataError(f"{path}: cut file unreadable ({exc})") from None
     entries: list[tuple[int, str | None, int]] = []
