@@ -149,3 +149,17 @@ def test_a_label_with_a_pipe_or_a_newline_stays_one_cell():
     assert len(rows) == 3  # header, rule, one row: the newline split nothing
     assert rows[2].startswith("| a b\\|c |")
     assert rows[2].count(" | ") == rows[0].count(" | ")  # as many cells as the header
+
+
+def test_csv_text_cells_never_read_as_formulas():
+    """A method or folder name starting with = + - @ (``=HYPERLINK(...)``) is written with a
+    leading ' so a spreadsheet shows it as text (a review's note); numbers are untouched."""
+    from flowgru.evaluate.report import comparison_csv
+
+    rows = [{"sequence": '=HYPERLINK("x")', "frame": 3, "abs_rel": -0.5}]
+    (row,) = csv.DictReader(io.StringIO(per_frame_csv(rows)))
+    assert row["sequence"] == '\'=HYPERLINK("x")' and row["frame"] == "3"
+    assert row["abs_rel"] == "-0.5"
+    text = comparison_csv([("@SUM(A1)", {"abs_rel": 0.1}), ("ours", {"abs_rel": 0.2})])
+    methods = [r[0] for r in csv.reader(io.StringIO(text)) if r and not r[0].startswith("#")]
+    assert methods == ["method", "'@SUM(A1)", "ours"]

@@ -175,6 +175,13 @@ def markdown_report(result: Mapping[str, object], label: str = "Ours") -> str:
     )
 
 
+def _text_cell(text: str) -> str:
+    """A text cell a spreadsheet shows as text: one starting with ``=``, ``+``, ``-``, ``@``
+    or a tab/return (a method name or a folder name such as ``=HYPERLINK(...)``) would be
+    run as a formula, so it gets a leading ``'`` (OWASP's advice for CSV injection)."""
+    return "'" + text if text[:1] in ("=", "+", "-", "@", "\t", "\r") else text
+
+
 def per_frame_csv(rows: Iterable[Mapping[str, object]]) -> str:
     """CSV text with ``PER_FRAME_COLUMNS``; empty cells where a frame lacks a value."""
     buf = io.StringIO()
@@ -189,7 +196,7 @@ def per_frame_csv(rows: Iterable[Mapping[str, object]]) -> str:
             elif isinstance(value, float):
                 cells.append(f"{value:.6g}")
             else:
-                cells.append(str(value))
+                cells.append(str(value) if isinstance(value, int) else _text_cell(str(value)))
         writer.writerow(cells)
     return buf.getvalue()
 
@@ -315,7 +322,7 @@ def comparison_csv(results: Sequence[tuple[str, Mapping[str, object]]]) -> str:
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(("method", *COMPARISON_KEYS, "frames", "tae_frames", "opw_frames"))
     for label, r in results:
-        cells = [label]
+        cells = [_text_cell(label)]
         for key in (*COMPARISON_KEYS, "frames", "tae_frames", "opw_frames"):
             value = _clean(r.get(key))
             cells.append(
