@@ -184,7 +184,11 @@ def _stderr_into(file):
     """File descriptor 2 pointed at ``file`` for the block (a child started in it writes its
     stderr there), then restored."""
     sys.stderr.flush()
-    saved = os.dup(2)
+    try:
+        saved = os.dup(2)
+    except OSError:  # no stderr at all (a daemon): the child inherits that
+        yield
+        return
     try:
         os.dup2(file.fileno(), 2)
         yield
