@@ -39,11 +39,9 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from flowgru.data import groundtruth
 from flowgru.errors import DataError
-from flowgru.evaluate import consistency
+from flowgru.evaluate import consistency, notices
 from flowgru.evaluate.accuracy import ACCURACY_KEYS, frame_accuracy
 from flowgru.evaluate.report import result_dict
 from flowgru.evaluate.scoring import (
@@ -305,8 +303,8 @@ def _prepare(s: EvalSettings, pred_dir: Path, data_root: Path):
     absent = _absent_split_entries(s.split, sequences) if plan else []
     _check_plan(s, plan, missing, found, absent, pred_dir, data_root)
     if missing:  # frames without a prediction: are the maps there numbered otherwise?
-        _warn_unmatched(plan)
-    _warn_mixed_ground_truth(plan)
+        notices.warn_unmatched(plan)
+    notices.warn_mixed_ground_truth(plan)
     unread = unread_folders(pred_dir, sequences)
     if unread:
         log.warning(
@@ -318,44 +316,6 @@ def _prepare(s: EvalSettings, pred_dir: Path, data_root: Path):
             pred_dir / unread[0],
         )
     return plan, missing, absent
-
-
-def _warn_mixed_ground_truth(plan) -> None:
-    """A warning when some drives are scored against depth annotations and others against
-    Velodyne sweeps (``--gt auto`` takes each drive's best): one mean over two kinds of
-    ground truth, which no paper reports."""
-    sources = groundtruth.ground_truth_sources(seq for seq, _, _, _ in plan)
-    if "annotated" in sources and "velodyne" in sources:
-        log.warning(
-            "the ground truth mixes sources: %d sequence(s) are scored against depth "
-            "annotations, %d against projected Velodyne sweeps (their drives have no "
-            "annotations); give --gt annotated or --gt velodyne to score one kind",
-            sources["annotated"],
-            sources["velodyne"],
-        )
-
-
-def _warn_unmatched(plan) -> None:
-    """A warning naming per-frame prediction files beside a sequence's that match none of its
-    frames (maps numbered 1..6 for frames 0..5: --allow-missing scored each frame against
-    nothing and left the others unread without a word)."""
-    unmatched: list[Path] = []
-    for seq, _, _, preds in plan:
-        if preds.video is not None or not seq.frames:
-            continue
-        names = {preds.path(f).name for f in seq.frames}
-        folder = preds.path(seq.frames[0]).parent
-        if folder.is_dir():
-            unmatched += sorted(
-                p for p in folder.iterdir() if p.suffix == preds.ext and p.name not in names
-            )
-    if unmatched:
-        log.warning(
-            "%d prediction file(s) match no frame of the data and were not read (first: %s): "
-            "are the maps numbered as the frames are?",
-            len(unmatched),
-            unmatched[0],
-        )
 
 
 def _score(s: EvalSettings, plan, backend, extra, progress: bool) -> tuple[list, list[str]]:
@@ -395,42 +355,6 @@ def _score(s: EvalSettings, plan, backend, extra, progress: bool) -> tuple[list,
     return records, no_valid
 
 
-CLAMPED_WARNING = 0.5  # the share of valid pixels held by the clamp that means another unit
-
-
-def _warn_if_clamped(records: list[dict], s: EvalSettings, pred_dir: Path) -> None:
-    """A warning when the depth range's clamp holds most valid pixels of the frames: without
-    per-frame median scaling, predictions in another unit than metres (millimetres: all at
-    the cap) score without an error."""
-    shares = [r["clamped"] for r in records if r.get("clamped") is not None]
-    if not shares or float(np.mean(shares)) <= CLAMPED_WARNING:
-        return
-    log.warning(
-        "%s: %.0f %% of the valid pixels lie at the depth range's clamp [%g, %g] m: are the "
-        "predictions in metres (millimetres? disparity? see --pred-kind, --png-scale)?",
-        pred_dir,
-        100 * float(np.mean(shares)),
-        s.min_depth,
-        s.cap,
-    )
-
-
-def _warn_if_negative(records: list[dict], pred_dir: Path) -> None:
-    """A warning when some frames' predictions are negative at valid pixels: the clamp scores
-    them as ``min_depth``, so a disparity, a signed output or a sign error would score quietly."""
-    shares = [r["negative"] for r in records if r.get("negative")]
-    if not shares:
-        return
-    log.warning(
-        "%s: %d of %d frames hold negative depths (%.2g %% of their valid pixels), scored as "
-        "--min-depth: are the predictions depths in metres (see --pred-kind)?",
-        pred_dir,
-        len(shares),
-        len(records),
-        100 * float(np.mean(shares)),
-    )
-
-
 def evaluate_detailed(
     pred_dir: str | os.PathLike,
     data_root: str | os.PathLike,
@@ -458,8 +382,8 @@ def evaluate_detailed(
             len(no_valid),
             no_valid[0],
         )
-    _warn_if_clamped(records, s, pred_dir)
-    _warn_if_negative(records, pred_dir)
+    notices.warn_if_clamped(records, s, pred_dir)
+    notices.warn_if_negative(records, pred_dir)
     settings_out = _settings_dict(s, pred_dir, data_root)
     if backend is not None:
         settings_out["tdt_flow_params"] = dict(backend.params)
