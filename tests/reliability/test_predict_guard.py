@@ -44,6 +44,36 @@ def test_resume_recomputes_for_another_input_with_the_same_names(tmp_path, frame
     assert snapshot(out / "depth") != first
 
 
+def test_resume_recomputes_after_two_frames_swap_with_equal_sizes_and_mtimes(
+    tmp_path, tiny_checkpoint
+):
+    """A review's silent-wrong case: BMP frames (all one size) with one mtime, as unpacked
+    from an archive; two middle frames swapped. The digest read names, sizes and mtimes, and
+    only the first and last frames' bytes, so the re-run skipped with the wrong maps."""
+    import os
+
+    frames = tmp_path / "bmp"
+    frames.mkdir()
+    rng = np.random.default_rng(3)
+    for i in range(5):
+        cv2.imwrite(str(frames / f"{i:04d}.bmp"), rng.integers(0, 256, (32, 48, 3), np.uint8))
+    for path in frames.iterdir():
+        os.utime(path, ns=(1_700_000_000 * 10**9,) * 2)
+    out = tmp_path / "out"
+    assert _predict(frames, "--out", out, "--checkpoint", tiny_checkpoint) == 0
+    a, b = frames / "0002.bmp", frames / "0003.bmp"
+    data_a, data_b = a.read_bytes(), b.read_bytes()
+    a.write_bytes(data_b), b.write_bytes(data_a)
+    for path in (a, b):
+        os.utime(path, ns=(1_700_000_000 * 10**9,) * 2)
+    assert _predict(frames, "--out", out, "--checkpoint", tiny_checkpoint) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames_skipped"] == 0 and summary["frames"] == 5
+    fresh = tmp_path / "fresh"
+    assert _predict(frames, "--out", fresh, "--checkpoint", tiny_checkpoint) == 0
+    assert snapshot(out / "depth") == snapshot(fresh / "depth")
+
+
 def test_a_rerun_removes_its_own_outputs_of_a_kind_it_no_longer_writes(
     tmp_path, frames, tiny_checkpoint
 ):

@@ -14,29 +14,19 @@ from flowgru.atomic import write_text
 PROGRESS_DIR = ".flowgru_progress"
 
 
-def _content_digest(path: Path, limit: int = 1 << 20) -> str:
-    """SHA-256 of the first and last ``limit`` bytes of a file (all of a small one)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        h.update(f.read(limit))
-        size = f.seek(0, os.SEEK_END)
-        if size > limit:
-            f.seek(max(limit, size - limit))
-            h.update(f.read(limit))
-    return h.hexdigest()
-
-
 def input_identity(files: list[Path]) -> str:
-    """Digest of a job's input: every file's name, size and mtime, and the content of the
-    first and last file. Another input under the same name and frame count gets another
-    digest, so a re-run recomputes instead of trusting outputs made from something else."""
+    """Digest of a job's input: every file's path and its whole content (SHA-256 in 1 MiB
+    blocks). Another input under the same names, a frame replaced or two frames swapped gets
+    another digest, so a re-run recomputes instead of trusting outputs made from something
+    else; a copy with new mtimes does not. Reading every frame costs about a millisecond per
+    megabyte, little next to the network's time per frame."""
     h = hashlib.sha256()
     for path in files:
-        st = path.stat()
-        h.update(os.fsencode(path.resolve()) + f"\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
-    if files:
-        for path in (files[0], files[-1]):
-            h.update(_content_digest(path).encode())
+        h.update(os.fsencode(path.resolve()) + b"\0")
+        with open(path, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+        h.update(b"\n")
     return h.hexdigest()[:32]
 
 
