@@ -22,6 +22,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import os
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path, PurePosixPath
@@ -439,8 +440,16 @@ class OutputFiles:
                 OutputFolder(path.parent, command=self.command).record_file(
                     path.name, file_digest(path)
                 )
-            except (OSError, ConfigError):
-                continue  # the output is written; only its record is missing
+            except (OSError, ConfigError) as exc:  # the output is written, its record is not
+                reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+                logging.getLogger(__name__).warning(
+                    "%s: written, but its record in %s could not be (%s): a re-run will "
+                    "take it for a file of yours and need %s to replace it",
+                    show(path),
+                    show(path.parent / MARKER),
+                    reason,
+                    OVERWRITE,
+                )
 
 
 # -- the commands' output sets ---------------------------------------------------------------

@@ -777,3 +777,24 @@ def test_a_folder_claimed_by_another_writer_meanwhile_keeps_its_marker(tmp_path)
         assert json.loads(marker.read_text())["created"] == {"other": "predict"}
     finally:
         os.close(fd)
+
+
+def test_an_output_whose_record_cannot_be_written_is_said(tmp_path, caplog, monkeypatch):
+    """A review's case: the disk filled just as evaluate recorded its --out in the folder's
+    marker; the run exited 0 without a word and its re-run refused the file as the user's.
+    Now the missing record is a warning naming the file and what the re-run will need."""
+    import errno
+
+    root = kitti_root(tmp_path / "data")
+    pred = write_predictions(tmp_path / "p")
+    out = tmp_path / "res" / "m.json"
+
+    def full(self, name, digest):
+        raise OSError(errno.ENOSPC, "No space left on device", str(self.folder / outputs.MARKER))
+
+    monkeypatch.setattr(outputs.OutputFolder, "record_file", full)
+    argv = ["evaluate", "--data", str(root), "--pred", str(pred), "--no-tdt", "--quiet"]
+    assert main([*argv, "--crop", "none", "--out", str(out)]) == 0
+    said = [r.getMessage() for r in caplog.records if "could not be" in r.getMessage()]
+    assert len(said) == 1 and said[0].startswith(f"{out}: written, but its record")
+    assert "No space left on device" in said[0] and "--overwrite" in said[0]
