@@ -448,7 +448,7 @@ def test_a_train_holds_its_new_out_while_it_trains(tmp_path, config, monkeypatch
     real = loop.train
     seen = []
 
-    def train_and_probe(cfg, out, resume=False):
+    def train_and_probe(cfg, out, resume=False, **kwargs):
         fd = os.open(out, os.O_RDONLY)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -457,8 +457,38 @@ def test_a_train_holds_its_new_out_while_it_trains(tmp_path, config, monkeypatch
             seen.append("held")
         finally:
             os.close(fd)
-        return real(cfg, out, resume=resume)
+        return real(cfg, out, resume=resume, **kwargs)
 
     monkeypatch.setattr(loop, "train", train_and_probe)
     assert main(["train", "--config", str(config), "--out", str(run)]) == 0
     assert seen == ["held"]
+
+
+def test_a_train_killed_before_its_first_log_line_leaves_a_run_flowgru_knows(
+    tmp_path, config, capsys, monkeypatch
+):
+    """A review's case: a train killed after writing config.yaml but before its log's first
+    line (the data set's set-up) left a folder that every re-run, --resume and --force refused
+    as the user's: the run's entries were recorded only at its end. They are recorded as the
+    run starts writing; the plain re-run is told --resume or --force, and both work."""
+    from flowgru.train import loop
+
+    run = tmp_path / "run"
+    argv = ["train", "--config", str(config), "--out", str(run)]
+
+    class Killed(BaseException):
+        pass
+
+    def killed(*args, **kwargs):
+        raise Killed  # after config.yaml, before the log's start line
+
+    monkeypatch.setattr(loop, "RunLog", killed)
+    with pytest.raises(Killed):
+        main(argv)
+    monkeypatch.undo()
+    assert (run / "config.yaml").is_file() and (run / ".flowgru_outputs.json").is_file()
+    capsys.readouterr()
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert "already holds a run" in err and "--resume" in err and "not written by" not in err
+    assert main([*argv, "--force"]) == 0

@@ -77,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
         prepare_run_dir(out, args.resume, args.force, is_main=is_main)
         if is_main:
             owned.remove_orphans()  # config.yaml, log.jsonl, ... of a killed run: one pattern
-        summary = train(cfg, out, resume=args.resume)
+        # the run's entries recorded as it starts writing: a run killed at once stays ours
+        summary = train(cfg, out, resume=args.resume, on_start=owned.record if is_main else None)
     except BaseException:
         if is_main:
             owned.rollback()  # refused before writing (a bad init_from): no empty new --out

@@ -25,6 +25,7 @@ import math
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -145,21 +146,31 @@ def _init_weights(model: FlowGRU, path: str) -> None:
 
 
 # ------------------------------------------------------------------------------- trainer
-def train(cfg: Config, out_dir: str | os.PathLike, resume: bool = False) -> dict[str, Any]:
+def train(
+    cfg: Config,
+    out_dir: str | os.PathLike,
+    resume: bool = False,
+    on_start: Callable[[], None] | None = None,
+) -> dict[str, Any]:
     """Train with ``cfg``, writing into ``out_dir``; returns a summary of the run.
 
     ``resume=True`` continues from the latest checkpoint in ``out_dir/checkpoints`` (a fresh
-    start when there is none). Works single-process and under ``torchrun``.
+    start when there is none). ``on_start``: called by the main process once the run's
+    checks have passed, just before its first file is written (``flowgru train`` records the
+    run's entries then, so a run killed at once is still known as flowgru's). Works
+    single-process and under ``torchrun``.
     """
     t = cfg.train
     info = dist_utils.init_distributed(t.device)
     try:
-        return _train(cfg, Path(out_dir), resume, info)
+        return _train(cfg, Path(out_dir), resume, info, on_start)
     finally:
         dist_utils.cleanup()
 
 
-def _train(cfg: Config, out_dir: Path, resume: bool, info: dist_utils.DistInfo) -> dict:
+def _train(
+    cfg: Config, out_dir: Path, resume: bool, info: dist_utils.DistInfo, on_start=None
+) -> dict:
     t, device = cfg.train, info.device
     if t.batch_size % info.world_size:
         raise ConfigError(
@@ -189,7 +200,7 @@ def _train(cfg: Config, out_dir: Path, resume: bool, info: dist_utils.DistInfo) 
     total_steps = batches_per_epoch * t.epochs
     if t.max_steps is not None:
         total_steps = min(total_steps, t.max_steps)
-    resumed_from = _start(run, cfg, out_dir, resume, info, batches_per_epoch)
+    resumed_from = _start(run, cfg, out_dir, resume, info, batches_per_epoch, on_start)
 
     runner = WindowRunner(run.net, cfg.loss_weights(), t.precision)
     if info.distributed:
@@ -243,6 +254,7 @@ def _start(
     resume: bool,
     info: dist_utils.DistInfo,
     batches_per_epoch: int,
+    on_start: Callable[[], None] | None = None,
 ) -> str | None:
     """Resume from the latest checkpoint (``resume``) or start fresh; returns its path."""
     t = cfg.train
@@ -268,6 +280,8 @@ def _start(
             _init_weights(run.net, t.init_from)
         seed_everything(t.seed + info.rank)
     if info.is_main:  # after the resume checks: a refused resume leaves the run as it was
+        if on_start is not None:
+            on_start()
         write_text(out_dir / "config.yaml", dump_config(cfg))
     return latest or None
 
