@@ -798,3 +798,27 @@ def test_an_output_whose_record_cannot_be_written_is_said(tmp_path, caplog, monk
     said = [r.getMessage() for r in caplog.records if "could not be" in r.getMessage()]
     assert len(said) == 1 and said[0].startswith(f"{out}: written, but its record")
     assert "No space left on device" in said[0] and "--overwrite" in said[0]
+
+
+def test_stabilize_names_its_output_not_its_staging_folder(tmp_path, capsys, monkeypatch):
+    """A review's case: a full disk during stabilize named OUT/.stabilize.partial/depth.mp4,
+    a hidden folder of its own; the error names OUT/..., and a re-run completes."""
+    import errno
+
+    from flowgru.engine import sinks
+
+    frames = write_frames(tmp_path / "frames", count=3)
+    maps = write_predictions(tmp_path / "m", frames=3) / SEQ
+    out = tmp_path / "s"
+
+    def full(path, summary):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    monkeypatch.setattr(sinks, "write_summary", full)
+    argv = ["stabilize", "--pred", str(maps), "--frames", str(frames), "--out", str(out)]
+    assert main([*argv, "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert f"{out / 'summary.json'}: No space left on device" in err and ".stabilize" not in err
+    monkeypatch.undo()
+    assert main([*argv, "--quiet"]) == 0
+    assert (out / "summary.json").is_file() and not (out / ".stabilize.partial").exists()

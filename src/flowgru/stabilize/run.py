@@ -33,7 +33,7 @@ import numpy as np
 from flowgru.arrays import load_npy
 from flowgru.data.naming import check_unique_frames, natural_sorted
 from flowgru.data.video import frame_numbers
-from flowgru.errors import DataError
+from flowgru.errors import DataError, FlowGRUError
 from flowgru.evaluate.formats import (
     FRAME_EXTENSIONS,
     pick_format,
@@ -391,9 +391,21 @@ def stabilize(
             progress,
             list(warnings or []),
         )
-    except BaseException:
+    except BaseException as exc:
         owned.rollback()
-        raise
+        raise _as_output_error(exc, out / STAGING, out) from None
+
+
+def _as_output_error(exc: BaseException, staging: Path, out: Path) -> BaseException:
+    """``exc`` naming the output (``OUT/depth.mp4``) where it names its file in the hidden
+    staging folder (a full disk: ``OUT/.stabilize.partial/depth.mp4``)."""
+    inside = str(staging) + os.sep
+    if isinstance(exc, OSError) and str(exc.filename or "").startswith(inside):
+        named = str(out / Path(exc.filename).relative_to(staging))
+        return OSError(exc.errno, exc.strerror or str(exc), named)
+    if isinstance(exc, FlowGRUError) and inside in str(exc):
+        return type(exc)(str(exc).replace(inside, str(out) + os.sep))
+    return exc
 
 
 def _stabilize(
