@@ -330,18 +330,20 @@ class _Loop:
         run, t = self.run_state, self.cfg.train
         run.net.train()
         stop = run.step >= self.total_steps
-        while not stop and run.epoch <= t.epochs:
-            stop = self.epoch(dataset, sampler, per_rank)
-            if run.batch >= batches_per_epoch:  # epoch complete
-                if self.cfg.val.root and run.epoch % self.cfg.val.every == 0:
-                    self.val_metrics = _run_validation(
-                        run.net, self.cfg, self.info, self.log, run.step, run.epoch
-                    )
-                if run.step % t.ckpt_every != 0:
-                    self.save()
-                run.epoch, run.batch = run.epoch + 1, 0
-        if self.bar is not None:
-            self.bar.close()
+        try:  # the bar closed before an error is said, not redrawn under it
+            while not stop and run.epoch <= t.epochs:
+                stop = self.epoch(dataset, sampler, per_rank)
+                if run.batch >= batches_per_epoch:  # epoch complete
+                    if self.cfg.val.root and run.epoch % self.cfg.val.every == 0:
+                        self.val_metrics = _run_validation(
+                            run.net, self.cfg, self.info, self.log, run.step, run.epoch
+                        )
+                    if run.step % t.ckpt_every != 0:
+                        self.save()
+                    run.epoch, run.batch = run.epoch + 1, 0
+        finally:
+            if self.bar is not None:
+                self.bar.close()
         if run.step % t.ckpt_every != 0 and not (run.batch == 0 and run.epoch > 1):
             self.save()
 
