@@ -264,6 +264,13 @@ def s_frames_too_thin_for_dis(t):
     ]
 
 
+def p_ckpt_a_device(t):
+    # /dev/null exists: it was called "no such checkpoint file"
+    return _predict(t, "--out", str(t / "o"), ckpt=Path("/dev/null")), [
+        "/dev/null: is a device, not a checkpoint file"
+    ]
+
+
 def p_not_a_video(t):
     (t / "clip.mp4").write_bytes(b"definitely not a video" * 10)
     argv = _predict(t, "--out", str(t / "o"), frames=t / "clip.mp4")
@@ -1283,6 +1290,7 @@ CASES = [
         p_not_a_video,
         p_frame_in_a_format_not_read,
         p_frames_too_thin_for_dis,
+        p_ckpt_a_device,
         s_frames_too_thin_for_dis,
         p_folder_of_images_in_a_format_not_read,
         p_unknown_extension,

@@ -69,6 +69,11 @@ def resolve_checkpoint(name_or_path: str | os.PathLike | None) -> Path:
             "'checkpoint' file); give a weights file (.safetensors, .pt), a TensorFlow "
             "checkpoint prefix or a folder holding one"
         )
+    from flowgru.atomic import special_file
+
+    special = special_file(path)
+    if special is not None:  # /dev/null, a FIFO: exists, but is no file to read weights from
+        raise CheckpointError(f"{name}: is {special}, not a checkpoint file")
     known = ", ".join(bundled) or "none"
     raise CheckpointError(f"{name}: no such checkpoint file or bundled model (bundled: {known})")
 
