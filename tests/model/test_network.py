@@ -160,6 +160,20 @@ def test_wrong_inputs_raise_clear_errors():
         model.step(frame, state=torch.zeros(1, 7, 4, 4))
     with pytest.raises(InputError, match="on meta"):
         model.step(frame, frame.to("meta"))
+    # a review's cases, which ended in AttributeError / RuntimeError / IndexError
+    with pytest.raises(InputError, match="frame must be a torch.Tensor, got ndarray"):
+        model.step(frame.numpy())
+    with pytest.raises(InputError, match="state must be a torch.Tensor, got str"):
+        model.step(frame, state="abc")
+    with pytest.raises(InputError, match=r"frame is float64, the model's weights torch.float32"):
+        model.step(frame.double())
+    for empty in (torch.rand(0, 3, 16, 16), torch.rand(1, 3, 16, 0)):
+        with pytest.raises(InputError, match="N×3×H×W"):
+            model.step(empty)
+    with pytest.raises(InputError, match="init_state: batch must be a positive integer"):
+        model.init_state(-1, 16, 16)
+    double = FlowGRU(ModelConfig(width=0.125)).double()  # float64 weights take float64 frames
+    assert double.step(frame.double())[0].dtype == torch.float64
     with pytest.raises(ConfigError, match="memory"):
         ModelConfig(memory="lstm")
     with pytest.raises(ConfigError, match="valid keys"):

@@ -162,14 +162,22 @@ class FlowGRU(nn.Module):
         dtype: torch.dtype = torch.float32,
     ) -> torch.Tensor:
         """Zero hidden state for frames of ``height``×``width`` (at 1/4 resolution)."""
+        for name, value in (("batch", batch), ("height", height), ("width", width)):
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise InputError(f"init_state: {name} must be a positive integer, got {value!r}")
         device = device if device is not None else next(self.parameters()).device
         return torch.zeros(self.state_shape(batch, height, width), device=device, dtype=dtype)
 
     def _validate(self, frame, prev_frame, flow, state, finite: bool) -> None:
-        if frame.dim() != 4 or frame.shape[1] != 3:
+        named = (("frame", frame), ("prev_frame", prev_frame), ("flow", flow), ("state", state))
+        for name, tensor in named:
+            if tensor is not None and not isinstance(tensor, torch.Tensor):
+                raise InputError(f"{name} must be a torch.Tensor, got {type(tensor).__name__}")
+        if frame.dim() != 4 or frame.shape[1] != 3 or min(frame.shape) < 1:
             raise InputError(f"frame must be N×3×H×W (RGB in [0, 1]), got {tuple(frame.shape)}")
         n, _, h, w = frame.shape
-        device = next(self.parameters()).device
+        weights = next(self.parameters())
+        device = weights.device
         checks = [("frame", frame, 3), ("prev_frame", prev_frame, 3), ("flow", flow, 2)]
         for name, tensor, channels in checks:
             if tensor is None:
@@ -183,6 +191,10 @@ class FlowGRU(nn.Module):
                 raise InputError(f"{name} is on {tensor.device}, the model on {device}")
             if not tensor.is_floating_point():
                 raise InputError(f"{name} must be a floating-point tensor, got {tensor.dtype}")
+            if tensor.dtype == torch.float64 != weights.dtype:  # conv: "Input type (double)..."
+                raise InputError(
+                    f"{name} is float64, the model's weights {weights.dtype}: .float()"
+                )
             if finite and not bool(torch.isfinite(tensor).all()):  # a host sync
                 raise InputError(f"{name} contains NaN or Inf values")
         if state is not None and tuple(state.shape) != self.state_shape(n, h, w):
