@@ -15,6 +15,8 @@ current frame to the previous one). ``.name`` and ``.params`` identify the resul
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import os
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -199,7 +201,6 @@ def _check_record(path: Path, sequence: Sequence, frame: int) -> None:
     where one is there and names other frames than ``sequence``'s (a cache of another drive
     copied under this one's name), the flow is not this frame's: a DataError naming it. Flows
     without a record (ground truth, other tools) are read as they are."""
-    import hashlib
     import json
 
     try:
@@ -212,12 +213,24 @@ def _check_record(path: Path, sequence: Sequence, frame: int) -> None:
     for key, number in (("frame_sha256", frame), ("prev_sha256", prev)):
         expected = record.get(key)
         image = sequence.image_path(number)
-        if isinstance(expected, str) and hashlib.sha256(image.read_bytes()).hexdigest() != expected:
+        if isinstance(expected, str) and _image_digest(image) != expected:
             raise DataError(
                 f"{path}: this flow was computed from other frames than {image} (its record "
                 f"{path.name}.json gives another SHA-256): not the flow of {sequence.key} "
                 f"frame {frame}"
             )
+
+
+def _image_digest(path: Path) -> str:
+    """SHA-256 of a frame file; the last few kept by path, size and mtime, since consecutive
+    flows share a frame (each would otherwise be hashed twice)."""
+    st = path.stat()
+    return _digest_of(str(path), st.st_size, st.st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=4)
+def _digest_of(path: str, size: int, mtime_ns: int) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 _BACKENDS: dict[str, type[FlowBackend]] = {
