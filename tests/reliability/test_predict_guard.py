@@ -228,7 +228,8 @@ def test_truncated_video_warns_and_fails_under_strict(tmp_path, tiny_checkpoint,
     assert _predict(video, "--out", out, *ck, "--strict", "--force") == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--strict" in err and f"decoded {decoded} of the 40" in err
-    assert not (out / ".flowgru_progress" / "clip.json").exists()  # a re-run recomputes it
+    marker = json.loads((out / ".flowgru_progress" / "clip.json").read_text())
+    assert marker["frames"] is None  # only the pending marker: a re-run recomputes it
 
 
 def test_whole_video_has_no_warning(tmp_path, tiny_checkpoint, capsys):
@@ -378,6 +379,38 @@ def test_another_input_into_the_same_out_leaves_no_stale_maps_or_skips(tmp_path,
     assert {p.name: p.read_bytes() for p in (out / "depth").iterdir()} == first
     summary = json.loads((out / "summary.json").read_text())
     assert summary["frames"] == 5 and summary["frames_skipped"] == 0
+
+
+def test_a_users_files_named_like_maps_are_never_removed(tmp_path):
+    """A review's data-loss case: files of the user's named like maps (0000000042.png,
+    0000000043.npy) in OUT/depth were removed when another input was predicted into OUT,
+    though no run had written them. Only maps a progress marker records are removed, also
+    those of a run killed midway (its pending marker names them)."""
+    from reliability_helpers import write_frames
+
+    from flowgru.engine import resume
+
+    a = write_frames(tmp_path / "a", count=5, seed=1)
+    b = write_frames(tmp_path / "b", count=3, seed=2)
+    out = tmp_path / "o"
+    argv = ["--out", str(out), "--quiet", "--no-video", "--device", "cpu"]
+    assert main(["predict", str(a), *argv]) == 0
+    mine = {"0000000042.png": b"a user's map", "0000000043.npy": b"and an array"}
+    for name, data in mine.items():
+        (out / "depth" / name).write_bytes(data)
+    assert main(["predict", str(b), *argv]) == 0
+    names = sorted(p.name for p in (out / "depth").iterdir())
+    assert names == [f"{i:010d}.png" for i in range(3)] + sorted(mine)  # a's 3 and 4 gone
+    assert all((out / "depth" / n).read_bytes() == d for n, d in mine.items())
+    # a killed run of a: only its pending marker (from before its first map) names its maps
+    from types import SimpleNamespace
+
+    assert main(["predict", str(a), *argv]) == 0
+    job = SimpleNamespace(key="a", count=5, rel_path=lambda i: f"depth/{i:010d}.png")
+    resume.begin_marker(out, job, set())
+    assert main(["predict", str(b), *argv]) == 0
+    names = sorted(p.name for p in (out / "depth").iterdir())
+    assert names == [f"{i:010d}.png" for i in range(3)] + sorted(mine)
 
 
 def test_a_skipped_rerun_says_so(tmp_path, capsys):

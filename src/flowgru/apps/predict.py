@@ -309,19 +309,24 @@ def _remove_stale(o: PredictOptions, out: Path, jobs: list, job, folder) -> None
 MAP_NAME = re.compile(r"\d{10}\.(png|npy)")  # a map as predict names it: NNNNNNNNNN.png
 
 
-def _remove_extra_maps(o: PredictOptions, out: Path, job, frames: int, folder) -> None:
+def _remove_extra_maps(o: PredictOptions, out: Path, job, frames: int, folder, known) -> None:
     """After ``job`` wrote its ``frames`` maps: flowgru predict's maps in the same folder that
     this stream did not write (an earlier input of more frames, or with other frame numbers),
-    which would lie beside the new ones as if they were theirs. Only flowgru predict's."""
+    which would lie beside the new ones as if they were theirs. Only those predict's markers
+    recorded (``known``: ``resume.recorded_maps``); a file of the user's named like a map
+    stays."""
     maps = out / resume.maps_folder(job)
     if not maps.is_dir():
         return
+    names, unknown = known
     written = {Path(job.rel_path(i)).name for i in range(frames)}
     if o.npy:
         written |= {Path(name).with_suffix(".npy").name for name in written}
     for path in maps.iterdir():
         rel = path.relative_to(out)
         if path.name in written or not MAP_NAME.fullmatch(path.name):
+            continue
+        if path.name not in names and not unknown:
             continue
         if path.is_file() and not path.is_symlink() and folder.owns(rel):
             path.unlink()
@@ -341,12 +346,13 @@ def _run_jobs(o: PredictOptions, out: Path, jobs: list, pipeline: tuple, bar, fo
             bar.update(done)
             records.append({"key": job.key, "frames": done, "skipped": True})
             continue
-        resume.marker_path(out, job.key).unlink(missing_ok=True)
+        known = resume.recorded_maps(out, job)  # predict's maps there, before markers go
+        resume.begin_marker(out, job, known[0])  # its own old marker replaced by a pending one
         resume.drop_markers_of_folder(out, job)  # another input's maps there are replaced
         _remove_stale(o, out, jobs, job, folder)
         bar.set_postfix_str(job.key, refresh=False)
         seq_times, found = _stream_job(o, job, streamer, sinks, bar)
-        _remove_extra_maps(o, out, job, seq_times.frames, folder)
+        _remove_extra_maps(o, out, job, seq_times.frames, folder, known)
         times.add(seq_times)
         short = short_video(job, seq_times.frames)
         if short is not None:

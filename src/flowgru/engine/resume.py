@@ -105,13 +105,53 @@ def drop_markers_of_folder(out: Path, job) -> list[Path]:
     return dropped
 
 
+def map_names(job, count: int) -> set[str]:
+    """The file names of ``job``'s first ``count`` maps (``.png`` and ``.npy``) in its folder."""
+    names = {Path(job.rel_path(i)).name for i in range(count)}
+    return names | {Path(n).with_suffix(".npy").name for n in names}
+
+
+def recorded_maps(out: Path, job) -> tuple[set[str], bool]:
+    """The map files predict's markers (any input's) say it wrote in ``job``'s maps folder,
+    and whether one of them is a run of unknown length killed midway (any map-named file
+    there may then be predict's). An older flowgru's marker without names wrote maps
+    ``0..frames-1``. Files of other names, or not recorded, are the user's."""
+    folder, names, unknown = maps_folder(job), set(), False
+    for path in sorted((out / PROGRESS_DIR).glob("*.json")):
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        if not isinstance(data, dict) or _marker_folder(path, data) != folder:
+            continue
+        written = data.get("written")
+        if isinstance(written, list):
+            names |= {str(n) for n in written}
+        elif isinstance(data.get("frames"), int):
+            names |= {f"{i:010d}{ext}" for i in range(data["frames"]) for ext in (".png", ".npy")}
+        unknown |= data.get("written") == "unknown"
+    return names, unknown
+
+
+def begin_marker(out: Path, job, known: set[str]) -> None:
+    """Before ``job``'s maps are written: a pending marker (no frame count, so never taken for
+    a finished run) naming every map of predict's in the folder, earlier runs' (``known``)
+    and this run's planned ones, so that a run killed midway still lets its re-run tell
+    predict's maps from files of the user's."""
+    planned = map_names(job, job.count) if job.count is not None else None
+    written = sorted(known | planned) if planned is not None else "unknown"
+    marker = {"frames": None, "outputs": maps_folder(job), "written": written}
+    write_text(marker_path(out, job.key), json.dumps(marker, indent=1))
+
+
 def write_marker(out: Path, job, frames: int, settings: dict) -> None:
-    """Record that ``job`` completed ``frames`` frames with ``settings`` into its maps folder
-    (atomically)."""
+    """Record that ``job`` completed ``frames`` frames with ``settings`` into its maps folder,
+    with the names of the maps it wrote (atomically)."""
     marker = {
         "frames": frames,
         "settings": settings,
         "input": input_identity(job.info["files"]),
         "outputs": maps_folder(job),
+        "written": sorted(map_names(job, frames)),
     }
     write_text(marker_path(out, job.key), json.dumps(marker, indent=1))
