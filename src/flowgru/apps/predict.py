@@ -290,14 +290,17 @@ def _sinks(o: PredictOptions, out: Path, jobs: list) -> list[Any]:
     return sinks
 
 
-def _remove_stale(o: PredictOptions, out: Path, jobs: list, job, folder) -> None:
+def _remove_stale(o: PredictOptions, out: Path, jobs: list, job, folder, known) -> None:
     """Before ``job`` is streamed again: the outputs of a kind this run does not write that
     an earlier run of flowgru predict left for it (``.npy`` maps without ``--npy``, the video
-    with ``--no-video``), which would no longer match its depth maps. Only flowgru's."""
+    with ``--no-video``), which would no longer match its depth maps. Only flowgru's: maps
+    a progress marker names (``known``, :func:`_remove_extra_maps`)."""
     stale: list[Path] = []
+    names, unknown = known
     if not o.npy:
         count = job.count if job.count is not None else 1 + job_lib.last_map_index(out, job)
-        stale += [Path(job.rel_path(i)).with_suffix(".npy") for i in range(count)]
+        npys = [Path(job.rel_path(i)).with_suffix(".npy") for i in range(count)]
+        stale += [rel for rel in npys if unknown or rel.name in names]
     if not o.video:
         stale.append(video_path(out, jobs, job).relative_to(out))
     for rel in stale:
@@ -349,7 +352,7 @@ def _run_jobs(o: PredictOptions, out: Path, jobs: list, pipeline: tuple, bar, fo
         known = resume.recorded_maps(out, job)  # predict's maps there, before markers go
         resume.begin_marker(out, job, known[0])  # its own old marker replaced by a pending one
         resume.drop_markers_of_folder(out, job)  # another input's maps there are replaced
-        _remove_stale(o, out, jobs, job, folder)
+        _remove_stale(o, out, jobs, job, folder, known)
         bar.set_postfix_str(job.key, refresh=False)
         seq_times, found = _stream_job(o, job, streamer, sinks, bar)
         _remove_extra_maps(o, out, job, seq_times.frames, folder, known)
