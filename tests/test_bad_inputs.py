@@ -696,6 +696,19 @@ def e_aspect_ratio(t):
     return _evaluate(t, root=root, pred=pred), [f"{t}/pred/{SEQ}/0000000000.png", "aspect"]
 
 
+def e_integer_tiff_predictions(t):
+    # uint16 TIFFs were read as raw metres (x256 against the same values as PNG), exit 0
+    root = kitti_root(t / "data")
+    folder = t / "pred" / SEQ
+    folder.mkdir(parents=True)
+    for f in range(4):
+        cv2.imwrite(str(folder / f"{f:010d}.tif"), np.full((32, 48), 2560, np.uint16))
+    return _evaluate(t, root=root, pred=t / "pred"), [
+        f"{folder}/0000000000.tif",
+        "expected a float TIFF (depth in metres), got uint16",
+    ]
+
+
 def e_nan_flow(t):
     flows = t / "flows" / SEQ
     flows.mkdir(parents=True)
@@ -1353,6 +1366,7 @@ CASES = [
         e_pred_missing,
         e_kitti_duplicate_frame,
         e_kitti_frames_not_png,
+        e_integer_tiff_predictions,
         e_data_missing,
         e_split_missing,
         e_split_empty,

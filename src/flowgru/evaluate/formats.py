@@ -140,6 +140,11 @@ def read_map(path: Path, png_scale: float = 256.0) -> np.ndarray:
                     f"shape {array.shape}"
                 )
             array = array.astype(np.float32) / np.float32(png_scale)
+        elif not np.issubdtype(array.dtype, np.floating):  # raw integers taken as metres
+            raise DataError(
+                f"{path}: expected a float TIFF (depth in metres), got {array.dtype}; write "
+                "float32 values, or integer maps as 16-bit PNGs (read with --png-scale)"
+            )
     else:
         raise DataError(f"{path}: unsupported prediction format {ext!r}")
     if array.ndim != 2:
