@@ -102,8 +102,14 @@ def test_cli_end_to_end_perfect_prediction(kitti_root, tmp_path, capsys):
     assert rc == 0
     result = json.loads((out / "m.json").read_text())
     extra = {"tae", "tae_frames", "opw", "opw_frames", "tae_protocol", "opw_protocol"}
-    assert set(result) == CONTRACT | extra | {"settings", "opw_flow", "scenes"}
+    assert set(result) == CONTRACT | extra | {
+        "settings",
+        "opw_flow",
+        "scenes",
+        "tdt_unscaled_pairs",
+    }
     assert result["opw_protocol"] == "flowgru" and result["scenes"]
+    assert result["tdt_unscaled_pairs"] == 0  # every frame has ground truth
     assert result["frames"] == FRAMES and result["tdt_frames"] == FRAMES - 1
     assert result["abs_rel"] < 1e-6 and result["a1"] == 1.0 and result["rmse"] < 1e-4
     assert result["tdt"] == pytest.approx(0.0, abs=1e-6) and result["tdt_lt1"] == 1.0

@@ -822,3 +822,22 @@ def test_stabilize_names_its_output_not_its_staging_folder(tmp_path, capsys, mon
     monkeypatch.undo()
     assert main([*argv, "--quiet"]) == 0
     assert (out / "summary.json").is_file() and not (out / ".stabilize.partial").exists()
+
+
+def test_tdt_pairs_without_ground_truth_are_counted_and_said(tmp_path, caplog):
+    """A review's silent-wrong case: a TDT pair neither of whose frames has ground truth was
+    compared raw (the method's units) and averaged with the scaled pairs without a word; on a
+    Cityscapes-like root, x100 on the frames without depth moved TDT 6.99 -> 61.66 at equal
+    accuracy. The JSON counts such pairs and a warning says how many."""
+    root = kitti_root(tmp_path / "data")
+    velodyne = root / DATE / DRIVE / "velodyne_points" / "data"
+    for f in (1, 2):  # frames 1 and 2 without ground truth: the pair (2, 1) has none
+        (velodyne / f"{f:010d}.bin").unlink()
+    pred = write_predictions(tmp_path / "p")
+    out = tmp_path / "m.json"
+    argv = ["evaluate", "--data", str(root), "--pred", str(pred), "--quiet", "--crop", "none"]
+    assert main([*argv, "--out", str(out), "--no-tae", "--no-opw"]) == 0
+    result = json.loads(out.read_text())
+    assert result["tdt_unscaled_pairs"] == 1 and result["tdt_frames"] == 3
+    said = [r.getMessage() for r in caplog.records if "compared unscaled" in r.getMessage()]
+    assert len(said) == 1 and said[0].startswith("1 of 3 TDT pairs")

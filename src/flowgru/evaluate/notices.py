@@ -86,3 +86,20 @@ def warn_if_negative(records: list[dict], pred_dir: Path) -> None:
         len(records),
         100 * float(np.mean(shares)),
     )
+
+
+def warn_if_unscaled_pairs(records: list[dict], summary: dict) -> None:
+    """``summary["tdt_unscaled_pairs"]``: the TDT pairs neither of whose frames has ground
+    truth, so per-frame median scaling had no ratio and the raw maps were compared, in the
+    method's own units, and averaged with the scaled pairs (Cityscapes: one frame in 30 has
+    depth). A warning names how many; a video alignment (``--align scale-video``) scales them."""
+    unscaled = sum(1 for r in records if r.get("tdt_unscaled"))
+    summary["tdt_unscaled_pairs"] = unscaled
+    if unscaled:
+        log.warning(
+            "%d of %d TDT pairs have ground truth in neither frame and were compared unscaled "
+            "(in the predictions' own units) beside the median-scaled ones; --align "
+            "scale-video scales every frame of a video by one fit",
+            unscaled,
+            summary.get("tdt_frames") or unscaled,
+        )

@@ -390,6 +390,8 @@ def evaluate_detailed(
     settings_out.update(extra.settings())
     settings_out["ground_truth_sources"] = groundtruth.ground_truth_sources(p[0] for p in plan)
     summary = result_dict(aggregate(records), settings_out)
+    if s.tdt:
+        notices.warn_if_unscaled_pairs(records, summary)
     vda = extra.finish(plan)
     summary.update(consistency.summary_keys(records, s, vda, settings_out.get("opw_flow")))
     consistency.scene_accuracy(summary, records, ACCURACY_KEYS, clips=s.accuracy_mean == "clips")

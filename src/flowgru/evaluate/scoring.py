@@ -235,4 +235,6 @@ class SequenceScorer:
         out.update(
             self.extra.pair(seq, frame, prev, d_t, d_prev, image, prev_image, flow, raw, prev_raw)
         )
+        if s.align == "median-frame" and ratio is None and prev_ratio is None:
+            out["tdt_unscaled"] = True  # neither frame has ground truth: compared raw
         return out
