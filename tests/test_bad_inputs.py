@@ -709,6 +709,20 @@ def e_integer_tiff_predictions(t):
     ]
 
 
+def e_per_frame_maps_with_a_suffix(t):
+    # Monodepth2's NNNNNNNNNN_disp.npy was called "two per-video prediction files; keep one"
+    root = kitti_root(t / "data")
+    folder = t / "pred" / SEQ
+    folder.mkdir(parents=True)
+    for f in range(4):
+        np.save(folder / f"{f:010d}_disp.npy", np.ones((1, 1, 32, 48), np.float32))
+    return _evaluate(t, root=root, pred=t / "pred"), [
+        f"{folder}/0000000000_disp.npy and 3 more",
+        "per-frame maps named with a suffix ('_disp')",
+        "0000000000.npy",
+    ]
+
+
 def e_nan_flow(t):
     flows = t / "flows" / SEQ
     flows.mkdir(parents=True)
@@ -1367,6 +1381,7 @@ CASES = [
         e_kitti_duplicate_frame,
         e_kitti_frames_not_png,
         e_integer_tiff_predictions,
+        e_per_frame_maps_with_a_suffix,
         e_data_missing,
         e_split_missing,
         e_split_empty,

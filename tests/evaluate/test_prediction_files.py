@@ -141,3 +141,19 @@ def test_evaluate_refuses_two_formats_in_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
     assert str(npz) in err and "0000000000.png" in err and "keep one" in err
+
+
+def test_monodepth2_shaped_maps_are_read_once_named_after_their_frames(tmp_path):
+    """Monodepth2 saves 1×1×H×W disparities: read as H×W maps (named NNNNNNNNNN.npy; with its
+    '_disp' suffix they are refused with that advice, not as two per-video files)."""
+    from flowgru.evaluate.formats import read_map
+
+    path = tmp_path / "0000000000.npy"
+    np.save(path, np.arange(H * W, dtype=np.float32).reshape(1, 1, H, W))
+    assert read_map(path).shape == (H, W)
+    for f in range(FRAMES):
+        folder = tmp_path / "md2" / REL
+        folder.mkdir(parents=True, exist_ok=True)
+        np.save(folder / f"{f:010d}_disp.npy", np.ones((1, 1, H, W), np.float32))
+    with pytest.raises(DataError, match=r"per-frame maps named with a suffix \('_disp'\)"):
+        open_predictions(tmp_path / "md2", _sequence())

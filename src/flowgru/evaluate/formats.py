@@ -4,7 +4,7 @@ Per frame, at ``PRED/<sequence.relative_path(frame)>`` with one of these extensi
 the whole sequence):
 
 - ``.png``: single-channel uint16, value = prediction × ``png_scale`` (256: KITTI metres);
-- ``.npy``: an H×W (or 1×H×W) float array;
+- ``.npy``: an H×W (or 1×H×W, 1×1×H×W) float array;
 - ``.tif`` / ``.tiff``: a single-channel float32 TIFF (OpenCV's reader).
 
 OpenEXR is not offered: the OpenCV build here has no EXR codec (convert to ``.npy``).
@@ -123,7 +123,7 @@ def read_map(path: Path, png_scale: float = 256.0) -> np.ndarray:
     ext = path.suffix.lower()
     if ext == ".npy":
         array = load_npy(path)  # header first: dtype, claimed size against the file
-        if array.ndim == 3 and array.shape[0] == 1:
+        while array.ndim > 2 and array.shape[0] == 1:  # 1×H×W, Monodepth2's 1×1×H×W
             array = array[0]
     elif ext in (".png", ".tif", ".tiff"):
         check_image_header(path, "prediction")
@@ -294,6 +294,9 @@ def pick_format(found: dict[str, list[Path]], png_scale: float, where: str) -> s
     )
 
 
+_FRAME_WITH_SUFFIX = re.compile(r"(\d+)(_[A-Za-z]\w*)")  # 0000000000_disp: a map, renamed
+
+
 def _find_predictions(
     pred_dir: Path, sequence, png_scale: float = 256.0
 ) -> tuple[Path | None, str]:
@@ -302,6 +305,14 @@ def _find_predictions(
     frames = _frame_files(pred_dir, sequence)
     videos = _video_files(pred_dir, sequence)
     where = f"sequence {sequence.key}"
+    suffixed = [v for v in videos if _FRAME_WITH_SUFFIX.fullmatch(v.stem)]
+    if len(suffixed) > 1:  # Monodepth2's NNNNNNNNNN_disp.npy: per-frame maps, not videos
+        match = _FRAME_WITH_SUFFIX.fullmatch(suffixed[0].stem)
+        raise DataError(
+            f"{suffixed[0]} and {len(suffixed) - 1} more: per-frame maps named with a suffix "
+            f"({match[2]!r}); name each after its frame alone ({match[1]}{suffixed[0].suffix}, "
+            "an H×W or 1×H×W array) for flowgru evaluate to read them"
+        )
     if len(videos) > 1:
         raise DataError(
             f"{videos[0]} and {videos[1]}: two per-video prediction files for {where}; keep one"
