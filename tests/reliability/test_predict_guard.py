@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import cv2
 import numpy as np
@@ -490,3 +491,49 @@ def test_a_variable_frame_rate_video_gives_one_map_per_coded_frame(tmp_path):
     assert main(["predict", str(video), "--out", str(out), "--quiet", "--no-video"]) == 0
     assert len(list((out / "depth").glob("*.png"))) == 12
     assert json.loads((out / "summary.json").read_text())["frames"] == 12
+
+
+def test_a_sequence_predicted_again_loses_its_video_under_the_other_name(tmp_path):
+    """A review's silent-wrong case: predict ROOT --out o (videos/KEY.mp4 per drive), then one
+    drive again with another model (its video now o/depth.mp4): the old videos/KEY.mp4 of that
+    drive stayed, made from the other model's maps. It is removed; the other drive's stays;
+    and the other way round (depth.mp4 of a one-drive run, then the root)."""
+    from reliability_helpers import kitti_root
+
+    root = kitti_root(tmp_path / "data", frames=3)
+    other = root / "2011_09_26" / "2011_09_26_drive_0002_sync"
+    shutil.copytree(root / "2011_09_26" / "2011_09_26_drive_0001_sync", other)
+    out = tmp_path / "o"
+    argv = ["--out", str(out), "--quiet", "--device", "cpu", "--flow", "farneback"]
+    assert main(["predict", str(root), *argv]) == 0
+    videos = sorted(p.name for p in (out / "videos").iterdir())
+    assert len(videos) == 2
+    assert main(["predict", str(other), *argv, "--checkpoint", "per_frame"]) == 0
+    assert (out / "depth.mp4").is_file()
+    assert sorted(p.name for p in (out / "videos").iterdir()) == [videos[0]]  # drive 0001's
+    assert main(["predict", str(root), *argv, "--force"]) == 0
+    assert not (out / "depth.mp4").exists()  # drive 0002's one-drive video, named in its marker
+    assert sorted(p.name for p in (out / "videos").iterdir()) == videos
+
+
+def test_sequences_of_two_models_in_one_out_are_said(tmp_path, capsys, caplog):
+    """A review's silent-wrong case: predict ROOT --out o, then one drive again with another
+    model: o held the two models' drives, summary.json named only the last, and evaluate
+    scored the mixture as one method. Both predict and evaluate now say so."""
+    from reliability_helpers import kitti_root
+
+    root = kitti_root(tmp_path / "data", frames=3)
+    other = root / "2011_09_26" / "2011_09_26_drive_0002_sync"
+    shutil.copytree(root / "2011_09_26" / "2011_09_26_drive_0001_sync", other)
+    out = tmp_path / "o"
+    argv = ["--out", str(out), "--quiet", "--device", "cpu", "--no-video"]
+    assert main(["predict", str(root), *argv]) == 0
+    assert "different models" not in capsys.readouterr().err
+    assert main(["predict", str(other), *argv, "--checkpoint", "per_frame"]) == 0
+    err = capsys.readouterr().err
+    assert "holds sequences predicted with 2 different models or settings" in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert any("2 different models" in w for w in summary["warnings"])
+    evaluate = ["evaluate", "--pred", str(out), "--data", str(root), "--no-tdt", "--quiet"]
+    main([*evaluate, "--crop", "none"])
+    assert any("2 different models" in r.getMessage() for r in caplog.records)

@@ -228,6 +228,10 @@ def predict(o: PredictOptions) -> dict[str, Any]:
     if png.clipped_warning():
         print(f"flowgru predict: warning: {png.clipped_warning()}", file=sys.stderr)
         warnings.append(png.clipped_warning())
+    mixed = resume.mixed_runs(out)  # an earlier run's sequences beside this one's
+    if mixed is not None:
+        print(f"flowgru predict: warning: {mixed}", file=sys.stderr)
+        warnings.append(mixed)
     summary["warnings"] = said + warnings
     write_summary(out / "summary.json", summary)
     return summary
@@ -290,19 +294,28 @@ def _sinks(o: PredictOptions, out: Path, jobs: list) -> list[Any]:
     return sinks
 
 
-def _remove_stale(o: PredictOptions, out: Path, jobs: list, job, folder, known) -> None:
+def _remove_stale(
+    o: PredictOptions, out: Path, jobs: list, job, folder, known, old_video: str | None = None
+) -> None:
     """Before ``job`` is streamed again: the outputs of a kind this run does not write that
     an earlier run of flowgru predict left for it (``.npy`` maps without ``--npy``, the video
-    with ``--no-video``), which would no longer match its depth maps. Only flowgru's: maps
-    a progress marker names (``known``, :func:`_remove_extra_maps`)."""
+    with ``--no-video``, or its video under the other name: ``videos/KEY.mp4`` of a run of
+    several sequences, ``depth.mp4`` of a run of this one alone), which would no longer match
+    its depth maps. Only flowgru's: maps a progress marker names (``known``,
+    :func:`_remove_extra_maps`), the video its own marker names (``old_video``)."""
     stale: list[Path] = []
     names, unknown = known
     if not o.npy:
         count = job.count if job.count is not None else 1 + job_lib.last_map_index(out, job)
         npys = [Path(job.rel_path(i)).with_suffix(".npy") for i in range(count)]
         stale += [rel for rel in npys if unknown or rel.name in names]
+    now = video_path(out, jobs, job).relative_to(out) if o.video else None
     if not o.video:
         stale.append(video_path(out, jobs, job).relative_to(out))
+    if old_video is not None and Path(old_video) != now:
+        stale.append(Path(old_video))
+    if len(jobs) == 1:  # this sequence's video of a run of several, under its own key
+        stale.append(video_path(out, [job, job], job).relative_to(out))
     for rel in stale:
         path = out / rel
         if path.is_file() and not path.is_symlink() and folder.owns(rel):
@@ -350,9 +363,10 @@ def _run_jobs(o: PredictOptions, out: Path, jobs: list, pipeline: tuple, bar, fo
             records.append({"key": job.key, "frames": done, "skipped": True})
             continue
         known = resume.recorded_maps(out, job)  # predict's maps there, before markers go
+        old_video = resume.recorded_video(out, job)
         resume.begin_marker(out, job, known[0])  # its own old marker replaced by a pending one
         resume.drop_markers_of_folder(out, job)  # another input's maps there are replaced
-        _remove_stale(o, out, jobs, job, folder, known)
+        _remove_stale(o, out, jobs, job, folder, known, old_video)
         bar.set_postfix_str(job.key, refresh=False)
         seq_times, found = _stream_job(o, job, streamer, sinks, bar)
         _remove_extra_maps(o, out, job, seq_times.frames, folder, known)
@@ -363,7 +377,8 @@ def _run_jobs(o: PredictOptions, out: Path, jobs: list, pipeline: tuple, bar, fo
                 raise DataError(f"{short} (--strict)")
             print(f"flowgru predict: warning: {short}", file=sys.stderr)
             warnings.append(short)
-        resume.write_marker(out, job, seq_times.frames, settings)
+        rel_video = video.relative_to(out).as_posix() if video is not None else None
+        resume.write_marker(out, job, seq_times.frames, settings, rel_video)
         records.append(
             {"key": job.key, "frames": seq_times.frames, "skipped": False, "cuts": found}
         )

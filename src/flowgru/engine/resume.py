@@ -144,14 +144,64 @@ def begin_marker(out: Path, job, known: set[str]) -> None:
     write_text(marker_path(out, job.key), json.dumps(marker, indent=1))
 
 
-def write_marker(out: Path, job, frames: int, settings: dict) -> None:
+def recorded_video(out: Path, job) -> str | None:
+    """The video (relative to ``--out``) ``job``'s last finished run wrote, where its marker
+    says (``depth.mp4`` for one sequence, ``videos/KEY.mp4`` among several)."""
+    try:
+        data = json.loads(marker_path(out, job.key).read_text())
+    except (OSError, ValueError):
+        return None
+    video = data.get("video") if isinstance(data, dict) else None
+    if not isinstance(video, str) or Path(video).is_absolute() or ".." in Path(video).parts:
+        return None  # a marker edited to name a file outside --out: nothing of predict's
+    return video
+
+
+def write_marker(out: Path, job, frames: int, settings: dict, video: str | None = None) -> None:
     """Record that ``job`` completed ``frames`` frames with ``settings`` into its maps folder,
-    with the names of the maps it wrote (atomically)."""
+    with the names of the maps it wrote and its video (relative to ``out``), atomically."""
     marker = {
         "frames": frames,
         "settings": settings,
         "input": input_identity(job.info["files"]),
         "outputs": maps_folder(job),
         "written": sorted(map_names(job, frames)),
+        "video": video,
     }
     write_text(marker_path(out, job.key), json.dumps(marker, indent=1))
+
+
+def finished_runs(out: Path) -> dict[str, dict]:
+    """Every finished sequence's marker in ``out`` (its maps folder -> its settings, the
+    video's own left out: they do not change a map)."""
+    found: dict[str, dict] = {}
+    for path in sorted((out / PROGRESS_DIR).glob("*.json")):
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(data, dict) and isinstance(data.get("frames"), int):
+            settings = data.get("settings")
+            if isinstance(settings, dict):
+                found[_marker_folder(path, data)] = {
+                    k: v for k, v in settings.items() if k != "video"
+                }
+    return found
+
+
+def mixed_runs(out: Path) -> str | None:
+    """What to say when ``out`` holds sequences predicted with different models or settings
+    (an earlier run's drives beside this run's): their maps would be scored as one method."""
+    runs = finished_runs(out)
+    groups: dict[str, list[str]] = {}
+    for folder, settings in runs.items():
+        groups.setdefault(json.dumps(settings, sort_keys=True), []).append(folder)
+    if len(groups) < 2:
+        return None
+    keys = [json.loads(g).get("checkpoint", "?") for g in groups]
+    first = [folders[0] for folders in groups.values()]
+    return (
+        f"{out}: holds sequences predicted with {len(groups)} different models or settings "
+        f"(e.g. {first[0]} by checkpoint {keys[0]}, {first[1]} by checkpoint {keys[1]}): "
+        "scored together they are no one method's; predict each method into its own --out"
+    )

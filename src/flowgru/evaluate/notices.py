@@ -103,3 +103,15 @@ def warn_if_unscaled_pairs(records: list[dict], summary: dict) -> None:
             unscaled,
             summary.get("tdt_frames") or unscaled,
         )
+
+
+def warn_mixed_predictions(pred_dir: Path) -> None:
+    """A warning when ``pred_dir`` is a ``flowgru predict`` output whose sequences were
+    predicted with different models or settings (its progress markers say so): they would
+    be scored as one method."""
+    from flowgru.engine.resume import PROGRESS_DIR, mixed_runs
+
+    if (pred_dir / PROGRESS_DIR).is_dir():
+        mixed = mixed_runs(pred_dir)
+        if mixed is not None:
+            log.warning("%s", mixed)

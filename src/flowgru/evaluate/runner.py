@@ -305,6 +305,7 @@ def _prepare(s: EvalSettings, pred_dir: Path, data_root: Path):
     if missing:  # frames without a prediction: are the maps there numbered otherwise?
         notices.warn_unmatched(plan)
     notices.warn_mixed_ground_truth(plan)
+    notices.warn_mixed_predictions(pred_dir)
     unread = unread_folders(pred_dir, sequences)
     if unread:
         log.warning(
