@@ -723,6 +723,29 @@ def e_per_frame_maps_with_a_suffix(t):
     ]
 
 
+def e_png_scale_for_npy_predictions(t):
+    # --png-scale 1000 for millimetre .npy maps did nothing, without a word
+    root = kitti_root(t / "data")
+    folder = t / "pred" / SEQ
+    folder.mkdir(parents=True)
+    for f in range(4):
+        np.save(folder / f"{f:010d}.npy", np.full((32, 48), 10.0, np.float32))
+    argv = _evaluate(t, "--png-scale", "1000", root=root, pred=t / "pred")
+    return argv, ["--png-scale 1000 applies to PNG predictions", f"{t}/pred holds none"]
+
+
+def p_fps_under_no_video(t):
+    return _predict(t, "--out", str(t / "o"), "--fps", "3"), [
+        "--fps is a setting of the video, and --no-video writes none"
+    ]
+
+
+def s_png_scale_for_npy_maps(t):
+    pred = _stab_maps(t, [np.full((32, 48), 5.0)] * 3)
+    argv = _stab(t, t / "o", pred=pred) + ["--png-scale", "1000"]
+    return argv, ["--png-scale 1000 applies to PNG maps", f"{t}/maps holds none"]
+
+
 def e_nan_flow(t):
     flows = t / "flows" / SEQ
     flows.mkdir(parents=True)
@@ -1382,6 +1405,9 @@ CASES = [
         e_kitti_frames_not_png,
         e_integer_tiff_predictions,
         e_per_frame_maps_with_a_suffix,
+        e_png_scale_for_npy_predictions,
+        p_fps_under_no_video,
+        s_png_scale_for_npy_maps,
         e_data_missing,
         e_split_missing,
         e_split_empty,

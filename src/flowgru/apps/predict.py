@@ -94,6 +94,9 @@ def check_options(o: PredictOptions) -> None:
     from flowgru.numbers import PNG_MAX_DEPTH, check_number
 
     check_number(o.fps, "--fps", low=0, high=1000, low_open=True, optional=True)
+    if not o.video and (o.fps is not None or o.video_preset != DEFAULT_X264_PRESET):
+        flag = "--fps" if o.fps is not None else "--video-preset"
+        raise ConfigError(f"{flag} is a setting of the video, and --no-video writes none: drop one")
     # depth is clamped to >= --min-depth and written as metres x 256 in 16 bits
     check_number(o.min_depth, "--min-depth", low=0, high=PNG_MAX_DEPTH, high_open=True)
 

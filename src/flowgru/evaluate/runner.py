@@ -40,7 +40,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from flowgru.data import groundtruth
-from flowgru.errors import DataError
+from flowgru.errors import ConfigError, DataError
 from flowgru.evaluate import consistency, notices
 from flowgru.evaluate.accuracy import ACCURACY_KEYS, frame_accuracy
 from flowgru.evaluate.report import result_dict
@@ -304,6 +304,11 @@ def _prepare(s: EvalSettings, pred_dir: Path, data_root: Path):
     _check_plan(s, plan, missing, found, absent, pred_dir, data_root)
     if missing:  # frames without a prediction: are the maps there numbered otherwise?
         notices.warn_unmatched(plan)
+    if s.png_scale != 256.0 and not any(p.video is None and p.ext == ".png" for *_, p in plan):
+        raise ConfigError(
+            f"--png-scale {s.png_scale:g} applies to PNG predictions, and {pred_dir} holds "
+            "none (.npy, .tif or per-video arrays are read as they are): drop it"
+        )
     notices.warn_mixed_ground_truth(plan)
     notices.warn_mixed_predictions(pred_dir)
     unread = unread_folders(pred_dir, sequences)

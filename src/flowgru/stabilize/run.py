@@ -33,7 +33,7 @@ import numpy as np
 from flowgru.arrays import load_npy
 from flowgru.data.naming import check_unique_frames, natural_sorted
 from flowgru.data.video import frame_numbers
-from flowgru.errors import DataError, FlowGRUError
+from flowgru.errors import ConfigError, DataError, FlowGRUError
 from flowgru.evaluate.formats import (
     FRAME_EXTENSIONS,
     pick_format,
@@ -371,6 +371,11 @@ def stabilize(
     if cuts not in ("auto", "off", None):
         check_disjoint([("--out", out)], [("--cuts file", Path(cuts))])
     preds, source = _open_inputs(pred, frames, out, png_scale, pred_kind)
+    if png_scale != 256.0 and not any(Path(f).suffix.lower() == ".png" for f in preds.files or []):
+        raise ConfigError(
+            f"--png-scale {png_scale:g} applies to PNG maps, and {preds.source} holds none "
+            "(.npy, .tif or a video array are read as they are): drop it"
+        )
     first = getattr(source, "files", None) or [source.path]
     check_dis_size(*source.size, what=f"{first[0]}: frames", other_flow=False)  # before work
     check_not_a_data_root(out)
