@@ -511,6 +511,19 @@ def t_lr_inf(t):
     return _train(t, None, "--set", "optim.lr=.inf"), ["optim.lr", "finite"]
 
 
+def t_grad_clip_negative(t):
+    # clip_grad_norm_ with a negative norm flips every gradient: the loss climbed, exit 0
+    return _train(t, None, "--set", "optim.grad_clip=-10"), ["optim.grad_clip must be null or > 0"]
+
+
+def t_eps_negative(t):
+    return _train(t, None, "--set", "optim.eps=-1"), ["optim.eps must be > 0"]
+
+
+def t_lr_huge(t):
+    return _train(t, None, "--set", "optim.lr=1e300"), ["optim.lr must be at most 1000"]
+
+
 def t_lr_text_nan(t):
     return _train(t, None, "--set", "optim.lr=nan"), ["optim.lr", "must be a number"]
 
@@ -1382,6 +1395,9 @@ CASES = [
         t_wrong_type,
         t_lr_nan,
         t_lr_inf,
+        t_grad_clip_negative,
+        t_eps_negative,
+        t_lr_huge,
         t_lr_text_nan,
         t_set_without_equals,
         t_resume_and_force,

@@ -492,3 +492,20 @@ def test_a_train_killed_before_its_first_log_line_leaves_a_run_flowgru_knows(
     err = capsys.readouterr().err
     assert "already holds a run" in err and "--resume" in err and "not written by" not in err
     assert main([*argv, "--force"]) == 0
+
+
+def test_a_diverged_run_stops_in_one_line_and_writes_no_nan_model(tmp_path, config, capsys):
+    """A review's silent-wrong case: optim.lr=1000 took every loss to NaN; the run went on to
+    its end, exit 0, and wrote an all-NaN model.safetensors. It now stops at the first
+    report or checkpoint whose loss is not finite, and writes no model."""
+    run = tmp_path / "run"
+    argv = ["train", "--config", str(config), "--out", str(run), "--set", "optim.lr=1000"]
+    argv += ["--set", "train.max_steps=6", "--set", "data.samples=24", "--set", "train.log_every=1"]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    (line,) = [ln for ln in err.splitlines() if "error" in ln]
+    assert "training diverged by step" in line and "optim.lr" in line
+    assert not (run / "model.safetensors").exists()
+    for _, path in list_checkpoints(run / "checkpoints"):
+        state = torch.load(path, weights_only=True)["model"]
+        assert all(torch.isfinite(v).all() for v in state.values() if v.is_floating_point())

@@ -82,9 +82,9 @@ def test_set_overrides_use_yaml_typing():
 def test_exponent_notation_is_a_number_in_float_fields(tmp_path, text, value):
     """YAML 1.1 reads ``1e-3`` (no '.') as text: a float field takes it as the number."""
     path = tmp_path / "c.yaml"
-    path.write_text(f"optim:\n  lr: {text}\n")
-    assert load_config(path).optim.lr == value
-    assert load_config(None, [f"optim.lr={text}"]).optim.lr == value
+    path.write_text(f"optim:\n  gamma: {text}\n")
+    assert load_config(path).optim.gamma == value
+    assert load_config(None, [f"optim.gamma={text}"]).optim.gamma == value
     with pytest.raises(ConfigError, match="must be an integer"):
         load_config(None, [f"train.bptt={text}"])  # an integer field is not rounded into
     with pytest.raises(ConfigError, match="must be a number"):

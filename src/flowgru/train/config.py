@@ -269,6 +269,15 @@ def _check(cfg: Config) -> None:
         raise ConfigError(f"optim.betas must be two numbers in [0, 1), got {o.betas}")
     if o.lr <= 0 or o.gamma <= 0:
         raise ConfigError("optim.lr and optim.gamma must be positive")
+    if o.lr > 1e3:  # finite, but Adam's float32 step overflows (a traceback at step 1)
+        raise ConfigError(f"optim.lr must be at most 1000, got {o.lr:g}")
+    if not o.eps > 0 or o.weight_decay < 0:
+        raise ConfigError(
+            f"optim.eps must be > 0 and optim.weight_decay >= 0, got {o.eps:g} and "
+            f"{o.weight_decay:g}"
+        )
+    if o.grad_clip is not None and not o.grad_clip > 0:  # negative: gradient ascent
+        raise ConfigError(f"optim.grad_clip must be null or > 0, got {o.grad_clip:g}")
     if list(o.milestones) != sorted(o.milestones) or any(m < 1 for m in o.milestones):
         raise ConfigError(f"optim.milestones must be ascending epochs >= 1, got {o.milestones}")
     if t.precision not in PRECISIONS:

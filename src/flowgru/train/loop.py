@@ -377,6 +377,7 @@ class _Loop:
             if self.info.is_main and run.step % t.image_every == 0:
                 self.log.samples(outputs, batch["frames"], run.step)
             if run.step % t.ckpt_every == 0:
+                _check_finite(self.meter.means(), run.step)  # never a diverged checkpoint
                 self.save()
             if run.step >= self.total_steps:
                 return True
@@ -421,6 +422,19 @@ class _Loop:
                 loss=f"{means.get('total', math.nan):.4f}", lr=f"{lr:.2e}", fps=f"{fps:.1f}"
             )
         self.meter.reset()
+        _check_finite(means, run.step)  # logged first: the log shows the diverged step
+
+
+def _check_finite(means: dict[str, float], step: int) -> None:
+    """Stop a diverged run in one line (its loss went NaN or infinite: it ran on to its end,
+    exit 0, and wrote NaN weights as its model); the checkpoints before it are kept."""
+    bad = [k for k, v in means.items() if not math.isfinite(v)]
+    if bad:
+        raise ConfigError(
+            f"training diverged by step {step}: the loss term {bad[0]!r} is {means[bad[0]]} "
+            "(lower optim.lr or set optim.grad_clip); the checkpoints before it are kept, no "
+            "model.safetensors is written"
+        )
 
 
 def _wait_for(device: torch.device) -> None:
