@@ -120,3 +120,16 @@ def test_damaged_index_is_refused(tmp_path, release_dir, damage):
     index.write_bytes(bytes(raw))
     with pytest.raises(CheckpointError, match=r"model\.ckpt\.index: not a readable checkpoint"):
         TFCheckpoint(prefix)
+
+
+def test_a_header_claiming_too_many_shards_is_refused(tmp_path, write_checkpoint, monkeypatch):
+    """A review's blow-up: a 4 KB index whose header claims 10**12 data shards made
+    import-tf build a path for each (no end). The count is bounded by MAX_SHARDS and by the
+    shards the entries use; here the bound is lowered below a real checkpoint's one shard."""
+    from flowgru.tfimport import bundle
+
+    prefix = write_checkpoint(tmp_path / "model.ckpt", _arrays())
+    assert TFCheckpoint(prefix).num_shards == 1
+    monkeypatch.setattr(bundle, "MAX_SHARDS", 0)
+    with pytest.raises(CheckpointError, match=r"the header claims 1 data shards \(entries use 1"):
+        TFCheckpoint(prefix)

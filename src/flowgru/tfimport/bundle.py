@@ -23,6 +23,8 @@ import numpy as np
 
 from flowgru.errors import CheckpointError
 
+MAX_SHARDS = 10_000  # a checkpoint's data files; a header claiming 10**12 was looped over
+
 _MAGIC = 0xDB4775248B80FB57
 _FOOTER = 48
 _TRAILER = 5  # block trailer: compression type byte + masked CRC-32C
@@ -246,6 +248,12 @@ class TFCheckpoint:
                 entries[name] = _entry(name, value)
         if num_shards is None:
             raise ValueError("no bundle header")
+        used = max((e.shard for e in entries.values()), default=0)
+        if not 1 <= num_shards <= MAX_SHARDS or used >= num_shards:  # a path built for each
+            raise ValueError(
+                f"the header claims {num_shards} data shards (entries use {used + 1}; at most "
+                f"{MAX_SHARDS} are read)"
+            )
         return num_shards, entries
 
     def shard_path(self, shard: int) -> Path:
