@@ -157,3 +157,20 @@ def test_monodepth2_shaped_maps_are_read_once_named_after_their_frames(tmp_path)
         np.save(folder / f"{f:010d}_disp.npy", np.ones((1, 1, H, W), np.float32))
     with pytest.raises(DataError, match=r"per-frame maps named with a suffix \('_disp'\)"):
         open_predictions(tmp_path / "md2", _sequence())
+
+
+def test_a_predict_pair_with_depths_below_one_png_step_is_the_same_map(tmp_path):
+    """A review's case: predict writes a positive depth below 1/256 m as 1/256 m in the PNG
+    (never 0, "no depth"); the pair check ignored that floor and refused predict's own
+    --npy output as two different formats."""
+    from flowgru.engine.sinks import MIN_PNG_DEPTH
+    from flowgru.evaluate.formats import same_maps
+
+    depth = np.full((H, W), 10.0, np.float32)
+    depth[0, :4] = 0.001  # --min-depth's default, below one PNG step
+    png, npy = tmp_path / "0.png", tmp_path / "0.npy"
+    write_depth_png(png, np.maximum(depth, MIN_PNG_DEPTH))  # as DepthPngSink writes it
+    np.save(npy, depth)
+    assert same_maps(png, npy)
+    np.save(npy, depth * 2)
+    assert not same_maps(png, npy)

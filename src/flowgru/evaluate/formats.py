@@ -259,12 +259,14 @@ def unread_folders(pred_dir: Path, sequences, limit: int = 200_000) -> list[Path
 def same_maps(png: Path, npy: Path, png_scale: float = 256.0) -> bool:
     """Whether a depth PNG and an ``.npy`` hold the same map, the PNG as ``flowgru predict
     --npy`` writes it beside the ``.npy``: the float32 map rounded to 1/``png_scale`` and
-    clipped to what 16 bits hold."""
+    clipped to what 16 bits hold, a positive depth below one step written as one step (a
+    prediction is never written as 0, "no depth")."""
     a, b = read_map(png, png_scale), read_map(npy, png_scale)
     if a.shape != b.shape:
         return False
-    top = 65535 / png_scale
+    top, step = 65535 / png_scale, 1 / png_scale
     expected = np.clip(b, 0, top)
+    expected = np.where((expected > 0) & (expected < step), step, expected)
     return bool(np.all(np.abs(a - expected) <= 0.5 / png_scale + 1e-6 * np.abs(expected)))
 
 
