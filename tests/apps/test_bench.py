@@ -134,6 +134,8 @@ def test_bench_options_are_the_flags_with_the_same_defaults():
         ({"frames": 0}, "--frames and --rounds must be >= 1, --warmup >= 0, --stream-frames >= 2"),
         ({"stream_frames": 1}, "--frames and --rounds must be >= 1"),
         ({"threads": 0}, "--threads must be between 1 and 4096, got 0"),
+        ({"flow_size": "64x32,8x8"}, "--flow-size 8x8: frames of 8x8 are smaller than the 12x12"),
+        ({"flow": "farneback", "dis_preset": "fast"}, "--dis-preset is a DIS setting: --flow"),
     ],
 )
 def test_bench_options_are_checked_in_one_place(change, message):

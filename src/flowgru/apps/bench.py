@@ -140,6 +140,17 @@ def check_options(o: BenchOptions) -> BenchPlan:
         if b not in BACKENDS:
             raise ConfigError(f"--backend: {b!r} is not one of {BACKENDS}")
     flow_sizes = [parse_size(s, what="--flow-size") for s in _list(o.flow_size, str, "--flow-size")]
+    if o.flow != "dis" and o.dis_preset != "medium":  # as predict and flow refuse it
+        raise ConfigError(f"--dis-preset is a DIS setting: --flow {o.flow} has none")
+    if o.flow == "dis":  # before minutes of network timings, naming the flag
+        from flowgru.errors import DataError
+        from flowgru.flow.backends import check_dis_size
+
+        for fw, fh in (s for s in flow_sizes if s):
+            try:
+                check_dis_size(fh, fw)
+            except DataError as exc:
+                raise ConfigError(f"--flow-size {fw}x{fh}: {exc}") from None
     streams = _parse_stream(o.stream)
     if o.frames < 1 or o.warmup < 0 or o.rounds < 1 or o.stream_frames < 2:
         raise ConfigError("--frames and --rounds must be >= 1, --warmup >= 0, --stream-frames >= 2")
