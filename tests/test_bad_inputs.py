@@ -633,6 +633,21 @@ def t_set_duplicate_key(t):
     return argv, ["--set optim.betas", "'a' given twice"]
 
 
+def t_gt_root_missing(t):
+    # a typo in data.gt_root trained on Velodyne depth (gt auto), or with no depth loss
+    root = kitti_root(t / "data", velodyne=False)
+    cfg = {**TINY_TRAIN, "data": {**TINY_TRAIN["data"], "kind": "kitti", "root": str(root)}}
+    cfg["data"]["gt_root"] = str(t / "gt_typo")
+    return _train(t, cfg), ["data.gt_root", f"{t}/gt_typo is not a folder"]
+
+
+def t_gt_annotated_without_annotations(t):
+    root = kitti_root(t / "data")
+    cfg = {**TINY_TRAIN, "data": {**TINY_TRAIN["data"], "kind": "kitti", "root": str(root)}}
+    cfg["data"]["gt"] = "annotated"
+    return _train(t, cfg), ["data.gt is annotated, but no sequence", "without a depth loss"]
+
+
 def t_workers_negative(t):
     return _train(t, None, "--set", "data.workers=-1"), ["data.workers", "in [0, 256]", "-1"]
 
@@ -1414,6 +1429,8 @@ CASES = [
         t_yaml_alias_inside_itself,
         t_set_duplicate_key,
         t_workers_negative,
+        t_gt_root_missing,
+        t_gt_annotated_without_annotations,
         t_val_every_zero,
         t_crop_huge,
         e_pred_missing,

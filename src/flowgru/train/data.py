@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from pathlib import Path
 from typing import Any
 
 from torch.utils.data import Dataset
@@ -54,11 +55,19 @@ def build_dataset(cfg: DataConfig, seed: int = 0) -> Dataset:
             crop=(width, height),
             seed=seed,
         )
-    from flowgru.data.groundtruth import detect_layout, list_sequences
+    from flowgru.data.groundtruth import detect_layout, ground_truth_sources, list_sequences
 
     if detect_layout(cfg.root) != "kitti":
         raise ConfigError(f"data.kind is {cfg.kind!r} but {cfg.root} is not a KITTI raw layout")
+    if cfg.gt_root is not None and not Path(cfg.gt_root).is_dir():  # a typo: Velodyne, or none
+        raise ConfigError(f"data.gt_root: {cfg.gt_root} is not a folder")
     sequences = list_sequences(cfg.root, gt_root=cfg.gt_root, gt=cfg.gt)
+    if cfg.gt == "annotated" and not ground_truth_sources(sequences).get("annotated"):
+        raise ConfigError(
+            f"data.gt is annotated, but no sequence of {cfg.root} has depth annotations "
+            f"(proj_depth/groundtruth{' or data.gt_root' if cfg.gt_root else ''}): the run "
+            "would train without a depth loss"
+        )
     rows = None
     if cfg.split is not None:
         from flowgru.data.splits import read_split
