@@ -648,6 +648,14 @@ def t_gt_annotated_without_annotations(t):
     return _train(t, cfg), ["data.gt is annotated, but no sequence", "without a depth loss"]
 
 
+def t_flow_gt_without_flow_gt(t):
+    # advice named evaluate's --tdt-flow; for val.flow it came after the first epoch
+    root = kitti_root(t / "data")
+    cfg = {**TINY_TRAIN, "data": {**TINY_TRAIN["data"], "kind": "kitti", "root": str(root)}}
+    cfg["data"]["flow"] = "gt"
+    return _train(t, cfg), ["data.flow is gt, but", "has no flow_gt folder", "set data.flow to"]
+
+
 def t_workers_negative(t):
     return _train(t, None, "--set", "data.workers=-1"), ["data.workers", "in [0, 256]", "-1"]
 
@@ -1430,6 +1438,7 @@ CASES = [
         t_set_duplicate_key,
         t_workers_negative,
         t_gt_root_missing,
+        t_flow_gt_without_flow_gt,
         t_gt_annotated_without_annotations,
         t_val_every_zero,
         t_crop_huge,

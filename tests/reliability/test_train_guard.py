@@ -509,3 +509,20 @@ def test_a_diverged_run_stops_in_one_line_and_writes_no_nan_model(tmp_path, conf
     for _, path in list_checkpoints(run / "checkpoints"):
         state = torch.load(path, weights_only=True)["model"]
         assert all(torch.isfinite(v).all() for v in state.values() if v.is_floating_point())
+
+
+def test_a_val_flow_of_gt_on_drives_without_it_is_refused_before_training(tmp_path, config, capsys):
+    """A review's case: val.flow gt on drives without flow_gt failed at the first validation,
+    after an epoch of training, with advice naming evaluate's --tdt-flow."""
+    from reliability_helpers import kitti_root
+
+    root = kitti_root(tmp_path / "val")
+    run = tmp_path / "run"
+    argv = ["train", "--config", str(config), "--out", str(run)]
+    argv += ["--set", f"val.root={root}", "--set", "val.flow=gt"]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert "val.flow is gt, but" in err and "set val.flow to dis or farneback" in err
+    assert not list_checkpoints(run / "checkpoints") if (run / "checkpoints").exists() else True
+    log = (run / "log.jsonl").read_text() if (run / "log.jsonl").exists() else ""
+    assert '"event": "train"' not in log

@@ -33,6 +33,27 @@ def flow_provider(root: str, method: str, cache_dir: str | None, option: str | N
     return FlowProvider(root, backend, cache_dir, option)
 
 
+def check_flow_gt(sequences, key: str, root) -> None:
+    """A ConfigError naming ``key`` (``data.flow``, ``val.flow``) when it is ``gt`` and a
+    sequence of ``root`` has no ``flow_gt`` folder (refused before any training; validation
+    found it only after the first epoch)."""
+    missing = [s.key for s in sequences if getattr(s, "flow_gt_dir", None) is None]
+    if missing:
+        raise ConfigError(
+            f"{key} is gt, but {missing[0]} of {root} has no flow_gt folder (ground-truth "
+            f"flow: synthetic drives only); set {key} to dis or farneback"
+        )
+
+
+def check_val_flow(cfg) -> None:
+    """``val.flow`` (or the training data's flow) of ``gt`` checked against ``val.root``."""
+    v = cfg.val
+    if v.root and (v.flow or cfg.data.flow) == "gt":
+        from flowgru.data.groundtruth import list_sequences
+
+        check_flow_gt(list_sequences(v.root), "val.flow" if v.flow else "data.flow", v.root)
+
+
 def build_dataset(cfg: DataConfig, seed: int = 0) -> Dataset:
     height, width = cfg.crop
     if cfg.kind == "toy":
@@ -62,6 +83,8 @@ def build_dataset(cfg: DataConfig, seed: int = 0) -> Dataset:
     if cfg.gt_root is not None and not Path(cfg.gt_root).is_dir():  # a typo: Velodyne, or none
         raise ConfigError(f"data.gt_root: {cfg.gt_root} is not a folder")
     sequences = list_sequences(cfg.root, gt_root=cfg.gt_root, gt=cfg.gt)
+    if cfg.flow == "gt":
+        check_flow_gt(sequences, "data.flow", cfg.root)
     if cfg.gt == "annotated" and not ground_truth_sources(sequences).get("annotated"):
         raise ConfigError(
             f"data.gt is annotated, but no sequence of {cfg.root} has depth annotations "

@@ -40,7 +40,7 @@ from flowgru.model import FlowGRU
 from flowgru.train import checkpoint as ckpt
 from flowgru.train import distributed as dist_utils
 from flowgru.train.config import Config, dump_config
-from flowgru.train.data import build_dataset, clip_list
+from flowgru.train.data import build_dataset, check_val_flow, clip_list
 from flowgru.train.log import Meter, RunLog
 from flowgru.train.state import TrainState, seed_everything
 
@@ -183,6 +183,7 @@ def _train(
 
     run = TrainState.build(cfg, device)
     dataset = build_dataset(cfg.data, t.seed)
+    check_val_flow(cfg)  # a val.flow of gt on drives without flow_gt: before any training
     sampler = DistributedSampler(
         dataset,
         num_replicas=info.world_size,
