@@ -236,6 +236,25 @@ def test_same_seed_same_bytes_and_prefix(drive: Path, tmp_path: Path) -> None:
     assert frames and all(a[k] == full[k] for k in frames)
 
 
+def test_a_damaged_complete_drive_is_completed_again(tmp_path: Path) -> None:
+    """A review's case: a drive marked complete with a frame deleted, a frame emptied and a
+    depth map deleted was reported "already complete". Its missing files are rendered again,
+    bit for bit, and it counts as written."""
+    intr = render.Intrinsics.kitti(W, H)
+    writer.write_calib(tmp_path, intr)
+    assert writer.write_drive(tmp_path, SEED, 3, intr)
+    whole = _tree(tmp_path)
+    paths = [
+        writer.frame_paths(tmp_path / writer.DATE / writer.drive_name(SEED), f) for f in (1, 2)
+    ]
+    paths[0]["image"].unlink()
+    paths[1]["image"].write_bytes(b"")
+    paths[1]["depth"].unlink()
+    assert writer.write_drive(tmp_path, SEED, 3, intr)  # written, not skipped
+    assert _tree(tmp_path) == whole
+    assert not writer.write_drive(tmp_path, SEED, 3, intr)  # now complete
+
+
 def test_different_seeds_differ() -> None:
     intr = render.Intrinsics.kitti(W, H)
     grid = render.PinholeGrid(intr)

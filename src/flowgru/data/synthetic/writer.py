@@ -146,7 +146,9 @@ def write_drive(
     intr: render.Intrinsics,
     progress: Callable[[int], None] | None = None,
 ) -> bool:
-    """Render one drive into ``out``; returns False if it was already complete (skipped)."""
+    """Render one drive into ``out``; returns False if it was already complete (skipped). A
+    drive marked complete whose files are missing or empty (a frame deleted or emptied since)
+    is completed again: those frames are rendered anew, bit for bit."""
     drive = out / DATE / drive_name(seed)
     meta = _meta(seed, frames, intr)
     meta_text = json.dumps(meta, indent=2, sort_keys=True) + "\n"
@@ -157,9 +159,19 @@ def write_drive(
                 f"{done}: {_describe(done)} is already there, not the requested "
                 f"{frames} frames at {intr.width}x{intr.height}; use another --out"
             )
-        if progress:
-            progress(frames)
-        return False
+        damaged = [
+            p
+            for f in range(frames)
+            for p in frame_paths(drive, f).values()
+            if not p.is_file() or p.stat().st_size == 0
+        ]
+        if not damaged:
+            if progress:
+                progress(frames)
+            return False
+        for path in damaged:  # an empty file would pass for a rendered one
+            path.unlink(missing_ok=True)
+        done.unlink()
     pending = drive / ".synth_params.json"
     if pending.exists() and pending.read_text() != meta_text:
         raise DataError(
