@@ -210,6 +210,8 @@ def test_bench_says_what_auto_chose(monkeypatch, capsys):
         threads=None,
         device="auto",
         onnx=False,
+        flow="dis",
+        dis_preset="medium",
     )
     with pytest.raises(RuntimeError, match="stop after the device"):
         bench.run_bench(args)
