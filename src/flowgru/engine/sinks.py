@@ -7,14 +7,14 @@ none, so a re-run can trust every file that exists. Sinks follow the ``Sink`` pr
 
 from __future__ import annotations
 
-import contextlib
 import io
 import json
 import os
 import re
-import sys
+import subprocess
 import tempfile
 from collections.abc import Callable
+from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
@@ -113,15 +113,17 @@ def check_x264_preset(preset: str) -> str:
 
 
 class H264Writer:
-    """ffmpeg (imageio-ffmpeg) encoding rgb24 frames of ``width``×``height`` to H.264 at
-    ``path``: ``send(bytes)`` per frame, then ``close()``. ``preset`` is x264's
-    speed/compression trade-off (:data:`X264_PRESETS`); ``name`` the file the messages name
-    (the final path of a temporary ``path``).
+    """ffmpeg encoding rgb24 frames of ``width``×``height`` to H.264 at ``path``:
+    ``send(bytes)`` per frame, then ``close()``. ``preset`` is x264's speed/compression
+    trade-off (:data:`X264_PRESETS`); ``name`` the file the messages name (the final path of a
+    temporary ``path``).
 
-    ffmpeg's own messages go to a private log, not the terminal: a stream stopped by another
-    error (a full disk) shows that one line alone, and ``send``/``close`` raise a DataError
-    quoting ffmpeg's first message where it reported one (imageio-ffmpeg does not check
-    ffmpeg's exit: a video whose trailer could not be written was renamed into place)."""
+    The command is imageio-ffmpeg's ``write_frames`` one for these settings (its ffmpeg
+    binary, ``-crf`` from ``quality``, yuv420p), run here so that ffmpeg's stderr goes to a
+    private log of its own, not this process's (a stream stopped by another error, a full
+    disk, shows that one line alone), and its exit is checked: ``send``/``close`` raise a
+    DataError quoting ffmpeg's first message (imageio-ffmpeg's writer does not check the
+    exit, so a video whose trailer could not be written was renamed into place)."""
 
     def __init__(
         self,
@@ -139,62 +141,45 @@ class H264Writer:
         self.name = Path(name if name is not None else path)
         self._log = tempfile.TemporaryFile()
         self._message = ""  # ffmpeg's first message, read at close
-        self._frames: Any = imageio_ffmpeg.write_frames(
-            str(path),
-            (width, height),
-            fps=fps,
-            codec="libx264",
-            quality=quality,
-            pix_fmt_in="rgb24",
-            macro_block_size=1,
-            ffmpeg_log_level="error",
-            output_params=["-preset", preset],
+        rate = str(Fraction(fps).limit_denominator())
+        crf = str(int((1 - quality / 10.0) * 51))
+        cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-y", "-f", "rawvideo", "-vcodec", "rawvideo"]
+        cmd += ["-s", f"{width}x{height}", "-pix_fmt", "rgb24", "-r", rate, "-i", "-", "-an"]
+        cmd += ["-vcodec", "libx264", "-pix_fmt", "yuv420p", "-crf", crf, "-v", "error"]
+        cmd += ["-preset", preset, str(path)]
+        self._process: Any = subprocess.Popen(
+            cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=self._log
         )
-        with _stderr_into(self._log):
-            self._frames.send(None)  # starts ffmpeg, which inherits this stderr
 
     def send(self, rgb: bytes) -> None:
         try:
-            self._frames.send(rgb)
+            self._process.stdin.write(rgb)
         except OSError:  # ffmpeg has exited
             self.close()  # raises the error quoting ffmpeg's message where it left one
             raise self._failure("ffmpeg exited") from None
 
     def close(self) -> None:
-        """Finish the file (idempotent); a DataError where ffmpeg reported an error."""
-        if self._frames is None:
+        """Finish the file (idempotent); a DataError where ffmpeg failed or reported an
+        error."""
+        if self._process is None:
             return
-        frames, self._frames = self._frames, None
-        frames.close()
+        process, self._process = self._process, None
+        try:
+            process.stdin.close()
+        except OSError:  # ffmpeg is gone already: its exit and log say why
+            pass
+        code = process.wait()
         self._log.seek(0)
         lines = [ln.strip() for ln in self._log.read().decode(errors="replace").splitlines()]
         self._log.close()
         self._message = next((ln for ln in lines if ln), "")
-        if self._message:
-            raise self._failure()
+        if self._message or code != 0:
+            raise self._failure(f"exit status {code}")
 
     def _failure(self, fallback: str = "") -> DataError:
         message = self._message or fallback
         message = re.sub(r"^\[[^]]* @ 0x[0-9a-f]+\] ", "", message)  # ffmpeg's "[mp4 @ 0x..] "
         return DataError(f"{self.name}: writing the video failed (ffmpeg: {message})")
-
-
-@contextlib.contextmanager
-def _stderr_into(file):
-    """File descriptor 2 pointed at ``file`` for the block (a child started in it writes its
-    stderr there), then restored."""
-    sys.stderr.flush()
-    try:
-        saved = os.dup(2)
-    except OSError:  # no stderr at all (a daemon): the child inherits that
-        yield
-        return
-    try:
-        os.dup2(file.fileno(), 2)
-        yield
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
 
 
 class VideoSink:
