@@ -312,10 +312,10 @@ def _remove_stale(
         count = job.count if job.count is not None else 1 + job_lib.last_map_index(out, job)
         npys = [Path(job.rel_path(i)).with_suffix(".npy") for i in range(count)]
         stale += [rel for rel in npys if unknown or rel.name in names]
-    now = video_path(out, jobs, job).relative_to(out) if o.video else None
+    current = video_path(out, jobs, job).relative_to(out)  # this run's video (if it writes one)
     if not o.video:
-        stale.append(video_path(out, jobs, job).relative_to(out))
-    if old_video is not None and Path(old_video) != now:
+        stale.append(current)
+    if old_video is not None and (not o.video or Path(old_video) != current):
         stale.append(Path(old_video))
     if len(jobs) == 1:  # this sequence's video of a run of several, under its own key
         stale.append(video_path(out, [job, job], job).relative_to(out))

@@ -7,6 +7,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 from flowgru.atomic import write_text
@@ -86,20 +87,26 @@ def _marker_folder(path: Path, data: dict) -> str:
     return path.stem.replace("__", "/") if "__" in path.stem else "depth"
 
 
+def _markers(out: Path) -> Iterator[tuple[Path, dict, str]]:
+    """Every readable progress marker in ``out``: its path, its content and its maps folder
+    (unreadable ones are skipped: nothing is trusted or removed on their word)."""
+    for path in sorted((out / PROGRESS_DIR).glob("*.json")):
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(data, dict):
+            yield path, data, _marker_folder(path, data)
+
+
 def drop_markers_of_folder(out: Path, job) -> list[Path]:
     """Before ``job`` writes its maps: remove the progress markers of *other* inputs whose maps
     lie in the same folder (another video or image folder predicted into the same --out): their
     maps are being replaced, so a later re-run of that input must recompute, not skip."""
     folder, own = maps_folder(job), marker_path(out, job.key)
     dropped = []
-    for path in sorted((out / PROGRESS_DIR).glob("*.json")):
-        if path == own:
-            continue
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, ValueError):
-            continue
-        if isinstance(data, dict) and _marker_folder(path, data) == folder:
+    for path, _, maps in _markers(out):
+        if path != own and maps == folder:
             path.unlink(missing_ok=True)
             dropped.append(path)
     return dropped
@@ -117,12 +124,8 @@ def recorded_maps(out: Path, job) -> tuple[set[str], bool]:
     there may then be predict's). An older flowgru's marker without names wrote maps
     ``0..frames-1``. Files of other names, or not recorded, are the user's."""
     folder, names, unknown = maps_folder(job), set(), False
-    for path in sorted((out / PROGRESS_DIR).glob("*.json")):
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, ValueError):
-            continue
-        if not isinstance(data, dict) or _marker_folder(path, data) != folder:
+    for _, data, maps in _markers(out):
+        if maps != folder:
             continue
         written = data.get("written")
         if isinstance(written, list):
@@ -171,37 +174,22 @@ def write_marker(out: Path, job, frames: int, settings: dict, video: str | None 
     write_text(marker_path(out, job.key), json.dumps(marker, indent=1))
 
 
-def finished_runs(out: Path) -> dict[str, dict]:
-    """Every finished sequence's marker in ``out`` (its maps folder -> its settings, the
-    video's own left out: they do not change a map)."""
-    found: dict[str, dict] = {}
-    for path in sorted((out / PROGRESS_DIR).glob("*.json")):
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, ValueError):
-            continue
-        if isinstance(data, dict) and isinstance(data.get("frames"), int):
-            settings = data.get("settings")
-            if isinstance(settings, dict):
-                found[_marker_folder(path, data)] = {
-                    k: v for k, v in settings.items() if k != "video"
-                }
-    return found
-
-
 def mixed_runs(out: Path) -> str | None:
-    """What to say when ``out`` holds sequences predicted with different models or settings
-    (an earlier run's drives beside this run's): their maps would be scored as one method."""
-    runs = finished_runs(out)
-    groups: dict[str, list[str]] = {}
-    for folder, settings in runs.items():
-        groups.setdefault(json.dumps(settings, sort_keys=True), []).append(folder)
+    """What to say when ``out`` holds finished sequences predicted with different models or
+    settings (an earlier run's drives beside this run's; the video's own settings aside, they
+    change no map): their maps would be scored as one method."""
+    groups: dict[str, tuple[dict, list[str]]] = {}
+    for _, data, maps in _markers(out):
+        settings = data.get("settings")
+        if isinstance(data.get("frames"), int) and isinstance(settings, dict):
+            shaping = {k: v for k, v in settings.items() if k != "video"}
+            groups.setdefault(json.dumps(shaping, sort_keys=True), (shaping, []))[1].append(maps)
     if len(groups) < 2:
         return None
-    keys = [json.loads(g).get("checkpoint", "?") for g in groups]
-    first = [folders[0] for folders in groups.values()]
+    (a, in_a), (b, in_b) = list(groups.values())[:2]
     return (
         f"{out}: holds sequences predicted with {len(groups)} different models or settings "
-        f"(e.g. {first[0]} by checkpoint {keys[0]}, {first[1]} by checkpoint {keys[1]}): "
-        "scored together they are no one method's; predict each method into its own --out"
+        f"(e.g. {in_a[0]} by checkpoint {a.get('checkpoint', '?')}, {in_b[0]} by checkpoint "
+        f"{b.get('checkpoint', '?')}): scored together they are no one method's; predict each "
+        "method into its own --out"
     )
