@@ -732,13 +732,20 @@ def e_aspect_ratio(t):
     return _evaluate(t, root=root, pred=pred), [f"{t}/pred/{SEQ}/0000000000.png", "aspect"]
 
 
-def e_integer_tiff_predictions(t):
-    # uint16 TIFFs were read as raw metres (x256 against the same values as PNG), exit 0
-    root = kitti_root(t / "data")
+def _prediction_files(t: Path, write: Callable[[Path, int], object]) -> Path:
+    """``t/pred/SEQ/``: ``write(folder, frame)`` for each of ``kitti_root``'s four frames."""
     folder = t / "pred" / SEQ
     folder.mkdir(parents=True)
     for f in range(4):
-        cv2.imwrite(str(folder / f"{f:010d}.tif"), np.full((32, 48), 2560, np.uint16))
+        write(folder, f)
+    return folder
+
+
+def e_integer_tiff_predictions(t):
+    # uint16 TIFFs were read as raw metres (x256 against the same values as PNG), exit 0
+    root = kitti_root(t / "data")
+    map16 = np.full((32, 48), 2560, np.uint16)
+    folder = _prediction_files(t, lambda d, f: cv2.imwrite(str(d / f"{f:010d}.tif"), map16))
     return _evaluate(t, root=root, pred=t / "pred"), [
         f"{folder}/0000000000.tif",
         "expected a float TIFF (depth in metres), got uint16",
@@ -748,10 +755,8 @@ def e_integer_tiff_predictions(t):
 def e_per_frame_maps_with_a_suffix(t):
     # Monodepth2's NNNNNNNNNN_disp.npy was called "two per-video prediction files; keep one"
     root = kitti_root(t / "data")
-    folder = t / "pred" / SEQ
-    folder.mkdir(parents=True)
-    for f in range(4):
-        np.save(folder / f"{f:010d}_disp.npy", np.ones((1, 1, 32, 48), np.float32))
+    disp = np.ones((1, 1, 32, 48), np.float32)
+    folder = _prediction_files(t, lambda d, f: np.save(d / f"{f:010d}_disp.npy", disp))
     return _evaluate(t, root=root, pred=t / "pred"), [
         f"{folder}/0000000000_disp.npy and 3 more",
         "per-frame maps named with a suffix ('_disp')",
@@ -762,10 +767,8 @@ def e_per_frame_maps_with_a_suffix(t):
 def e_png_scale_for_npy_predictions(t):
     # --png-scale 1000 for millimetre .npy maps did nothing, without a word
     root = kitti_root(t / "data")
-    folder = t / "pred" / SEQ
-    folder.mkdir(parents=True)
-    for f in range(4):
-        np.save(folder / f"{f:010d}.npy", np.full((32, 48), 10.0, np.float32))
+    depth = np.full((32, 48), 10.0, np.float32)
+    _prediction_files(t, lambda d, f: np.save(d / f"{f:010d}.npy", depth))
     argv = _evaluate(t, "--png-scale", "1000", root=root, pred=t / "pred")
     return argv, ["--png-scale 1000 applies to PNG predictions", f"{t}/pred holds none"]
 
